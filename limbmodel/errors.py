@@ -1,0 +1,38 @@
+"""One exception tree: every error limbmodel raises is a :class:`LimbModelError`."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+
+class LimbModelError(Exception):
+    """Base class of every error raised by limbmodel."""
+
+
+class TrialFormatError(LimbModelError, ValueError):
+    """A trial file that cannot be read: names the file, the row and the column."""
+
+    def __init__(self, path: str, message: str, row: int | None = None, column: str | None = None):
+        self.path, self.row, self.column = str(path), row, column
+        where = self.path
+        if row is not None:
+            where += f", row {row}"
+        if column is not None:
+            where += f", column '{column}'"
+        super().__init__(f"{where}: {message}")
+
+
+class UnknownCoordinateError(LimbModelError, ValueError):
+    """A coordinate name that the model does not have; lists the valid names."""
+
+    def __init__(self, name: str, valid: Iterable[str]):
+        self.name, self.valid = name, tuple(valid)
+        super().__init__(f"unknown coordinate '{name}'; valid coordinates are: {', '.join(self.valid)}")
+
+
+class InvalidParameterError(LimbModelError, ValueError):
+    """An analysis parameter outside its valid range (weights, load scale, actuator set...)."""
+
+
+class OutputError(LimbModelError, OSError):
+    """A result file or directory that cannot be written."""

@@ -1,0 +1,264 @@
+"""Loop-closure residual, its exact Jacobian, and the displacement analysis.
+
+The closure residual stacks FrameAnchor's ``log6(c1Mc2)`` of loop 1 (robot plane)
+and loop 2 (radioulnar joint): 12 numbers, m for the linear parts and rad for the
+angular ones. FrameAnchor's ``jacobian()`` is the relative-twist Jacobian; the
+derivative of the residual is ``Jlog6(c1Mc2) · Ad(c2Mc1) · J_twist``, computed here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from limbmodel.errors import InvalidParameterError
+from limbmodel.model import COORDINATES, INPUTS, LimbModel
+
+STATUS_OK = "ok"
+STATUS_NO_CONVERGENCE = "no_convergence"
+STATUS_UNREACHABLE = "unreachable"
+
+
+class ClosureEvaluator:
+    """Evaluates the 12 closure equations and their Jacobians, reusing one Pinocchio Data.
+
+    After :meth:`evaluate`, ``residual`` (12,), ``jacobian`` (12, nq, exact derivative
+    of ``residual``) and ``twist_jacobian`` (12, nq, relative twist of each cut frame 2
+    with respect to frame 1, in frame 1) hold the values at the last q.
+    """
+
+    def __init__(self, limb: LimbModel):
+        self.limb = limb
+        nq = limb.nq
+        self.residual = np.zeros(12)
+        self.jacobian = np.zeros((12, nq))
+        self.twist_jacobian = np.zeros((12, nq))
+
+    def evaluate(self, q: np.ndarray, with_jacobian: bool = True) -> np.ndarray:
+        """Compute the closure residual (m, rad) at q and, optionally, its Jacobians."""
+        model, data = self.limb.model, self.limb.data
+        if with_jacobian:
+            pin.computeJointJacobians(model, data, q)
+        else:
+            pin.forwardKinematics(model, data, q)
+        for k, closure in enumerate(self.limb.closures):
+            rows = slice(6 * k, 6 * k + 6)
+            closure.model.calc(model, data, closure.data)
+            self.residual[rows] = closure.data.constraint_position_error
+            if with_jacobian:
+                jt = closure.model.jacobian(model, data, closure.data)
+                self.twist_jacobian[rows] = jt
+                c1Mc2 = closure.data.c1Mc2
+                self.jacobian[rows] = pin.Jlog6(c1Mc2) @ (c1Mc2.inverse().action @ jt)
+        return self.residual
+
+
+def closure_residual(limb: LimbModel, q: np.ndarray) -> np.ndarray:
+    """The 12 loop-closure residuals at q: loop 1 then loop 2, each (linear m, angular rad)."""
+    return ClosureEvaluator(limb).evaluate(q, with_jacobian=False).copy()
+
+
+def closure_jacobian(limb: LimbModel, q: np.ndarray) -> np.ndarray:
+    """Exact Jacobian (12, nq) of :func:`closure_residual` at q, m/rad per unit of each coordinate."""
+    ev = ClosureEvaluator(limb)
+    ev.evaluate(q)
+    return ev.jacobian.copy()
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Newton solver settings; ``tolerance`` is on the max-abs closure residual (m / rad)."""
+
+    tolerance: float = 1e-10
+    max_iterations: int = 30
+    max_backtracks: int = 20
+
+    def __post_init__(self):
+        if not (self.tolerance > 0 and self.max_iterations >= 1 and self.max_backtracks >= 0):
+            raise InvalidParameterError(f"invalid solver settings: {self}")
+
+
+@dataclass
+class FrameSolution:
+    """One frame's closure solve: q (Pinocchio order), max-abs residual, iterations, status."""
+
+    q: np.ndarray
+    residual: float
+    iterations: int
+    status: str
+
+
+class DisplacementSolver:
+    """Solves the closure for the free coordinates with 3 coordinates locked.
+
+    Newton's method with a backtracking line search on the residual norm, and a
+    damped least-squares (Levenberg-Marquardt) step where the Newton matrix is
+    singular. ``locked`` may be any 3 of :data:`limbmodel.model.COORDINATES`.
+    """
+
+    def __init__(self, limb: LimbModel, locked: Sequence[str] = INPUTS, settings: SolverSettings | None = None):
+        self.limb = limb
+        self.locked = validate_coordinate_set(locked, "locked coordinates")
+        self.settings = settings or SolverSettings()
+        self.locked_idx = limb.indices(self.locked)
+        self.free_idx = np.array([i for i in range(limb.nq) if i not in set(self.locked_idx)], dtype=int)
+        self.evaluator = ClosureEvaluator(limb)
+
+    def solve(self, q_guess: np.ndarray, locked_values: np.ndarray) -> FrameSolution:
+        """Solve one frame from ``q_guess`` with the locked coordinates set to ``locked_values``."""
+        s = self.settings
+        ev = self.evaluator
+        q = np.array(q_guess, dtype=float)
+        q[self.locked_idx] = locked_values
+        r = ev.evaluate(q)
+        norm2 = float(r @ r)
+        for it in range(s.max_iterations + 1):
+            err = float(np.max(np.abs(r)))
+            if not np.isfinite(err):
+                return FrameSolution(q, err, it, STATUS_NO_CONVERGENCE)
+            if err <= s.tolerance:
+                return FrameSolution(q, err, it, STATUS_OK)
+            if it == s.max_iterations:
+                break
+            jf = ev.jacobian[:, self.free_idx]
+            try:
+                step = np.linalg.solve(jf, -r)
+            except np.linalg.LinAlgError:
+                step = self._damped_step(jf, r)
+            alpha, accepted = 1.0, False
+            for _ in range(s.max_backtracks + 1):
+                q_try = q.copy()
+                q_try[self.free_idx] += alpha * step
+                r_try = ev.evaluate(q_try)
+                n_try = float(r_try @ r_try)
+                if n_try <= (1.0 - 1e-4 * alpha) * norm2:
+                    accepted = True
+                    break
+                alpha *= 0.5
+            if not accepted:
+                step = self._damped_step(jf, r)
+                q_try = q.copy()
+                q_try[self.free_idx] += step
+                r_try = ev.evaluate(q_try)
+                n_try = float(r_try @ r_try)
+                if not n_try < norm2:
+                    ev.evaluate(q)  # leave the evaluator at the best point
+                    return FrameSolution(q, err, it, STATUS_UNREACHABLE)
+            q, r, norm2 = q_try, r_try.copy(), n_try
+        return FrameSolution(q, float(np.max(np.abs(r))), s.max_iterations, STATUS_NO_CONVERGENCE)
+
+    @staticmethod
+    def _damped_step(jf: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """Levenberg-Marquardt step, damping scaled to the residual."""
+        g = jf.T @ r
+        mu = max(1e-12, float(r @ r))
+        return -np.linalg.solve(jf.T @ jf + mu * np.eye(jf.shape[1]), g)
+
+
+def validate_coordinate_set(names: Sequence[str], what: str) -> tuple[str, str, str]:
+    """Check that ``names`` are 3 distinct coordinates of the model; return them as a tuple."""
+    names = tuple(str(n).strip() for n in names)
+    for n in names:
+        if n not in COORDINATES:
+            from limbmodel.errors import UnknownCoordinateError
+
+            raise UnknownCoordinateError(n, COORDINATES)
+    if len(names) != 3 or len(set(names)) != 3:
+        raise InvalidParameterError(f"{what} must be 3 distinct coordinates, got {', '.join(names) or 'none'}")
+    return names  # type: ignore[return-value]
+
+
+@dataclass
+class Motion:
+    """The displacement analysis of a trial: per-frame coordinates in SI.
+
+    ``q`` is (N, nq) in Pinocchio's order (see :meth:`LimbModel.index`); rows of
+    frames whose status is not ``'ok'`` are NaN. ``motion['theta4']`` gives one
+    coordinate (rad, or m for hD, r1x, r1y). ``closure_residual`` is the max-abs
+    residual (m / rad) reached on each frame.
+    """
+
+    t_s: np.ndarray
+    q: np.ndarray
+    closure_residual: np.ndarray
+    status: np.ndarray
+    iterations: np.ndarray
+    locked: tuple[str, ...]
+    r1z_m: float
+    _index: dict = field(repr=False, default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        from limbmodel.errors import UnknownCoordinateError
+
+        if name not in self._index:
+            raise UnknownCoordinateError(name, COORDINATES)
+        return self.q[:, self._index[name]]
+
+    @property
+    def ok(self) -> np.ndarray:
+        """Boolean mask of the frames that converged."""
+        return self.status == STATUS_OK
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+
+def solve_displacement(
+    limb: LimbModel,
+    locked_values: np.ndarray,
+    t_s: np.ndarray | None = None,
+    locked: Sequence[str] = INPUTS,
+    q0: np.ndarray | None = None,
+    settings: SolverSettings | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> Motion:
+    """Solve the closure frame by frame, continuing each frame from the previous ones.
+
+    ``locked_values`` is (N, 3): the values of the ``locked`` coordinates per frame
+    (m or rad; by default r1x, r1y, theta11). The first frame starts from ``q0``,
+    by default the spec's natural posture; each later frame from a secant
+    extrapolation of the last two good frames, or the last good frame.
+    """
+    solver = DisplacementSolver(limb, locked, settings)
+    values = np.atleast_2d(np.asarray(locked_values, dtype=float))
+    n = values.shape[0]
+    if values.shape[1] != 3:
+        raise InvalidParameterError(f"locked_values must be (N, 3), got {values.shape}")
+    if q0 is None:
+        guess_inputs = dict(zip(solver.locked, values[0]))
+        q0 = limb.natural_posture(
+            guess_inputs.get("r1x", 0.0), guess_inputs.get("r1y", 0.0), guess_inputs.get("theta11", np.deg2rad(-93.5))
+        )
+        for name, v in guess_inputs.items():
+            q0[limb.index(name)] = v
+    q_out = np.full((n, limb.nq), np.nan)
+    res = np.full(n, np.nan)
+    status = np.empty(n, dtype=object)
+    iters = np.zeros(n, dtype=int)
+    last, before_last = np.asarray(q0, float), None
+    for k in range(n):
+        guess = last if before_last is None else 2.0 * last - before_last
+        sol = solver.solve(guess, values[k])
+        if sol.status != STATUS_OK and before_last is not None:
+            sol = solver.solve(last, values[k])
+        res[k], status[k], iters[k] = sol.residual, sol.status, sol.iterations
+        if sol.status == STATUS_OK:
+            q_out[k] = sol.q
+            before_last, last = last, sol.q
+        else:
+            before_last = None
+        if progress is not None:
+            progress(k + 1, n)
+    return Motion(
+        t_s=np.arange(n, dtype=float) if t_s is None else np.asarray(t_s, float),
+        q=q_out,
+        closure_residual=res,
+        status=status.astype(str),
+        iterations=iters,
+        locked=solver.locked,
+        r1z_m=limb.r1z_m,
+        _index={name: limb.index(name) for name in COORDINATES},
+    )

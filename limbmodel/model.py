@@ -1,0 +1,139 @@
+"""Load the F_R-SUCr-S limb: the Pinocchio model, its two loop closures and its coordinates."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+
+import numpy as np
+import pinocchio as pin
+
+from limbmodel.errors import UnknownCoordinateError
+from limbmodel.params import PAPER, LimbParameters
+from limbmodel.urdf import URDF_NAME, build_urdf
+
+COORDINATES: tuple[str, ...] = (
+    "theta1", "theta2", "theta3", "theta4", "theta5", "theta6", "theta7", "theta8",
+    "theta9", "theta10", "theta11", "theta12", "hD", "r1x", "r1y",
+)  # fmt: skip
+"""The paper's 15 coordinates, in the paper's order. Angles in rad, hD, r1x, r1y in m."""
+
+TRANSLATIONS: frozenset[str] = frozenset({"hD", "r1x", "r1y"})
+"""Coordinates that are lengths (m); all others are angles (rad)."""
+
+INPUTS: tuple[str, str, str] = ("r1x", "r1y", "theta11")
+"""The measured inputs of the displacement analysis (the paper's choice)."""
+
+DEFAULT_ACTUATORS: tuple[str, str, str] = ("theta1", "theta2", "theta3")
+"""The paper's default three actuators: the shoulder."""
+
+NATURAL_POSTURE: dict[str, float] = {
+    **{
+        f"theta{i + 1}": np.deg2rad(v)
+        for i, v in enumerate((6.0, 91.1, -85.7, -95.8, 5.8, -9.6, -95.0, 10.3, -9.7, -4.6, -93.5, 91.0))
+    },
+    "hD": 0.64e-3,
+}
+"""The spec's natural initial posture (§4), rad and m; theta11, r1x, r1y come from the trial."""
+
+# Each loop cut: (name, frame on body 1, frame on body 2). FrameAnchor's residual is log6(c1Mc2).
+LOOP_CUTS: tuple[tuple[str, str, str], ...] = (
+    ("wrist_robot", "loop1_ground", "loop1_robot"),
+    ("radioulnar", "loop2_radius", "loop2_ulna"),
+)
+
+
+def coordinate_unit(name: str) -> str:
+    """SI unit of a coordinate: 'm' for translations, 'rad' for angles."""
+    return "m" if name in TRANSLATIONS else "rad"
+
+
+@dataclass
+class LoopClosure:
+    """One 6D loop closure: a Pinocchio FrameAnchor constraint between two cut frames."""
+
+    name: str
+    model: pin.FrameAnchorConstraintModel
+    data: pin.FrameAnchorConstraintData
+    frame1: str
+    frame2: str
+
+
+class LimbModel:
+    """The Pinocchio model of the limb, with its loop closures and named coordinates.
+
+    ``model``/``data`` are the open tree; ``closures`` are the two 6D loop closures
+    (loop 1 at the robot plane, loop 2 at the radioulnar joint J_D). Use
+    :meth:`index` to find a paper coordinate in Pinocchio's configuration vector.
+    """
+
+    def __init__(self, params: LimbParameters = PAPER, urdf_text: str | None = None, r1z_m: float = 0.0):
+        self.params = params
+        text = urdf_text if urdf_text is not None else build_urdf(params)
+        self.model: pin.Model = pin.buildModelFromXML(text)
+        self.model.gravity = pin.Motion(np.concatenate([params.gravity, np.zeros(3)]))
+        self.data: pin.Data = self.model.createData()
+        self._q_index = {name: self.model.idx_qs[self.model.getJointId(name)] for name in COORDINATES}
+        self.closures: list[LoopClosure] = []
+        for name, f1, f2 in LOOP_CUTS:
+            fr1, fr2 = (self.model.frames[self.model.getFrameId(f)] for f in (f1, f2))
+            cm = pin.FrameAnchorConstraintModel(
+                self.model, fr1.parentJoint, fr1.placement, fr2.parentJoint, fr2.placement
+            )
+            cm.name = name
+            self.closures.append(LoopClosure(name, cm, cm.createData(), f1, f2))
+        self._ground_placement = self.closures[0].model.joint1_placement.copy()
+        self.r1z_m = 0.0
+        self.set_r1z(r1z_m)
+
+    @property
+    def nq(self) -> int:
+        """Size of the configuration vector (15)."""
+        return self.model.nq
+
+    def index(self, name: str) -> int:
+        """Index of a paper coordinate (e.g. ``'theta4'``, ``'hD'``) in Pinocchio's q."""
+        try:
+            return self._q_index[name]
+        except KeyError:
+            raise UnknownCoordinateError(name, COORDINATES) from None
+
+    def indices(self, names) -> np.ndarray:
+        """Indices in q of several coordinates, in the given order."""
+        return np.array([self.index(n) for n in names], dtype=int)
+
+    def set_r1z(self, r1z_m: float) -> None:
+        """Set the height of the robot plane, r1z (m), a constant of the F_R joint."""
+        placement = self._ground_placement.copy()
+        placement.translation = placement.translation + np.array([0.0, 0.0, float(r1z_m)])
+        self.closures[0].model.joint1_placement = placement
+        self.r1z_m = float(r1z_m)
+
+    def configuration(self, **coordinates: float) -> np.ndarray:
+        """Pinocchio q from paper coordinates (rad, m); unspecified ones are 0."""
+        q = np.zeros(self.nq)
+        for name, value in coordinates.items():
+            q[self.index(name)] = value
+        return q
+
+    def natural_posture(self, r1x_m: float, r1y_m: float, theta11_rad: float) -> np.ndarray:
+        """The spec's natural initial posture (§4) as q, with the given inputs."""
+        return self.configuration(**{**NATURAL_POSTURE, "r1x": r1x_m, "r1y": r1y_m, "theta11": theta11_rad})
+
+    def frame_placement(self, q: np.ndarray, frame: str) -> pin.SE3:
+        """World placement of a named frame at configuration q (m)."""
+        pin.forwardKinematics(self.model, self.data, q)
+        return pin.updateFramePlacement(self.model, self.data, self.model.getFrameId(frame)).copy()
+
+
+def load(params: LimbParameters = PAPER, r1z_m: float = 0.0, from_shipped_urdf: bool = False) -> LimbModel:
+    """A ready model of the limb: Pinocchio tree plus the two loop closures.
+
+    ``params`` holds the geometry (m) and masses (kg); ``r1z_m`` is the height of
+    the robot plane (m). With ``from_shipped_urdf`` the packaged URDF file is read
+    instead of generating the text from ``params``.
+    """
+    text = None
+    if from_shipped_urdf:
+        text = resources.files("limbmodel").joinpath("data", URDF_NAME).read_text()
+    return LimbModel(params, urdf_text=text, r1z_m=r1z_m)

@@ -1,0 +1,83 @@
+"""The paper's numbers (MODEL_SPEC §3), converted once to SI.
+
+Every length is in metres, every mass in kilograms. Vectors are given in the
+body frame named by their prefix: ``r3_AB`` is ³r_AB, in the humerus frame 3.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+MM = 1e-3  # metres per millimetre
+GRAVITY_M_S2 = 9.81
+
+
+def _mm(x: float, y: float, z: float) -> np.ndarray:
+    v = np.array([x, y, z], dtype=float) * MM
+    v.setflags(write=False)
+    return v
+
+
+@dataclass(frozen=True)
+class LimbParameters:
+    """Geometry and masses of the F_R-SUCr-S limb (Garner & Pandy 1999 bone data).
+
+    Lengths in m, masses in kg. ``operator_mass_kg`` scales the segment masses
+    through the fractions ``upper_arm_fraction`` and ``forearm_fraction``.
+    """
+
+    r3_AB: np.ndarray = field(default_factory=lambda: _mm(23.85, 25.19, -297.21))
+    r3_AC: np.ndarray = field(default_factory=lambda: _mm(0.81, 25.18, -303.29))
+    r3_2m: np.ndarray = field(default_factory=lambda: _mm(-5.47, 8.88, -125.73))
+    r7_BD: np.ndarray = field(default_factory=lambda: _mm(-18.34, -0.34, -278.11))
+    r7_BE: np.ndarray = field(default_factory=lambda: _mm(16.65, 6.33, -283.46))
+    r7_3m: np.ndarray = field(default_factory=lambda: _mm(-6.12, 9.79, -152.91))
+    r15_CD: np.ndarray = field(default_factory=lambda: _mm(-19.63, -0.35, -282.94))
+    r15_4m: np.ndarray = field(default_factory=lambda: _mm(7.08, -12.51, -89.33))
+    operator_mass_kg: float = 75.0
+    upper_arm_fraction: float = 0.028
+    forearm_fraction: float = 0.016
+    gravity_m_s2: float = GRAVITY_M_S2
+
+    @property
+    def m2_kg(self) -> float:
+        """Humerus (upper arm) mass, kg."""
+        return self.upper_arm_fraction * self.operator_mass_kg
+
+    @property
+    def m3_kg(self) -> float:
+        """Radius share of the forearm mass, kg."""
+        return 0.5 * self.forearm_fraction * self.operator_mass_kg
+
+    @property
+    def m4_kg(self) -> float:
+        """Ulna share of the forearm mass, kg."""
+        return 0.5 * self.forearm_fraction * self.operator_mass_kg
+
+    @property
+    def gravity(self) -> np.ndarray:
+        """Gravity vector in frame 0 (Z0 up), m/s²."""
+        return np.array([0.0, 0.0, -self.gravity_m_s2])
+
+    @property
+    def elbow_rotation(self) -> np.ndarray:
+        """R_3_4 = R_3_13 (spec §2): X4 points from J_B to J_C, Z4 ≈ Z3."""
+        e = self.r3_AB - self.r3_AC
+        e = e / np.linalg.norm(e)
+        x = np.array([1.0, 0.0, 0.0])
+        axis = np.cross(x, e)
+        s, c = np.linalg.norm(axis), float(x @ e)
+        if s < 1e-12:
+            a = np.eye(3) if c > 0 else np.diag([-1.0, -1.0, 1.0])
+        else:
+            k = axis / s
+            kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+            a = np.eye(3) + s * kx + (1 - c) * kx @ kx
+        rz180 = np.diag([-1.0, -1.0, 1.0])
+        return a @ rz180
+
+
+PAPER = LimbParameters()
+"""The paper's operator: 75 kg, Garner & Pandy bone geometry."""
