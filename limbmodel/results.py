@@ -1,0 +1,85 @@
+"""Result objects of the force analyses: joint wrenches in frame 0, per-frame status.
+
+Every wrench is the one link *i* exerts on link *j* (``F_ij``, ``T_ij``), in frame-0
+components, N and N·m; each torque about the point given in :data:`MOMENT_POINTS`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+THREE_ACTUATOR_JOINTS: tuple[str, ...] = ("12", "32", "42", "43", "13")
+"""Joints whose wrenches the three-actuator analysis reports, spec §7 order."""
+
+MULTI_ACTUATOR_JOINTS: tuple[str, ...] = ("12", "32", "42", "43")
+"""Joints whose wrenches the multi-actuator analysis reports (F13 = T13 = 0 there)."""
+
+MOMENT_POINTS: dict[str, str] = {"12": "J_A", "32": "J_B", "42": "J_C", "43": "J_Dr", "13": "J_E"}
+"""The point each joint torque is taken about (spec §5)."""
+
+
+@dataclass
+class JointWrenches:
+    """Per-frame joint wrenches: ``force_N['32']`` and ``torque_Nm['32']`` are (N, 3), frame 0."""
+
+    force_N: dict[str, np.ndarray]
+    torque_Nm: dict[str, np.ndarray]
+
+    @classmethod
+    def empty(cls, n: int, joints: tuple[str, ...]) -> JointWrenches:
+        """NaN-filled wrenches for n frames."""
+        return cls({j: np.full((n, 3), np.nan) for j in joints}, {j: np.full((n, 3), np.nan) for j in joints})
+
+    @property
+    def joints(self) -> tuple[str, ...]:
+        return tuple(self.force_N)
+
+    def blank(self, mask: np.ndarray) -> None:
+        """Set the frames in ``mask`` to NaN, so a bad frame never carries valid-looking numbers."""
+        for j in self.joints:
+            self.force_N[j][mask] = np.nan
+            self.torque_Nm[j][mask] = np.nan
+
+
+@dataclass
+class ThreeActuatorResult:
+    """Three-actuator force analysis of a trial.
+
+    ``efforts`` is (N, 3): the actuator efforts along ``actuators`` (N·m for angles,
+    N for hD, r1x, r1y). ``cond`` is the 2-norm condition number of the 12×12
+    frictionless-closure matrix; ``singular`` flags frames where the actuator set
+    cannot hold the mechanism (cond above ``singular_cond``). ``status`` is 'ok',
+    'singular', or the displacement status of a frame that did not converge.
+    """
+
+    t_s: np.ndarray
+    wrenches: JointWrenches
+    actuators: tuple[str, str, str]
+    efforts: np.ndarray
+    cond: np.ndarray
+    singular: np.ndarray
+    status: np.ndarray
+    load_scale: float
+    singular_cond: float
+
+
+@dataclass
+class MultiActuatorResult:
+    """Multi-actuator (load-sharing QP) force analysis of a trial.
+
+    ``objective`` is J of spec eq. (24) (SI units); ``primal_residual`` the max-abs
+    equilibrium residual (N, N·m) and ``dual_residual`` the max-abs KKT stationarity
+    residual of the QP; ``iterations`` ProxSuite's iteration counts. ``status`` is
+    'ok', the ProxSuite status of a frame that failed, or the displacement status.
+    """
+
+    t_s: np.ndarray
+    wrenches: JointWrenches
+    objective: np.ndarray
+    primal_residual: np.ndarray
+    dual_residual: np.ndarray
+    iterations: np.ndarray
+    status: np.ndarray
+    load_scale: float

@@ -1,0 +1,207 @@
+"""Quasi-static equilibrium with loop-closure forces, in Pinocchio.
+
+Equilibrium of the cut tree reads ``tau = g(q) - J_load^T w_load - J_c^T lambda``
+(``rnea`` at zero velocity with the loads as external forces), where ``J_c`` is
+the relative-twist Jacobian of the two loop closures and ``lambda`` (12) their
+constraint wrenches. In the three-actuator analysis, ``tau = 0`` on the 12
+frictionless coordinates fixes ``lambda``; ``rnea``'s ``data.f`` then carries every
+joint wrench, converted here to frame 0 about each joint centre (spec §5).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from limbmodel.errors import InvalidParameterError
+from limbmodel.kinematics import STATUS_OK, ClosureEvaluator, Motion, validate_coordinate_set
+from limbmodel.linalg import LU
+from limbmodel.model import DEFAULT_ACTUATORS, LimbModel
+from limbmodel.results import THREE_ACTUATOR_JOINTS, JointWrenches, ThreeActuatorResult
+
+STATUS_SINGULAR = "singular"
+DEFAULT_SINGULAR_COND = 1e6
+"""Frames whose frictionless-closure matrix has a condition number above this are singular."""
+
+# Joint wrench F_ij, T_ij <- sign * data.f[joint], rotated to frame 0. data.f[j] is the wrench the
+# parent side exerts on joint j's subtree, about joint j's origin (the joint centre).
+WRENCH_JOINTS: dict[str, tuple[str, float]] = {
+    "12": ("theta3", 1.0),  # ground -> humerus, about J_A
+    "32": ("theta4", -1.0),  # radius -> humerus, about J_B
+    "42": ("theta7", -1.0),  # ulna -> humerus, about J_C
+    "43": ("theta10", 1.0),  # ulna -> radius through the Cr joint, about J_Dr
+    "13": ("theta11", -1.0),  # ground -> radius through the F_R joint, about J_E
+}
+RADIUS_JOINT = "theta6"
+
+
+class Statics:
+    """Equilibrium terms of the limb at a closed configuration, reusing one Pinocchio Data.
+
+    Call :meth:`update` with q and the robot load, then read ``gravity`` (nq,
+    generalized gravity), ``load`` (nq, generalized force of the robot's F_d, T_d)
+    and ``constraint_jacobian`` (12, nq). :meth:`joint_wrenches` runs ``rnea`` with
+    given loop-closure wrenches and returns the joint wrenches in frame 0.
+    """
+
+    def __init__(self, limb: LimbModel):
+        self.limb = limb
+        model = limb.model
+        self.closure = ClosureEvaluator(limb)
+        self.radius_joint = model.getJointId(RADIUS_JOINT)
+        self.r7_BE = limb.params.r7_BE
+        self.fext = pin.StdVec_Force()
+        for _ in range(model.njoints):
+            self.fext.append(pin.Force.Zero())
+        self._zero = np.zeros(model.nv)
+        self._wrench_ids = {k: (model.getJointId(j), s) for k, (j, s) in WRENCH_JOINTS.items()}
+        self.gravity = np.zeros(model.nv)
+        self.load = np.zeros(model.nv)
+        self._load_local = pin.Force.Zero()
+
+    @property
+    def constraint_jacobian(self) -> np.ndarray:
+        """Relative-twist Jacobian of the two loop closures (12, nq) at the last update."""
+        return self.closure.twist_jacobian
+
+    def update(self, q: np.ndarray, Fd_N: np.ndarray, Td7_Nm: np.ndarray) -> None:
+        """Evaluate gravity, the robot load and the closure Jacobian at q.
+
+        ``Fd_N`` is the robot force on the wrist J_E in frame 0 (N); ``Td7_Nm`` its
+        torque in frame-7 components (N·m).
+        """
+        model, data = self.limb.model, self.limb.data
+        self.closure.evaluate(q)  # forward kinematics + joint Jacobians
+        self.gravity[:] = pin.computeGeneralizedGravity(model, data, q)
+        r07 = data.oMi[self.radius_joint].rotation
+        f7 = r07.T @ Fd_N
+        self._load_local = pin.Force(f7, np.asarray(Td7_Nm, float) + np.cross(self.r7_BE, f7))
+        j7 = pin.getJointJacobian(model, data, self.radius_joint, pin.LOCAL)
+        self.load[:] = j7.T @ self._load_local.vector
+
+    def joint_wrenches(self, q: np.ndarray, lam: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Run ``rnea`` with the robot load and loop wrenches ``lam`` (12); fill ``out`` (5, 6).
+
+        Returns the joint efforts tau (nq). ``out[k]`` is (F, T) of
+        :data:`limbmodel.results.THREE_ACTUATOR_JOINTS`[k] in frame 0, N and N·m.
+        """
+        model, data = self.limb.model, self.limb.data
+        fext = self.fext
+        for i in range(len(fext)):
+            fext[i] = pin.Force.Zero()
+        fext[self.radius_joint] = self._load_local
+        for k, closure in enumerate(self.limb.closures):
+            cm, cd = closure.model, closure.data
+            f_c1 = pin.Force(lam[6 * k : 6 * k + 6])
+            # J_c^T lam: frame c2 receives lam carried to c2, frame c1 receives -lam.
+            j2 = cm.joint2_id
+            fext[j2] = fext[j2] + cm.joint2_placement.act(cd.c1Mc2.actInv(f_c1))
+            j1 = cm.joint1_id
+            if j1 > 0:
+                fext[j1] = fext[j1] - cm.joint1_placement.act(f_c1)
+        tau = pin.rnea(model, data, q, self._zero, self._zero, fext)
+        for k, joint in enumerate(THREE_ACTUATOR_JOINTS):
+            jid, sign = self._wrench_ids[joint]
+            rot = data.oMi[jid].rotation
+            f = data.f[jid]
+            out[k, :3] = sign * (rot @ f.linear)
+            out[k, 3:] = sign * (rot @ f.angular)
+        return tau
+
+
+class ThreeActuatorSolver:
+    """Three-actuator force analysis: 3 actuated coordinates, the other 12 frictionless.
+
+    ``actuators`` may be any 3 of :data:`limbmodel.model.COORDINATES`. A frame is
+    singular where the actuated set cannot hold the mechanism: the 12×12 matrix of
+    the closure Jacobian's frictionless columns has condition number above
+    ``singular_cond``.
+    """
+
+    def __init__(
+        self,
+        limb: LimbModel,
+        actuators: Sequence[str] = DEFAULT_ACTUATORS,
+        singular_cond: float = DEFAULT_SINGULAR_COND,
+    ):
+        self.limb = limb
+        self.actuators = validate_coordinate_set(actuators, "actuators")
+        if not singular_cond > 1:
+            raise InvalidParameterError(f"singular_cond must be > 1, got {singular_cond}")
+        self.singular_cond = float(singular_cond)
+        self.statics = Statics(limb)
+        self.act_idx = limb.indices(self.actuators)
+        self.free_idx = np.array([i for i in range(limb.nq) if i not in set(self.act_idx)], dtype=int)
+
+    def solve(self, q: np.ndarray, Fd_N: np.ndarray, Td7_Nm: np.ndarray, wrenches: np.ndarray):
+        """Solve one frame; fill ``wrenches`` (5, 6). Return (efforts (3,), lambda (12,), cond)."""
+        st = self.statics
+        st.update(q, Fd_N, Td7_Nm)
+        rhs = st.gravity - st.load
+        jf = st.constraint_jacobian[:, self.free_idx]
+        lu = LU(jf, transpose=True)
+        cond = lu.cond()
+        lam = lu.solve(rhs[self.free_idx])
+        tau = st.joint_wrenches(q, lam, wrenches)
+        return tau[self.act_idx], lam, cond
+
+
+def three_actuator(
+    limb: LimbModel,
+    motion: Motion,
+    Fd_N: np.ndarray,
+    Td7_Nm: np.ndarray,
+    actuators: Sequence[str] = DEFAULT_ACTUATORS,
+    load_scale: float = 1.0,
+    singular_cond: float = DEFAULT_SINGULAR_COND,
+    progress: Callable[[int, int], None] | None = None,
+) -> ThreeActuatorResult:
+    """Three-actuator analysis of a solved motion.
+
+    ``Fd_N`` (N, 3) is the robot force on the wrist in frame 0 (N), ``Td7_Nm`` (N, 3)
+    its torque in frame-7 components (N·m); both are multiplied by ``load_scale``
+    (gravity is not). Singular frames get status 'singular' and NaN wrenches.
+    """
+    check_load_scale(load_scale)
+    solver = ThreeActuatorSolver(limb, actuators, singular_cond)
+    n = len(motion)
+    wrenches = JointWrenches.empty(n, THREE_ACTUATOR_JOINTS)
+    efforts = np.full((n, 3), np.nan)
+    cond = np.full(n, np.nan)
+    status = np.array(motion.status, dtype=object)
+    frame = np.zeros((len(THREE_ACTUATOR_JOINTS), 6))
+    limb.set_r1z(motion.r1z_m)
+    Fd = load_scale * np.asarray(Fd_N, float)
+    Td = load_scale * np.asarray(Td7_Nm, float)
+    for k in range(n):
+        if status[k] == STATUS_OK:
+            efforts[k], _, cond[k] = solver.solve(motion.q[k], Fd[k], Td[k], frame)
+            for j, joint in enumerate(THREE_ACTUATOR_JOINTS):
+                wrenches.force_N[joint][k] = frame[j, :3]
+                wrenches.torque_Nm[joint][k] = frame[j, 3:]
+        if progress is not None:
+            progress(k + 1, n)
+    singular = cond > solver.singular_cond
+    status[singular] = STATUS_SINGULAR
+    bad = status != STATUS_OK
+    wrenches.blank(bad)
+    efforts[bad] = np.nan
+    return ThreeActuatorResult(
+        t_s=motion.t_s.copy(),
+        wrenches=wrenches,
+        actuators=solver.actuators,
+        efforts=efforts,
+        cond=cond,
+        singular=singular,
+        status=status.astype(str),
+        load_scale=float(load_scale),
+        singular_cond=solver.singular_cond,
+    )
+
+
+def check_load_scale(load_scale: float) -> None:
+    """Reject a load scale that is not a finite, non-negative number."""
+    if not (np.isfinite(load_scale) and load_scale >= 0):
+        raise InvalidParameterError(f"load scale must be a finite number >= 0, got {load_scale}")

@@ -1,0 +1,306 @@
+"""Trial input file (spec §6) and result output files (spec §7).
+
+Units live in the column names and are converted to SI here, at the file boundary only.
+
+Row numbering: every ``row`` in a :class:`~limbmodel.errors.TrialFormatError` is the line
+number of the file as an editor shows it, counting from 1: the header is row 1 (when it is
+the first line) and the first data row is row 2. Blank lines are skipped but still counted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import math
+import os
+import secrets
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from limbmodel.errors import OutputError, TrialFormatError
+from limbmodel.kinematics import Motion
+from limbmodel.model import COORDINATES, TRANSLATIONS
+from limbmodel.results import (
+    MULTI_ACTUATOR_JOINTS,
+    THREE_ACTUATOR_JOINTS,
+    JointWrenches,
+    MultiActuatorResult,
+    ThreeActuatorResult,
+)
+
+R1Z_TOLERANCE_M = 1e-9
+"""How far r1z (a constant of the F_R joint) may vary over a trial, m."""
+
+_LENGTH = {"mm": 1e-3, "m": 1.0}
+_ANGLE = {"deg": math.pi / 180.0, "rad": 1.0}
+TRIAL_QUANTITIES: dict[str, dict[str, float]] = {
+    "t": {"s": 1.0},
+    "r1x": _LENGTH,
+    "r1y": _LENGTH,
+    "r1z": _LENGTH,
+    "theta11": _ANGLE,
+    **{f"Fd{a}": {"N": 1.0} for a in "xyz"},
+    **{f"Td{a}": {"Nm": 1.0} for a in "xyz"},
+}
+"""Required trial columns: quantity -> {accepted unit suffix: factor to SI}."""
+
+
+def _spelled(quantity: str) -> str:
+    """The accepted column names of a quantity, e.g. 'r1x_mm|r1x_m'."""
+    return "|".join(f"{quantity}_{unit}" for unit in TRIAL_QUANTITIES[quantity])
+
+
+_EXPECTED = ", ".join(_spelled(q) for q in TRIAL_QUANTITIES)
+
+
+@dataclass(frozen=True, eq=False)
+class Trial:
+    """One trial in SI, one row per sample (read-only arrays when made by :func:`read_trial`).
+
+    ``t_s`` (N,) s; ``r1_m`` (N, 3) wrist position J_E in frame 0, m; ``theta11_rad`` (N,);
+    ``Fd_N`` (N, 3) robot force on the wrist, frame 0; ``Td7_Nm`` (N, 3) robot torque in
+    frame-7 components.
+    """
+
+    path: Path | None
+    t_s: np.ndarray
+    r1_m: np.ndarray
+    theta11_rad: np.ndarray
+    Fd_N: np.ndarray
+    Td7_Nm: np.ndarray
+
+    @property
+    def inputs(self) -> np.ndarray:
+        """(N, 3) displacement inputs [r1x m, r1y m, theta11 rad]."""
+        return np.column_stack([self.r1_m[:, 0], self.r1_m[:, 1], self.theta11_rad])
+
+    @property
+    def r1z_m(self) -> float:
+        """The constant height of the robot plane, m."""
+        return float(self.r1_m[0, 2])
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+
+def _read_text(path: Path) -> str:
+    """The file's text (UTF-8, optional BOM), or a TrialFormatError saying why not."""
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise TrialFormatError(path, "no such file") from None
+    except IsADirectoryError:
+        raise TrialFormatError(path, "is a directory, not a trial file") from None
+    except OSError as e:
+        raise TrialFormatError(path, f"cannot read the file: {e.strerror or e}") from None
+    nul = raw.find(b"\x00")
+    if nul >= 0:
+        raise TrialFormatError(path, "binary data (NUL byte), not CSV text", row=raw.count(b"\n", 0, nul) + 1)
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        row = raw.count(b"\n", 0, e.start) + 1
+        raise TrialFormatError(path, f"not UTF-8 text (byte 0x{raw[e.start]:02x})", row=row) from None
+
+
+def _parse_header(path: Path, names: list[str], line: int) -> dict[str, tuple[int, str, float]]:
+    """Map each required quantity, in TRIAL_QUANTITIES order, to (field index, column name, factor to SI)."""
+    if all(_is_number(n) for n in names):
+        raise TrialFormatError(path, f"no header: the first row holds numbers; expected columns {_EXPECTED}", row=line)
+    found: dict[str, tuple[int, str, float]] = {}
+    seen: set[str] = set()
+    for i, name in enumerate(names):
+        if not name:
+            raise TrialFormatError(path, f"empty column name (field {i + 1} of the header)", row=line)
+        if name in seen:
+            raise TrialFormatError(path, "duplicate column", row=line, column=name)
+        seen.add(name)
+        quantity, _, unit = name.rpartition("_")
+        if name in TRIAL_QUANTITIES:
+            quantity, unit = name, ""
+        if quantity not in TRIAL_QUANTITIES:
+            continue  # an extra column: ignored
+        units = TRIAL_QUANTITIES[quantity]
+        if unit not in units:
+            what = f"unknown unit '{unit}'" if unit else "no unit"
+            raise TrialFormatError(path, f"{what}; accepted: {_spelled(quantity).replace('|', ', ')}", line, name)
+        if quantity in found:
+            raise TrialFormatError(path, f"duplicate column: {found[quantity][1]} is already there", line, name)
+        found[quantity] = (i, name, units[unit])
+    missing = [_spelled(q) for q in TRIAL_QUANTITIES if q not in found]
+    if missing:
+        raise TrialFormatError(path, f"missing column {', '.join(missing)}; expected columns {_EXPECTED}", row=line)
+    return {q: found[q] for q in TRIAL_QUANTITIES}
+
+
+def _is_number(text: str) -> bool:
+    """Whether ``text`` parses as a float."""
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _parse_value(path: Path, text: str, line: int, column: str) -> float:
+    """A finite float, or a TrialFormatError naming the row and column."""
+    if not text:
+        raise TrialFormatError(path, "empty value", line, column)
+    try:
+        value = float(text)
+    except ValueError:
+        raise TrialFormatError(path, f"not a number: {text[:40]!r}", line, column) from None
+    if math.isnan(value):
+        raise TrialFormatError(path, "value is NaN", line, column)
+    if math.isinf(value):
+        raise TrialFormatError(path, "value is infinite", line, column)
+    return value
+
+
+def read_trial(path: str | os.PathLike[str]) -> Trial:
+    """Read a spec §6 trial CSV and convert it to SI.
+
+    Column order is free, extra columns are ignored, whitespace around names and values
+    is tolerated. Any bad input raises :class:`~limbmodel.errors.TrialFormatError` naming
+    the file, the row (file line number, header = 1) and the column.
+    """
+    path = Path(path)
+    text = _read_text(path)
+    reader = csv.reader(io.StringIO(text, newline=""))
+    lines = ((reader.line_num, [f.strip() for f in fields]) for fields in reader)
+    lines = ((n, fields) for n, fields in lines if fields not in ([], [""]))  # skip blank lines
+    values: list[list[float]] = []
+    try:
+        first = next(lines, None)
+        if first is None:
+            raise TrialFormatError(path, "empty file: no header, no data")
+        header_line, header = first
+        columns = _parse_header(path, header, header_line)
+        names = [name for _, name, _ in columns.values()]
+        for line, fields in lines:
+            if len(fields) != len(header):
+                raise TrialFormatError(path, f"{len(fields)} fields, but the header has {len(header)}", row=line)
+            row = [_parse_value(path, fields[i], line, name) * factor for i, name, factor in columns.values()]
+            if values:
+                _check_row(path, row, values[-1], values[0], line, names)
+            values.append(row)
+    except csv.Error as e:
+        raise TrialFormatError(path, f"malformed CSV: {e}", row=reader.line_num) from None
+    if not values:
+        raise TrialFormatError(path, "no data rows after the header")
+    a = np.array(values, dtype=float)
+    a.setflags(write=False)
+    return Trial(path=path, t_s=a[:, 0], r1_m=a[:, 1:4], theta11_rad=a[:, 4], Fd_N=a[:, 5:8], Td7_Nm=a[:, 8:11])
+
+
+def _check_row(
+    path: Path, row: list[float], previous: list[float], first: list[float], line: int, names: list[str]
+) -> None:
+    """Time strictly increases and r1z stays at its first value (rows in SI, TRIAL_QUANTITIES order)."""
+    t, r1z = row[0], row[3]
+    if not t > previous[0]:
+        raise TrialFormatError(
+            path, f"time {t!r} s does not increase (previous row: {previous[0]!r} s)", line, names[0]
+        )
+    if abs(r1z - first[3]) > R1Z_TOLERANCE_M:
+        message = f"r1z must be constant over the trial: {r1z!r} m differs from the first row's {first[3]!r} m"
+        raise TrialFormatError(path, message, line, names[3])
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
+    """Write UTF-8 text to ``path`` all at once: a temporary file in the same directory, then os.replace.
+
+    On any exception (KeyboardInterrupt included) the temporary file is removed and an existing
+    ``path`` is left as it was. OS errors are raised as :class:`~limbmodel.errors.OutputError`.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    except OSError as e:
+        raise OutputError(f"cannot write '{path}': {e.strerror or e}") from e
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException as e:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        if isinstance(e, OSError):
+            raise OutputError(f"cannot write '{path}': {e.strerror or e}") from e
+        raise
+
+
+Column = tuple[str, np.ndarray, str]
+"""One output column: (name, 1-D values, %-format such as '%.9f' or '%s')."""
+
+
+def _write_columns(path: str | os.PathLike[str], columns: Sequence[Column]) -> None:
+    """Write the columns as one CSV (header first) with :func:`atomic_write_text`."""
+    cells = [[fmt % v for v in np.asarray(values).tolist()] for _, values, fmt in columns]
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow([name for name, _, _ in columns])
+    writer.writerows(zip(*cells, strict=True))
+    atomic_write_text(path, buf.getvalue())
+
+
+def _wrench_columns(wrenches: JointWrenches, joints: Sequence[str]) -> list[Column]:
+    """F{ij}x_N .. T{ij}z_Nm for each joint, frame 0."""
+    cols: list[Column] = []
+    for j in joints:
+        for kind, unit, values in (("F", "N", wrenches.force_N[j]), ("T", "Nm", wrenches.torque_Nm[j])):
+            cols += [(f"{kind}{j}{a}_{unit}", values[:, k], "%.9f") for k, a in enumerate("xyz")]
+    return cols
+
+
+DISPLACEMENT_COORDINATES: tuple[str, ...] = tuple(c for c in COORDINATES if c not in ("r1x", "r1y"))
+"""Coordinates in displacement.csv: theta1..theta12 and hD (r1x, r1y are the trial's inputs)."""
+
+
+def write_displacement(path: str | os.PathLike[str], motion: Motion) -> None:
+    """Write displacement.csv: t_s, theta1_deg..theta12_deg, hD_mm, closure_residual, status, iterations."""
+    cols: list[Column] = [("t_s", motion.t_s, "%.9f")]
+    for c in DISPLACEMENT_COORDINATES:
+        if c in TRANSLATIONS:
+            cols.append((f"{c}_mm", motion[c] * 1e3, "%.9f"))
+        else:
+            cols.append((f"{c}_deg", np.rad2deg(motion[c]), "%.9f"))
+    cols += [
+        ("closure_residual", motion.closure_residual, "%.3e"),
+        ("status", motion.status, "%s"),
+        ("iterations", motion.iterations, "%.0f"),
+    ]
+    _write_columns(path, cols)
+
+
+def write_three_actuator(path: str | os.PathLike[str], result: ThreeActuatorResult) -> None:
+    """Write forces_three_actuator.csv: t_s, wrenches (N, N·m), tau per actuator, cond, singular, status."""
+    cols = [("t_s", result.t_s, "%.9f"), *_wrench_columns(result.wrenches, THREE_ACTUATOR_JOINTS)]
+    for k, c in enumerate(result.actuators):
+        cols.append((f"tau_{c}_{'N' if c in TRANSLATIONS else 'Nm'}", result.efforts[:, k], "%.9f"))
+    cols += [
+        ("cond", result.cond, "%.3e"),
+        ("singular", np.where(np.asarray(result.singular, dtype=bool), "true", "false"), "%s"),
+        ("status", result.status, "%s"),
+    ]
+    _write_columns(path, cols)
+
+
+def write_multi_actuator(path: str | os.PathLike[str], result: MultiActuatorResult) -> None:
+    """Write forces_multi_actuator.csv: t_s, wrenches (N, N·m), objective, status, QP residuals, iterations."""
+    cols = [("t_s", result.t_s, "%.9f"), *_wrench_columns(result.wrenches, MULTI_ACTUATOR_JOINTS)]
+    cols += [
+        ("objective", result.objective, "%.3e"),
+        ("status", result.status, "%s"),
+        ("primal_residual", result.primal_residual, "%.3e"),
+        ("dual_residual", result.dual_residual, "%.3e"),
+        ("iterations", result.iterations, "%.0f"),
+    ]
+    _write_columns(path, cols)
