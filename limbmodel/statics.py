@@ -22,8 +22,12 @@ from limbmodel.model import DEFAULT_ACTUATORS, LimbModel
 from limbmodel.results import THREE_ACTUATOR_JOINTS, JointWrenches, ThreeActuatorResult
 
 STATUS_SINGULAR = "singular"
-DEFAULT_SINGULAR_COND = 1e6
-"""Frames whose frictionless-closure matrix has a condition number above this are singular."""
+DEFAULT_SINGULAR_COND = 1e4
+"""Frames whose frictionless-closure matrix has a condition number above this are singular.
+
+The estimate is LAPACK's 1-norm condition number of the 12×12 matrix in SI units; on the demo
+trial it is about 1e3 away from the singularity and 1e5 at its peak (θ11 ≈ −69.2°).
+"""
 
 # Joint wrench F_ij, T_ij <- sign * data.f[joint], rotated to frame 0. data.f[j] is the wrench the
 # parent side exerts on joint j's subtree, about joint j's origin (the joint centre).

@@ -4,7 +4,8 @@ Units live in the column names and are converted to SI here, at the file boundar
 
 Row numbering: every ``row`` in a :class:`~limbmodel.errors.TrialFormatError` is the line
 number of the file as an editor shows it, counting from 1: the header is row 1 (when it is
-the first line) and the first data row is row 2. Blank lines are skipped but still counted.
+the first line) and the first data row is row 2. Blank lines are skipped but still counted;
+a record whose quoted field spans several lines is named by the line it starts on.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import io
 import math
 import os
 import secrets
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -116,6 +117,8 @@ def _parse_header(path: Path, names: list[str], line: int) -> dict[str, tuple[in
     for i, name in enumerate(names):
         if not name:
             raise TrialFormatError(path, f"empty column name (field {i + 1} of the header)", row=line)
+        if not name.isprintable():
+            raise TrialFormatError(path, f"unprintable column name {name[:40]!r} (field {i + 1})", row=line)
         if name in seen:
             raise TrialFormatError(path, "duplicate column", row=line, column=name)
         seen.add(name)
@@ -170,31 +173,40 @@ def read_trial(path: str | os.PathLike[str]) -> Trial:
     """
     path = Path(path)
     text = _read_text(path)
-    reader = csv.reader(io.StringIO(text, newline=""))
-    lines = ((reader.line_num, [f.strip() for f in fields]) for fields in reader)
-    lines = ((n, fields) for n, fields in lines if fields not in ([], [""]))  # skip blank lines
+    lines = _records(path, text)
+    first = next(lines, None)
+    if first is None:
+        raise TrialFormatError(path, "empty file: no header, no data")
+    header_line, header = first
+    columns = _parse_header(path, header, header_line)
+    names = [name for _, name, _ in columns.values()]
     values: list[list[float]] = []
-    try:
-        first = next(lines, None)
-        if first is None:
-            raise TrialFormatError(path, "empty file: no header, no data")
-        header_line, header = first
-        columns = _parse_header(path, header, header_line)
-        names = [name for _, name, _ in columns.values()]
-        for line, fields in lines:
-            if len(fields) != len(header):
-                raise TrialFormatError(path, f"{len(fields)} fields, but the header has {len(header)}", row=line)
-            row = [_parse_value(path, fields[i], line, name) * factor for i, name, factor in columns.values()]
-            if values:
-                _check_row(path, row, values[-1], values[0], line, names)
-            values.append(row)
-    except csv.Error as e:
-        raise TrialFormatError(path, f"malformed CSV: {e}", row=reader.line_num) from None
+    for line, fields in lines:
+        if len(fields) != len(header):
+            raise TrialFormatError(path, f"{len(fields)} fields, but the header has {len(header)}", row=line)
+        row = [_parse_value(path, fields[i], line, name) * factor for i, name, factor in columns.values()]
+        if values:
+            _check_row(path, row, values[-1], values[0], line, names)
+        values.append(row)
     if not values:
         raise TrialFormatError(path, "no data rows after the header")
     a = np.array(values, dtype=float)
     a.setflags(write=False)
     return Trial(path=path, t_s=a[:, 0], r1_m=a[:, 1:4], theta11_rad=a[:, 4], Fd_N=a[:, 5:8], Td7_Nm=a[:, 8:11])
+
+
+def _records(path: Path, text: str) -> Iterator[tuple[int, list[str]]]:
+    """(file line where it starts, stripped fields) of each non-blank CSV record of ``text``."""
+    reader = csv.reader(io.StringIO(text, newline=""))
+    start = 1
+    try:
+        for fields in reader:
+            fields = [f.strip() for f in fields]
+            if fields not in ([], [""]):
+                yield start, fields
+            start = reader.line_num + 1
+    except csv.Error as e:
+        raise TrialFormatError(path, f"malformed CSV: {e}", row=reader.line_num) from None
 
 
 def _check_row(

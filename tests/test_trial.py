@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import math
 import os
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -27,9 +26,9 @@ from limbmodel.trial import (
     write_three_actuator,
 )
 
-DATA = resources.files("limbmodel") / "data"
-DEMO = Path(str(DATA / "paper_like_trial.csv"))
-REFERENCE = Path(str(DATA / "paper_like_reference"))
+DATA = Path(trial_module.__file__).parent / "data"
+DEMO = DATA / "paper_like_trial.csv"
+REFERENCE = DATA / "paper_like_reference"
 HEADER = "t_s,r1x_mm,r1y_mm,r1z_mm,theta11_deg,Fdx_N,Fdy_N,Fdz_N,Tdx_Nm,Tdy_Nm,Tdz_Nm"
 ROWS = [
     "0.00,279.0,301.1,5.0,-93.5,0.0,1.5,10.8,0.0,0.0,0.0",
@@ -201,6 +200,7 @@ BAD_FILES = {
         "r1y_m",
         ["duplicate", "r1y_mm"],
     ),
+    "control_char_in_name": (good_text('t_s,"r1x\n_mm"' + HEADER[4:]), 1, None, ["unprintable", "r1x\\n_mm"]),
     "empty_column_name": (good_text(HEADER + ",", [r + ",0" for r in ROWS]), 1, None, ["empty column name"]),
     "too_few_fields": (good_text(rows=[ROWS[0], ROWS[1].rsplit(",", 1)[0], ROWS[2]]), 3, None, ["10 fields", "11"]),
     "too_many_fields": (good_text(rows=[ROWS[0], ROWS[1], ROWS[2] + ",7"]), 4, None, ["12 fields"]),
@@ -213,7 +213,8 @@ BAD_FILES = {
     "time_equal": (replace_field(1, "t_s", "0.00"), 3, "t_s", ["does not increase"]),
     "time_decreasing": (replace_field(2, "t_s", "0.005"), 4, "t_s", ["does not increase"]),
     "r1z_varies": (replace_field(2, "r1z_mm", "5.001"), 4, "r1z_mm", ["r1z", "constant"]),
-    "malformed_quotes": (good_text(rows=[ROWS[0], '0.01,"2"x"3,' + ROWS[1].split(",", 2)[2]]), 3, None, []),
+    "huge_field": (good_text(rows=[ROWS[0], ROWS[1] + "," + "9" * 200_000]), 3, None, ["malformed CSV"]),
+    "unterminated_quote": (good_text(rows=[ROWS[0], '0.01,"279.2', ROWS[2]]), 3, None, ["2 fields"]),
 }
 
 
@@ -256,7 +257,7 @@ def test_error_row_counts_file_lines_including_blank_lines(tmp_path):
         (good_text().encode() + b"\x89PNG\x00", 5, ["binary"]),
         (good_text().encode("utf-16"), 1, ["binary"]),
         (HEADER.encode() + b"\n0.0,\xff\xfe,1\n", 2, ["UTF-8", "0xff"]),
-        (good_text().encode("latin-1").replace(b"note", b"") + "é".encode("latin-1"), 5, ["UTF-8"]),
+        (good_text().encode() + "é".encode("latin-1"), 5, ["UTF-8", "0xe9"]),
     ],
 )
 def test_not_text_is_trial_format_error(tmp_path, content, row, words):
@@ -284,6 +285,18 @@ def test_unreadable_file(tmp_path):
             read_trial(path)
     finally:
         path.chmod(0o644)
+
+
+def test_read_permission_error_is_trial_format_error(tmp_path, monkeypatch):
+    """The same as test_unreadable_file, but also when running as root."""
+    path = write(tmp_path, good_text())
+
+    def deny(self):
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(Path, "read_bytes", deny)
+    with pytest.raises(TrialFormatError, match=r"trial\.csv: cannot read the file: Permission denied"):
+        read_trial(path)
 
 
 # --- fuzzing the reader ----------------------------------------------------------------------------
@@ -326,9 +339,10 @@ def mutate(text: str, m: tuple) -> str:
     if m[0] == "delete":
         return text[: m[1]] + text[m[1] + m[2] :]
     lines = text.split("\n")
-    fields = lines[m[1]].split(",")
-    fields[min(m[2], len(fields) - 1)] = m[3]
-    lines[m[1]] = ",".join(fields)
+    i = m[1] % len(lines)  # earlier mutations may have removed lines or fields
+    fields = lines[i].split(",")
+    fields[m[2] % len(fields)] = m[3]
+    lines[i] = ",".join(fields)
     return "\n".join(lines)
 
 
@@ -417,6 +431,18 @@ def test_write_into_unwritable_directory(tmp_path):
     assert os.listdir(locked) == []
 
 
+def test_write_permission_error_is_output_error(tmp_path, monkeypatch):
+    """The same as test_write_into_unwritable_directory, but also when running as root."""
+
+    def deny(*args):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(trial_module.os, "open", deny)
+    with pytest.raises(OutputError, match=r"displacement\.csv': Permission denied"):
+        write_displacement(tmp_path / "displacement.csv", fake_motion())
+    assert os.listdir(tmp_path) == []
+
+
 # --- writers round-trip ----------------------------------------------------------------------------
 
 N = 4
@@ -480,7 +506,7 @@ def test_write_displacement_round_trip(tmp_path):
     assert [r["iterations"] for r in rows] == ["3", "2", "30", "1"]
     assert rows[2]["theta1_deg"] == "nan" and rows[2]["closure_residual"] == "2.500e-03"
     assert rows[1]["t_s"] == "0.010000000" and rows[1]["closure_residual"] == "3.000e-11"
-    numeric = np.genfromtxt(path, delimiter=",", skip_header=1, usecols=range(16))
+    numeric = np.genfromtxt(path, delimiter=",", skip_header=1, usecols=[*range(15), 16])
     assert numeric.shape == (N, 16) and np.isnan(numeric[2, 1:14]).all() and np.isfinite(numeric[[0, 1, 3]]).all()
 
 

@@ -1,0 +1,215 @@
+"""Command-line interface: ``limbmodel analyze``, ``limbmodel demo``.
+
+Exit codes: 0 every frame solved, 1 some frames failed (results written with a
+per-frame status), 2 bad input (nothing written), 130 interrupted (nothing half-written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable, Sequence
+from importlib import resources
+from pathlib import Path
+
+from limbmodel.analysis import TrialAnalysis, analyze, check_options
+from limbmodel.errors import InvalidParameterError, LimbModelError, OutputError
+from limbmodel.model import COORDINATES, DEFAULT_ACTUATORS
+from limbmodel.sharing import VARIABLES, SharingWeights
+from limbmodel.statics import DEFAULT_SINGULAR_COND
+from limbmodel.trial import read_trial, write_displacement, write_multi_actuator, write_three_actuator
+
+EXIT_OK, EXIT_FRAMES_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+DEMO_LOAD_SCALES = (1.0, 1.5, 2.0)
+
+
+def demo_trial_path() -> Path:
+    """The bundled paper-like demo trial (spec §6)."""
+    return Path(str(resources.files("limbmodel").joinpath("data", "paper_like_trial.csv")))
+
+
+class StderrProgress:
+    """Per-stage progress on stderr: a live counter on a terminal, one line per stage otherwise."""
+
+    def __init__(self, stream=sys.stderr, quiet: bool = False):
+        self.stream, self.quiet = stream, quiet
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+        self._stage, self._t0, self._last = None, 0.0, 0.0
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if self.quiet:
+            return
+        now = time.perf_counter()
+        if stage != self._stage:
+            self._stage, self._t0, self._last = stage, now, 0.0
+        if self.tty and (now - self._last > 0.1 or done == total):
+            self._last = now
+            self.stream.write(f"\r{stage}: {done}/{total} frames")
+        if done == total:
+            ms = (now - self._t0) * 1e3
+            self.stream.write(f"{'' if self.tty else stage + ':'} {total} frames in {ms:.0f} ms\n")
+        self.stream.flush()
+
+
+def _scale_tag(k: float) -> str:
+    return "" if k == 1.0 else f"_k{k:g}"
+
+
+def output_writers(result: TrialAnalysis) -> dict[str, Callable[[Path], None]]:
+    """File name -> writer for every result file; load scales other than 1 get a ``_k{K}`` suffix."""
+    writers: dict[str, Callable[[Path], None]] = {"displacement.csv": lambda p: write_displacement(p, result.motion)}
+    for k, r in result.three.items():
+        writers[f"forces_three_actuator{_scale_tag(k)}.csv"] = lambda p, r=r: write_three_actuator(p, r)
+    for k, r in result.multi.items():
+        writers[f"forces_multi_actuator{_scale_tag(k)}.csv"] = lambda p, r=r: write_multi_actuator(p, r)
+    return writers
+
+
+def planned_files(load_scales: Sequence[float]) -> list[str]:
+    """Names of the result files an analysis at these load scales writes."""
+    names = ["displacement.csv"]
+    names += [f"forces_three_actuator{_scale_tag(k)}.csv" for k in load_scales]
+    names += [f"forces_multi_actuator{_scale_tag(k)}.csv" for k in load_scales]
+    return names
+
+
+def prepare_output_dir(out: Path, names: Sequence[str], overwrite: bool) -> None:
+    """Create ``out`` if needed and check it is writable and holds none of ``names`` (unless overwrite)."""
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"output '{out}' exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".limbmodel-write-test-{time.time_ns()}"
+        probe.touch()
+        probe.unlink()
+    except OSError as e:
+        raise OutputError(f"cannot write to output directory '{out}': {e.strerror or e}") from e
+    existing = [n for n in names if (out / n).exists()]
+    if existing and not overwrite:
+        raise OutputError(
+            f"output directory '{out}' already holds {', '.join(existing)}; "
+            "choose another --out or pass --overwrite to replace them"
+        )
+
+
+def write_results(result: TrialAnalysis, out: Path) -> list[Path]:
+    """Write every result file atomically into ``out``; return their paths."""
+    paths = []
+    for name, write in output_writers(result).items():
+        write(out / name)
+        paths.append(out / name)
+    return paths
+
+
+def summarize(result: TrialAnalysis, stream=sys.stderr) -> None:
+    """One line per analysis: frames ok, failed and singular."""
+    m = result.motion
+    n = len(m)
+    line = f"displacement: {int(m.ok.sum())}/{n} frames ok, max closure residual {m.closure_residual.max():.1e}"
+    print(line, file=stream)
+    for k, r in result.three.items():
+        sing = int(r.singular.sum())
+        note = f", {sing} singular (actuators {','.join(r.actuators)}; forces not reported there)" if sing else ""
+        print(f"three-actuator k={k:g}: {int((r.status == 'ok').sum())}/{n} frames ok{note}", file=stream)
+    for k, r in result.multi.items():
+        print(f"multi-actuator k={k:g}: {int((r.status == 'ok').sum())}/{n} frames ok", file=stream)
+
+
+def _actuators(text: str) -> tuple[str, ...]:
+    return tuple(a.strip() for a in text.split(",") if a.strip())
+
+
+def _weights(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(w) for w in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"weights must be 5 comma-separated numbers w1,...,w5, got '{text}'") from None
+    if len(values) != 5:
+        raise argparse.ArgumentTypeError(f"weights must be 5 comma-separated numbers w1,...,w5, got {len(values)}")
+    return values
+
+
+def _bound(text: str) -> tuple[str, tuple[float, float]]:
+    try:
+        name, rng = text.split("=")
+        lo, hi = (float(v) for v in rng.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a bound reads NAME=LOW:HIGH (SI), e.g. T32x_Nm=-5:5; got '{text}'") from None
+    return name.strip(), (lo, hi)
+
+
+def get_argument_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``limbmodel`` command."""
+    parser = argparse.ArgumentParser(
+        prog="limbmodel",
+        description="Displacement and force analyses of the F_R-SUCr-S upper-limb model (Chiou et al., J. CSME 2018).",
+        epilog="Exit codes: 0 all frames solved; 1 some frames failed (written with per-frame status); "
+        "2 bad input (nothing written); 130 interrupted.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def common(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--out", type=Path, required=True, help="output directory (created if missing)")
+        p.add_argument("--overwrite", action="store_true", help="replace result files already in --out")
+        p.add_argument("--actuators", type=_actuators, default=DEFAULT_ACTUATORS,
+                       help=f"3 actuated coordinates, comma-separated (default {','.join(DEFAULT_ACTUATORS)}); "
+                       f"any of {','.join(COORDINATES)}")  # fmt: skip
+        p.add_argument("--s1", type=float, default=SharingWeights.s1, help="F43 scale factor s1 of the QP, m")
+        p.add_argument("--weights", type=_weights, default=None, help="QP weights w1,w2,w3,w4,w5 (default 1,1,1,1,1)")
+        p.add_argument("--bound", type=_bound, action="append", default=[], metavar="NAME=LOW:HIGH",
+                       help="bound a QP variable (SI), e.g. T32x_Nm=-5:5; repeatable. Variables: "
+                       + ",".join(VARIABLES))  # fmt: skip
+        p.add_argument("--singular-cond", type=float, default=DEFAULT_SINGULAR_COND,
+                       help=f"condition number above which a three-actuator frame is singular (default {DEFAULT_SINGULAR_COND:g})")  # fmt: skip
+        p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+    pa = sub.add_parser("analyze", help="analyze a trial CSV (spec §6 columns, units in the names)")
+    pa.add_argument("trial", type=Path, help="trial CSV file")
+    pa.add_argument("--load-scale", type=float, default=1.0, help="factor k on the robot load F_d, T_d (default 1)")
+    common(pa)
+    pd = sub.add_parser("demo", help=f"analyze the bundled paper-like trial at k = {', '.join(map(str, DEMO_LOAD_SCALES))}")
+    common(pd)
+    return parser
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.command == "demo":
+        trial_path, scales = demo_trial_path(), DEMO_LOAD_SCALES
+    else:
+        trial_path, scales = args.trial, (args.load_scale,)
+    w = args.weights or (1.0,) * 5
+    weights = SharingWeights(args.s1, *w)
+    bounds = dict(args.bound) or None
+    check_options(args.actuators, scales, bounds)
+    trial = read_trial(trial_path)
+    prepare_output_dir(args.out, planned_files(scales), args.overwrite)
+    progress = StderrProgress(quiet=args.quiet)
+    result = analyze(trial, args.actuators, scales, weights, bounds, args.singular_cond, progress=progress)
+    paths = write_results(result, args.out)
+    summarize(result)
+    print(f"wrote {len(paths)} files to {args.out}", file=sys.stderr)
+    # The demo crosses a three-actuator singularity on purpose: flagged there, not failed.
+    failed = result.failed_frames(singular_is_failure=args.command != "demo")
+    if failed:
+        print(f"{failed} frames have no valid result; see the status columns", file=sys.stderr)
+        return EXIT_FRAMES_FAILED
+    return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``limbmodel`` command; returns the exit code."""
+    parser = get_argument_parser()
+    args = parser.parse_args(argv)
+    try:
+        return _run(args)
+    except (LimbModelError, InvalidParameterError) as e:
+        print(f"limbmodel: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("\nlimbmodel: interrupted; no file was half-written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())
