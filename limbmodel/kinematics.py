@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from limbmodel.errors import InvalidParameterError
+from limbmodel.errors import InvalidParameterError, UnknownCoordinateError
+from limbmodel.linalg import LU
 from limbmodel.model import COORDINATES, INPUTS, LimbModel
 
 STATUS_OK = "ok"
@@ -25,9 +26,10 @@ STATUS_UNREACHABLE = "unreachable"
 class ClosureEvaluator:
     """Evaluates the 12 closure equations and their Jacobians, reusing one Pinocchio Data.
 
-    After :meth:`evaluate`, ``residual`` (12,), ``jacobian`` (12, nq, exact derivative
-    of ``residual``) and ``twist_jacobian`` (12, nq, relative twist of each cut frame 2
-    with respect to frame 1, in frame 1) hold the values at the last q.
+    :meth:`evaluate` fills ``residual`` (12,) at q; :meth:`differentiate` then fills
+    ``twist_jacobian`` (12, nq: the relative twist of each cut's frame 2 with respect
+    to frame 1, in frame 1) and, with ``exact``, ``jacobian`` (12, nq: the exact
+    derivative of ``residual``) at the same q.
     """
 
     def __init__(self, limb: LimbModel):
@@ -36,35 +38,46 @@ class ClosureEvaluator:
         self.residual = np.zeros(12)
         self.jacobian = np.zeros((12, nq))
         self.twist_jacobian = np.zeros((12, nq))
+        self._rows = [(slice(6 * k, 6 * k + 6), c.model, c.data) for k, c in enumerate(limb.closures)]
 
-    def evaluate(self, q: np.ndarray, with_jacobian: bool = True) -> np.ndarray:
+    def evaluate(self, q: np.ndarray, with_jacobian: bool = False) -> np.ndarray:
         """Compute the closure residual (m, rad) at q and, optionally, its Jacobians."""
         model, data = self.limb.model, self.limb.data
         if with_jacobian:
             pin.computeJointJacobians(model, data, q)
         else:
             pin.forwardKinematics(model, data, q)
-        for k, closure in enumerate(self.limb.closures):
-            rows = slice(6 * k, 6 * k + 6)
-            closure.model.calc(model, data, closure.data)
-            self.residual[rows] = closure.data.constraint_position_error
-            if with_jacobian:
-                jt = closure.model.jacobian(model, data, closure.data)
-                self.twist_jacobian[rows] = jt
-                c1Mc2 = closure.data.c1Mc2
-                self.jacobian[rows] = pin.Jlog6(c1Mc2) @ (c1Mc2.inverse().action @ jt)
+        for rows, cm, cd in self._rows:
+            cm.calc(model, data, cd)
+            self.residual[rows] = cd.constraint_position_error
+        if with_jacobian:
+            self._fill_jacobians(exact=True)
         return self.residual
+
+    def differentiate(self, q: np.ndarray, exact: bool = True) -> None:
+        """Jacobians at the q of the last :meth:`evaluate` (which must be the same q)."""
+        pin.computeJointJacobians(self.limb.model, self.limb.data, q)
+        self._fill_jacobians(exact)
+
+    def _fill_jacobians(self, exact: bool) -> None:
+        model, data = self.limb.model, self.limb.data
+        for rows, cm, cd in self._rows:
+            jt = cm.jacobian(model, data, cd)
+            self.twist_jacobian[rows] = jt
+            if exact:
+                c1Mc2 = cd.c1Mc2
+                self.jacobian[rows] = pin.Jlog6(c1Mc2) @ (c1Mc2.inverse().action @ jt)
 
 
 def closure_residual(limb: LimbModel, q: np.ndarray) -> np.ndarray:
     """The 12 loop-closure residuals at q: loop 1 then loop 2, each (linear m, angular rad)."""
-    return ClosureEvaluator(limb).evaluate(q, with_jacobian=False).copy()
+    return ClosureEvaluator(limb).evaluate(q).copy()
 
 
 def closure_jacobian(limb: LimbModel, q: np.ndarray) -> np.ndarray:
     """Exact Jacobian (12, nq) of :func:`closure_residual` at q, m/rad per unit of each coordinate."""
     ev = ClosureEvaluator(limb)
-    ev.evaluate(q)
+    ev.evaluate(q, with_jacobian=True)
     return ev.jacobian.copy()
 
 
@@ -111,27 +124,28 @@ class DisplacementSolver:
         """Solve one frame from ``q_guess`` with the locked coordinates set to ``locked_values``."""
         s = self.settings
         ev = self.evaluator
+        free = self.free_idx
         q = np.array(q_guess, dtype=float)
         q[self.locked_idx] = locked_values
-        r = ev.evaluate(q)
+        r = ev.evaluate(q).copy()
         norm2 = float(r @ r)
         for it in range(s.max_iterations + 1):
-            err = float(np.max(np.abs(r)))
+            err = float(np.abs(r).max())
             if not np.isfinite(err):
                 return FrameSolution(q, err, it, STATUS_NO_CONVERGENCE)
             if err <= s.tolerance:
                 return FrameSolution(q, err, it, STATUS_OK)
             if it == s.max_iterations:
                 break
-            jf = ev.jacobian[:, self.free_idx]
-            try:
-                step = np.linalg.solve(jf, -r)
-            except np.linalg.LinAlgError:
-                step = self._damped_step(jf, r)
-            alpha, accepted = 1.0, False
+            ev.differentiate(q)
+            jf = ev.jacobian[:, free]
+            lu = LU(jf)
+            step = self._damped_step(jf, r) if lu.singular else -lu.solve(r)
+            accepted = False
+            alpha = 1.0
             for _ in range(s.max_backtracks + 1):
                 q_try = q.copy()
-                q_try[self.free_idx] += alpha * step
+                q_try[free] += alpha * step
                 r_try = ev.evaluate(q_try)
                 n_try = float(r_try @ r_try)
                 if n_try <= (1.0 - 1e-4 * alpha) * norm2:
@@ -139,16 +153,15 @@ class DisplacementSolver:
                     break
                 alpha *= 0.5
             if not accepted:
-                step = self._damped_step(jf, r)
                 q_try = q.copy()
-                q_try[self.free_idx] += step
+                q_try[free] += self._damped_step(jf, r)
                 r_try = ev.evaluate(q_try)
                 n_try = float(r_try @ r_try)
                 if not n_try < norm2:
                     ev.evaluate(q)  # leave the evaluator at the best point
                     return FrameSolution(q, err, it, STATUS_UNREACHABLE)
             q, r, norm2 = q_try, r_try.copy(), n_try
-        return FrameSolution(q, float(np.max(np.abs(r))), s.max_iterations, STATUS_NO_CONVERGENCE)
+        return FrameSolution(q, float(np.abs(r).max()), s.max_iterations, STATUS_NO_CONVERGENCE)
 
     @staticmethod
     def _damped_step(jf: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -163,8 +176,6 @@ def validate_coordinate_set(names: Sequence[str], what: str) -> tuple[str, str, 
     names = tuple(str(n).strip() for n in names)
     for n in names:
         if n not in COORDINATES:
-            from limbmodel.errors import UnknownCoordinateError
-
             raise UnknownCoordinateError(n, COORDINATES)
     if len(names) != 3 or len(set(names)) != 3:
         raise InvalidParameterError(f"{what} must be 3 distinct coordinates, got {', '.join(names) or 'none'}")
@@ -191,8 +202,6 @@ class Motion:
     _index: dict = field(repr=False, default_factory=dict)
 
     def __getitem__(self, name: str) -> np.ndarray:
-        from limbmodel.errors import UnknownCoordinateError
-
         if name not in self._index:
             raise UnknownCoordinateError(name, COORDINATES)
         return self.q[:, self._index[name]]

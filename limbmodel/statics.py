@@ -60,7 +60,9 @@ class Statics:
         for _ in range(model.njoints):
             self.fext.append(pin.Force.Zero())
         self._zero = np.zeros(model.nv)
-        self._wrench_ids = {k: (model.getJointId(j), s) for k, (j, s) in WRENCH_JOINTS.items()}
+        self._loaded = sorted({self.radius_joint} | {c.model.joint1_id for c in limb.closures}
+                              | {c.model.joint2_id for c in limb.closures})  # fmt: skip
+        self._wrench_ids = [(model.getJointId(WRENCH_JOINTS[k][0]), WRENCH_JOINTS[k][1]) for k in THREE_ACTUATOR_JOINTS]
         self.gravity = np.zeros(model.nv)
         self.load = np.zeros(model.nv)
         self._load_local = pin.Force.Zero()
@@ -77,7 +79,8 @@ class Statics:
         torque in frame-7 components (N·m).
         """
         model, data = self.limb.model, self.limb.data
-        self.closure.evaluate(q)  # forward kinematics + joint Jacobians
+        self.closure.evaluate(q)  # forward kinematics and the loop closures' placements
+        self.closure.differentiate(q, exact=False)  # joint Jacobians and the relative-twist Jacobian
         self.gravity[:] = pin.computeGeneralizedGravity(model, data, q)
         r07 = data.oMi[self.radius_joint].rotation
         f7 = r07.T @ Fd_N
@@ -93,7 +96,7 @@ class Statics:
         """
         model, data = self.limb.model, self.limb.data
         fext = self.fext
-        for i in range(len(fext)):
+        for i in self._loaded:
             fext[i] = pin.Force.Zero()
         fext[self.radius_joint] = self._load_local
         for k, closure in enumerate(self.limb.closures):
@@ -106,12 +109,10 @@ class Statics:
             if j1 > 0:
                 fext[j1] = fext[j1] - cm.joint1_placement.act(f_c1)
         tau = pin.rnea(model, data, q, self._zero, self._zero, fext)
-        for k, joint in enumerate(THREE_ACTUATOR_JOINTS):
-            jid, sign = self._wrench_ids[joint]
-            rot = data.oMi[jid].rotation
-            f = data.f[jid]
-            out[k, :3] = sign * (rot @ f.linear)
-            out[k, 3:] = sign * (rot @ f.angular)
+        for k, (jid, sign) in enumerate(self._wrench_ids):
+            # (F, T) rows of the local wrench, rotated to frame 0: rows @ R^T.
+            out[k] = (data.f[jid].vector.reshape(2, 3) @ data.oMi[jid].rotation.T).ravel()
+            out[k] *= sign
         return tau
 
 

@@ -200,7 +200,7 @@ BAD_FILES = {
         "r1y_m",
         ["duplicate", "r1y_mm"],
     ),
-    "control_char_in_name": (good_text('t_s,"r1x\n_mm"' + HEADER[4:]), 1, None, ["unprintable", "r1x\\n_mm"]),
+    "control_char_in_name": (good_text('t_s,"r1x\n_mm"' + HEADER[10:]), 1, None, ["unprintable", "r1x\\n_mm"]),
     "empty_column_name": (good_text(HEADER + ",", [r + ",0" for r in ROWS]), 1, None, ["empty column name"]),
     "too_few_fields": (good_text(rows=[ROWS[0], ROWS[1].rsplit(",", 1)[0], ROWS[2]]), 3, None, ["10 fields", "11"]),
     "too_many_fields": (good_text(rows=[ROWS[0], ROWS[1], ROWS[2] + ",7"]), 4, None, ["12 fields"]),
