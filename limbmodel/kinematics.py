@@ -40,8 +40,8 @@ class ClosureEvaluator:
         self.twist_jacobian = np.zeros((12, nq))
         self._rows = [(slice(6 * k, 6 * k + 6), c.model, c.data) for k, c in enumerate(limb.closures)]
 
-    def evaluate(self, q: np.ndarray, with_jacobian: bool = False) -> np.ndarray:
-        """Compute the closure residual (m, rad) at q and, optionally, its Jacobians."""
+    def evaluate(self, q: np.ndarray, with_jacobian: bool = False, exact: bool = True) -> np.ndarray:
+        """Compute the closure residual (m, rad) at q and, optionally, its Jacobians (see :meth:`differentiate`)."""
         model, data = self.limb.model, self.limb.data
         if with_jacobian:
             pin.computeJointJacobians(model, data, q)
@@ -51,7 +51,7 @@ class ClosureEvaluator:
             cm.calc(model, data, cd)
             self.residual[rows] = cd.constraint_position_error
         if with_jacobian:
-            self._fill_jacobians(exact=True)
+            self._fill_jacobians(exact)
         return self.residual
 
     def differentiate(self, q: np.ndarray, exact: bool = True) -> None:
@@ -109,8 +109,13 @@ class DisplacementSolver:
 
     Newton's method with a backtracking line search on the residual norm, and a
     damped least-squares (Levenberg-Marquardt) step where the Newton matrix is
-    singular. ``locked`` may be any 3 of :data:`limbmodel.model.COORDINATES`.
+    singular. The LU factors of the Newton matrix are kept from step to step and
+    from frame to frame while they still contract the residual at least
+    ``1 / REUSE_CONTRACTION`` times per step; otherwise the exact Jacobian is
+    recomputed. ``locked`` may be any 3 of :data:`limbmodel.model.COORDINATES`.
     """
+
+    REUSE_CONTRACTION = 100.0
 
     def __init__(self, limb: LimbModel, locked: Sequence[str] = INPUTS, settings: SolverSettings | None = None):
         self.limb = limb
@@ -119,48 +124,62 @@ class DisplacementSolver:
         self.locked_idx = limb.indices(self.locked)
         self.free_idx = np.array([i for i in range(limb.nq) if i not in set(self.locked_idx)], dtype=int)
         self.evaluator = ClosureEvaluator(limb)
+        self._lu: LU | None = None
+        self._jf: np.ndarray | None = None
+
+    def _refresh(self, q: np.ndarray) -> None:
+        """Exact Newton matrix (free columns of the closure Jacobian) at q, and its LU factors."""
+        self.evaluator.evaluate(q, with_jacobian=True)
+        self._jf = self.evaluator.jacobian[:, self.free_idx]
+        self._lu = LU(self._jf)
+
+    def _step(self, r: np.ndarray) -> np.ndarray:
+        if self._lu.singular:
+            return self._damped_step(self._jf, r)
+        return -self._lu.solve(r)
+
+    def _try(self, q: np.ndarray, step: np.ndarray, alpha: float = 1.0) -> tuple[np.ndarray, np.ndarray, float]:
+        q_try = q.copy()
+        q_try[self.free_idx] += alpha * step
+        r_try = self.evaluator.evaluate(q_try)
+        return q_try, r_try, float(r_try @ r_try)
 
     def solve(self, q_guess: np.ndarray, locked_values: np.ndarray) -> FrameSolution:
         """Solve one frame from ``q_guess`` with the locked coordinates set to ``locked_values``."""
         s = self.settings
-        ev = self.evaluator
-        free = self.free_idx
         q = np.array(q_guess, dtype=float)
         q[self.locked_idx] = locked_values
-        r = ev.evaluate(q).copy()
+        r = self.evaluator.evaluate(q).copy()
         norm2 = float(r @ r)
         for it in range(s.max_iterations + 1):
             err = float(np.abs(r).max())
             if not np.isfinite(err):
+                self._lu = None
                 return FrameSolution(q, err, it, STATUS_NO_CONVERGENCE)
             if err <= s.tolerance:
                 return FrameSolution(q, err, it, STATUS_OK)
             if it == s.max_iterations:
                 break
-            ev.differentiate(q)
-            jf = ev.jacobian[:, free]
-            lu = LU(jf)
-            step = self._damped_step(jf, r) if lu.singular else -lu.solve(r)
             accepted = False
-            alpha = 1.0
-            for _ in range(s.max_backtracks + 1):
-                q_try = q.copy()
-                q_try[free] += alpha * step
-                r_try = ev.evaluate(q_try)
-                n_try = float(r_try @ r_try)
-                if n_try <= (1.0 - 1e-4 * alpha) * norm2:
-                    accepted = True
-                    break
-                alpha *= 0.5
+            if self._lu is not None:  # reuse the factors while they contract the residual fast
+                q_try, r_try, n_try = self._try(q, self._step(r))
+                accepted = n_try * self.REUSE_CONTRACTION**2 <= norm2
             if not accepted:
-                q_try = q.copy()
-                q_try[free] += self._damped_step(jf, r)
-                r_try = ev.evaluate(q_try)
-                n_try = float(r_try @ r_try)
+                self._refresh(q)
+                step, alpha = self._step(r), 1.0
+                for _ in range(s.max_backtracks + 1):
+                    q_try, r_try, n_try = self._try(q, step, alpha)
+                    if n_try <= (1.0 - 1e-4 * alpha) * norm2:
+                        accepted = True
+                        break
+                    alpha *= 0.5
+            if not accepted:
+                q_try, r_try, n_try = self._try(q, self._damped_step(self._jf, r))
                 if not n_try < norm2:
-                    ev.evaluate(q)  # leave the evaluator at the best point
+                    self._lu = None
                     return FrameSolution(q, err, it, STATUS_UNREACHABLE)
             q, r, norm2 = q_try, r_try.copy(), n_try
+        self._lu = None
         return FrameSolution(q, float(np.abs(r).max()), s.max_iterations, STATUS_NO_CONVERGENCE)
 
     @staticmethod

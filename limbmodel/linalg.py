@@ -30,6 +30,11 @@ class LU:
         """Estimated 1-norm condition number of ``a^T`` (= inf-norm condition of ``a``); inf if singular."""
         if self.singular:
             return float("inf")
-        anorm = float(np.abs(self._source).sum(axis=0).max())
+        anorm = lapack.dlange("1", self._source)
         rcond, info = lapack.dgecon(self._lu, anorm)
         return float("inf") if rcond == 0.0 else 1.0 / float(rcond)
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors; several times faster than np.cross at this size."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])

@@ -22,6 +22,7 @@ from proxsuite import proxqp
 
 from limbmodel.errors import InvalidParameterError
 from limbmodel.kinematics import STATUS_OK, Motion
+from limbmodel.linalg import cross
 from limbmodel.model import LimbModel
 from limbmodel.results import MULTI_ACTUATOR_JOINTS, JointWrenches, MultiActuatorResult
 from limbmodel.statics import check_load_scale
@@ -83,11 +84,6 @@ def bounds_arrays(bounds: Mapping[str, tuple[float, float]] | None) -> tuple[np.
     return lower, upper
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    x, y, z = v
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
 @dataclass
 class SharingProblem:
     """One frame's QP: minimise ½ xᵀHx subject to A x = b (and lower ≤ x ≤ upper)."""
@@ -100,72 +96,79 @@ class SharingProblem:
 
 
 class SharingProblemBuilder:
-    """Builds the equilibrium constraints (3)-(6), (25)-(26) at a configuration from Pinocchio's frames."""
+    """Builds the equilibrium constraints (3)-(6), (25)-(26) at a configuration from Pinocchio's frames.
 
-    # Column offsets of each variable block in x.
-    F12, T12, F32, T32, F42, T42, F43, T43 = range(0, 24, 3)
+    ``A`` has constant identity blocks and four moment-arm blocks ``[r]×`` that change
+    with the configuration; :meth:`build` rewrites only those, in place.
+    """
+
+    # Column offset of each variable block in x: F12, T12, F32, T32, F42, T42, F43, T43.
+    _COL = {name: 3 * i for i, name in enumerate(("F12", "T12", "F32", "T32", "F42", "T42", "F43", "T43"))}
+    # Each equation block: (first row, [(variable block, sign)]), spec eqs. (3)-(6), (25), (26).
+    _IDENTITY_BLOCKS = (
+        (0, (("F12", 1), ("F32", 1), ("F42", 1))),  # humerus force (3)
+        (3, (("T12", 1), ("T32", 1), ("T42", 1))),  # humerus moment about J_A (4)
+        (6, (("F42", -1), ("F43", -1))),  # ulna force (5)
+        (9, (("T42", -1), ("T43", -1))),  # ulna moment about J_C (6)
+        (12, (("F32", -1), ("F43", 1))),  # radius force (25)
+        (15, (("T32", -1), ("T43", 1))),  # radius moment about J_B (26)
+    )
+    # Moment-arm blocks sign·[r]×: r_AB×F32, r_AC×F42 in (4); −(J_Dr−J_C)×F43 in (6); r_BD×F43 in (26).
+    _ARM_BLOCKS = ((3, "F32", 1.0), (3, "F42", 1.0), (9, "F43", -1.0), (15, "F43", 1.0))
+    # [r]× as flat entries: (row, col) offsets and which component of r, with its sign.
+    _SKEW_ROWS = np.array([0, 0, 1, 1, 2, 2])
+    _SKEW_COLS = np.array([1, 2, 0, 2, 0, 1])
+    _SKEW_COMPONENT = np.array([2, 1, 2, 0, 1, 0])
+    _SKEW_SIGN = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
 
     def __init__(self, limb: LimbModel, weights: SharingWeights | None = None, bounds=None):
         self.limb = limb
         self.weights = weights or SharingWeights()
         model = limb.model
-        jid = model.getJointId
-        self._j = {k: jid(n) for k, n in (("A", "theta3"), ("B", "theta4"), ("C", "theta7"), ("E", "theta11"))}
-        self._radius, self._ulna, self._humerus = jid("theta6"), jid("theta8"), jid("theta3")
-        self._r7_BD = limb.params.r7_BD
+        self._humerus, self._radius, self._ulna = (model.getJointId(n) for n in ("theta3", "theta6", "theta8"))
         p = limb.params
+        # Vectors fixed in the radius frame 7: J_B -> J_Dr, J_B -> J_E, J_B -> radius COM.
+        self._radius_local = np.array([p.r7_BD, p.r7_BE, model.inertias[self._radius].lever])
+        self._com2_local = model.inertias[self._humerus].lever.copy()
+        self._com4_local = model.inertias[self._ulna].lever.copy()
         g = p.gravity
-        self._w2, self._w3, self._w4 = p.m2_kg * g, p.m3_kg * g, p.m4_kg * g
-        self._com = {b: model.inertias[b].lever.copy() for b in (self._humerus, self._radius, self._ulna)}
+        self._weights = np.array([p.m2_kg * g, p.m4_kg * g, p.m3_kg * g])  # humerus, ulna, radius weights, N
         box = bounds_arrays(bounds)
         self.H = self.weights.hessian()
         self.lower, self.upper = box if box is not None else (None, None)
-        eye = np.eye(3)
         a = np.zeros((18, 24))
-        F12, T12, F32, T32, F42, T42, F43, T43 = range(0, 24, 3)
-        for r, blocks in enumerate(
-            (
-                ((F12, 1), (F32, 1), (F42, 1)),  # humerus force (3)
-                ((T12, 1), (T32, 1), (T42, 1)),  # humerus moment about J_A (4)
-                ((F42, -1), (F43, -1)),  # ulna force (5)
-                ((T42, -1), (T43, -1)),  # ulna moment about J_C (6)
-                ((F32, -1), (F43, 1)),  # radius force (25)
-                ((T32, -1), (T43, 1)),  # radius moment about J_B (26)
-            )
-        ):
-            for c, s in blocks:
-                a[3 * r : 3 * r + 3, c : c + 3] = s * eye
+        for row, blocks in self._IDENTITY_BLOCKS:
+            for var, sign in blocks:
+                c = self._COL[var]
+                a[row : row + 3, c : c + 3] = sign * np.eye(3)
         self._A = a
+        self._arm_flat = np.concatenate(
+            [(row + self._SKEW_ROWS) * 24 + self._COL[var] + self._SKEW_COLS for row, var, _ in self._ARM_BLOCKS]
+        )
+        self._arm_sign = np.concatenate([sign * self._SKEW_SIGN for _, _, sign in self._ARM_BLOCKS])
         self._b = np.zeros(18)
+        self._b[0:3] = -self._weights[0]
+        self._b[6:9] = -self._weights[1]
 
     def build(self, q: np.ndarray, Fd_N: np.ndarray, Td7_Nm: np.ndarray) -> SharingProblem:
         """The QP at configuration q under the robot load (``Fd_N`` frame 0, N; ``Td7_Nm`` frame 7, N·m)."""
         model, data = self.limb.model, self.limb.data
         pin.forwardKinematics(model, data, q)
-        oMi = data.oMi
-        p_a = oMi[self._j["A"]].translation
-        p_b = oMi[self._j["B"]].translation
-        p_c = oMi[self._j["C"]].translation
-        p_e = oMi[self._j["E"]].translation
-        m_radius = oMi[self._radius]
-        p_dr = m_radius.act(self._r7_BD)
-        com2 = oMi[self._humerus].act(self._com[self._humerus]) - p_a
-        com3 = m_radius.act(self._com[self._radius]) - p_b
-        com4 = oMi[self._ulna].act(self._com[self._ulna]) - p_c
-        td0 = m_radius.rotation @ Td7_Nm
-        a, b = self._A, self._b
-        a[3:6, self.F32 : self.F32 + 3] = _skew(p_b - p_a)
-        a[3:6, self.F42 : self.F42 + 3] = _skew(p_c - p_a)
-        a[9:12, self.F43 : self.F43 + 3] = -_skew(p_dr - p_c)
-        s_bd, s_be = _skew(p_dr - p_b), _skew(p_e - p_b)
-        a[15:18, self.F43 : self.F43 + 3] = s_bd
-        b[0:3] = -self._w2
-        b[3:6] = -_skew(com2) @ self._w2
-        b[6:9] = -self._w4
-        b[9:12] = -_skew(com4) @ self._w4
-        b[12:15] = -Fd_N - self._w3
-        b[15:18] = -td0 - s_be @ Fd_N - _skew(com3) @ self._w3
-        return SharingProblem(self.H, a, b, self.lower, self.upper)
+        m_humerus, m_radius, m_ulna = data.oMi[self._humerus], data.oMi[self._radius], data.oMi[self._ulna]
+        p_a, p_b, p_c = m_humerus.translation, m_radius.translation, m_ulna.translation
+        r07 = m_radius.rotation
+        r_bd, r_be, r_b3m = self._radius_local @ r07.T  # J_B -> J_Dr, J_B -> J_E, J_B -> COM3 in frame 0
+        r_a2m = m_humerus.rotation @ self._com2_local
+        r_c4m = m_ulna.rotation @ self._com4_local
+        arms = np.array([p_b - p_a, p_c - p_a, p_b + r_bd - p_c, r_bd])
+        self._A.flat[self._arm_flat] = arms[:, self._SKEW_COMPONENT].ravel() * self._arm_sign
+        w2, w4, w3 = self._weights
+        b = self._b
+        b[3:6] = -cross(r_a2m, w2)
+        b[9:12] = -cross(r_c4m, w4)
+        b[12:15] = -Fd_N - w3
+        b[15:18] = -(r07 @ Td7_Nm) - cross(r_be, Fd_N) - cross(r_b3m, w3)
+        return SharingProblem(self.H, self._A, b, self.lower, self.upper)
 
 
 @dataclass
@@ -197,7 +200,7 @@ class LoadSharingSolver:
 
     def __init__(self, has_bounds: bool = False, eps_abs: float = 1e-10, max_iter: int = 1000):
         self.has_bounds = has_bounds
-        self.qp = proxqp.dense.QP(24, 18, 0, box_constraints=has_bounds)
+        self.qp = proxqp.dense.QP(24, 18, 0, has_bounds, proxqp.dense.HessianType.Diagonal)
         self.qp.settings.eps_abs = eps_abs
         self.qp.settings.eps_rel = 0.0
         self.qp.settings.max_iter = max_iter
@@ -223,11 +226,11 @@ class LoadSharingSolver:
         res = qp.results
         x = res.x.copy()
         status = self._STATUS.get(res.info.status, str(res.info.status))
-        primal = float(np.max(np.abs(problem.A @ x - problem.b)))
+        primal = float(np.abs(problem.A @ x - problem.b).max())
         stationarity = problem.H @ x + problem.A.T @ res.y
         if self.has_bounds:
             stationarity += res.z
-        dual = float(np.max(np.abs(stationarity)))
+        dual = float(np.abs(stationarity).max())
         return SharingSolution(x, 0.5 * float(x @ problem.H @ x), status, primal, dual, int(res.info.iter))
 
 

@@ -17,7 +17,7 @@ import pinocchio as pin
 
 from limbmodel.errors import InvalidParameterError
 from limbmodel.kinematics import STATUS_OK, ClosureEvaluator, Motion, validate_coordinate_set
-from limbmodel.linalg import LU
+from limbmodel.linalg import LU, cross
 from limbmodel.model import DEFAULT_ACTUATORS, LimbModel
 from limbmodel.results import THREE_ACTUATOR_JOINTS, JointWrenches, ThreeActuatorResult
 
@@ -60,9 +60,17 @@ class Statics:
         for _ in range(model.njoints):
             self.fext.append(pin.Force.Zero())
         self._zero = np.zeros(model.nv)
-        self._loaded = sorted({self.radius_joint} | {c.model.joint1_id for c in limb.closures}
-                              | {c.model.joint2_id for c in limb.closures})  # fmt: skip
-        self._wrench_ids = [(model.getJointId(WRENCH_JOINTS[k][0]), WRENCH_JOINTS[k][1]) for k in THREE_ACTUATOR_JOINTS]
+        # Per closure: its data, then joint and placement dual-action (force map c -> joint) of each side.
+        self._closure_maps = [
+            (c.data, c.model.joint1_id, c.model.joint1_placement.dualAction, c.model.joint2_id,
+             c.model.joint2_placement.dualAction)
+            for c in limb.closures
+        ]  # fmt: skip
+        loaded = {self.radius_joint} | {c.model.joint1_id for c in limb.closures} | {c.model.joint2_id for c in limb.closures}
+        self._loaded = sorted(loaded - {0})  # joint 0 is the universe: rnea ignores forces on it
+        self._fext_local = np.zeros((model.njoints, 6))  # row 0: the universe, ignored by rnea
+        self._wrench_ids = [model.getJointId(WRENCH_JOINTS[k][0]) for k in THREE_ACTUATOR_JOINTS]
+        self._wrench_signs = np.array([[WRENCH_JOINTS[k][1]] for k in THREE_ACTUATOR_JOINTS])
         self.gravity = np.zeros(model.nv)
         self.load = np.zeros(model.nv)
         self._load_local = pin.Force.Zero()
@@ -79,12 +87,11 @@ class Statics:
         torque in frame-7 components (N·m).
         """
         model, data = self.limb.model, self.limb.data
-        self.closure.evaluate(q)  # forward kinematics and the loop closures' placements
-        self.closure.differentiate(q, exact=False)  # joint Jacobians and the relative-twist Jacobian
+        self.closure.evaluate(q, with_jacobian=True, exact=False)  # joint Jacobians, relative-twist Jacobian
         self.gravity[:] = pin.computeGeneralizedGravity(model, data, q)
         r07 = data.oMi[self.radius_joint].rotation
         f7 = r07.T @ Fd_N
-        self._load_local = pin.Force(f7, np.asarray(Td7_Nm, float) + np.cross(self.r7_BE, f7))
+        self._load_local = pin.Force(f7, Td7_Nm + cross(self.r7_BE, f7))
         j7 = pin.getJointJacobian(model, data, self.radius_joint, pin.LOCAL)
         self.load[:] = j7.T @ self._load_local.vector
 
@@ -95,24 +102,23 @@ class Statics:
         :data:`limbmodel.results.THREE_ACTUATOR_JOINTS`[k] in frame 0, N and N·m.
         """
         model, data = self.limb.model, self.limb.data
+        f = self._fext_local
+        f[:] = 0.0
+        f[self.radius_joint] = self._load_local.vector
+        for k, (cd, j1, d1, j2, d2) in enumerate(self._closure_maps):
+            lam_k = lam[6 * k : 6 * k + 6]
+            # J_c^T lam: frame c2 receives lam carried from c1 to c2, frame c1 receives -lam.
+            f[j2] += d2 @ (cd.c1Mc2.action.T @ lam_k)
+            f[j1] -= d1 @ lam_k
         fext = self.fext
         for i in self._loaded:
-            fext[i] = pin.Force.Zero()
-        fext[self.radius_joint] = self._load_local
-        for k, closure in enumerate(self.limb.closures):
-            cm, cd = closure.model, closure.data
-            f_c1 = pin.Force(lam[6 * k : 6 * k + 6])
-            # J_c^T lam: frame c2 receives lam carried to c2, frame c1 receives -lam.
-            j2 = cm.joint2_id
-            fext[j2] = fext[j2] + cm.joint2_placement.act(cd.c1Mc2.actInv(f_c1))
-            j1 = cm.joint1_id
-            if j1 > 0:
-                fext[j1] = fext[j1] - cm.joint1_placement.act(f_c1)
+            fext[i] = pin.Force(f[i])
         tau = pin.rnea(model, data, q, self._zero, self._zero, fext)
-        for k, (jid, sign) in enumerate(self._wrench_ids):
+        forces, placements = data.f, data.oMi
+        for k, jid in enumerate(self._wrench_ids):
             # (F, T) rows of the local wrench, rotated to frame 0: rows @ R^T.
-            out[k] = (data.f[jid].vector.reshape(2, 3) @ data.oMi[jid].rotation.T).ravel()
-            out[k] *= sign
+            out[k] = (forces[jid].vector.reshape(2, 3) @ placements[jid].rotation.T).ravel()
+        out *= self._wrench_signs
         return tau
 
 
