@@ -167,13 +167,28 @@ def get_argument_parser() -> argparse.ArgumentParser:
     pa = sub.add_parser("analyze", help="analyze a trial CSV (spec §6 columns, units in the names)")
     pa.add_argument("trial", type=Path, help="trial CSV file")
     pa.add_argument("--load-scale", type=float, default=1.0, help="factor k on the robot load F_d, T_d (default 1)")
+    pa.add_argument("--plots", action="store_true", help="also write the PNG figures (off by default: batch runs stay fast)")
     common(pa)
-    pd = sub.add_parser("demo", help=f"analyze the bundled paper-like trial at k = {', '.join(map(str, DEMO_LOAD_SCALES))}")
+    pd = sub.add_parser(
+        "demo", help=f"analyze the bundled paper-like trial at k = {', '.join(map(str, DEMO_LOAD_SCALES))}, "
+        "with figures and report.md"
+    )  # fmt: skip
     common(pd)
+    pv = sub.add_parser("view", help="animate a trial's solved motion in MeshCat (needs the [viz] extra)")
+    pv.add_argument("trial", type=Path, nargs="?", default=None, help="trial CSV file (default: the demo trial)")
+    pv.add_argument("--html", type=Path, default=None, help="write a self-contained HTML animation here and exit")
+    pv.add_argument("--fps", type=float, default=None, help="animation frame rate (default: the trial's)")
+    pv.add_argument("--forces", action="store_true", help="draw the multi-actuator joint-force arrows")
+    pv.add_argument("--overwrite", action="store_true", help="replace an existing --html file")
+    pv.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return parser
 
 
 def _run(args: argparse.Namespace) -> int:
+    if args.command == "view":
+        from limbmodel.viz import view_command
+
+        return view_command(args)
     if args.command == "demo":
         trial_path, scales = demo_trial_path(), DEMO_LOAD_SCALES
     else:
@@ -183,10 +198,20 @@ def _run(args: argparse.Namespace) -> int:
     bounds = dict(args.bound) or None
     check_options(args.actuators, scales, bounds)
     trial = read_trial(trial_path)
-    prepare_output_dir(args.out, planned_files(scales), args.overwrite)
+    figures = args.command == "demo" or args.plots
+    names = planned_files(scales)
+    if figures:
+        from limbmodel.report import planned_report_files
+
+        names += planned_report_files(scales, with_report=args.command == "demo")
+    prepare_output_dir(args.out, names, args.overwrite)
     progress = StderrProgress(quiet=args.quiet)
     result = analyze(trial, args.actuators, scales, weights, bounds, args.singular_cond, progress=progress)
     paths = write_results(result, args.out)
+    if figures:
+        from limbmodel.report import write_figures_and_report
+
+        paths += write_figures_and_report(result, args.out, with_report=args.command == "demo")
     summarize(result)
     print(f"wrote {len(paths)} files to {args.out}", file=sys.stderr)
     # The demo crosses a three-actuator singularity on purpose: flagged there, not failed.

@@ -152,7 +152,7 @@ def test_closed_demo_frame_satisfies_the_spec_loop_equations(limb, demo_motion, 
 # --------------------------------------------------------------------------------------------
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(seed=seeds)
 def test_closure_jacobian_matches_finite_differences_off_the_manifold(limb, seed):
     q = random_q(limb, seed)
@@ -166,7 +166,7 @@ def test_closure_jacobian_matches_finite_differences_off_the_manifold(limb, seed
     assert np.all(err <= 1e-7 * (1 + np.abs(fd))), f"max |J - J_fd| = {err.max():.3g}"
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(k=frames, seed=seeds)
 def test_closure_jacobian_matches_finite_differences_near_closed_configurations(limb, demo_motion, k, seed):
     rng = np.random.default_rng(seed)
@@ -198,7 +198,7 @@ def test_twist_jacobian_equals_exact_jacobian_when_closed(limb, demo_motion, k):
     np.testing.assert_allclose(ev.twist_jacobian, ev.jacobian, rtol=0, atol=1e-9)
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(seed=seeds)
 def test_twist_jacobian_is_relative_twist_of_cut_frames(limb, seed):
     """Rows of each loop = X(c1Mc2) J2 - J1 (LOCAL frame Jacobians), and = FD of c1Mc2 via log6."""
@@ -245,7 +245,7 @@ def test_twist_jacobian_is_relative_twist_of_cut_frames(limb, seed):
         (DEFAULT_ACTUATORS, 0.2),
     ],
 )
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(k=frames, seed=seeds)
 def test_round_trip_from_inputs_recovers_forward_configuration(limb, demo_motion, perturbed, amplitude_deg, k, seed):
     rng = np.random.default_rng(seed)
@@ -271,7 +271,7 @@ def test_round_trip_from_inputs_recovers_forward_configuration(limb, demo_motion
         assert abs(got - want) <= 1e-8, f"{name}: recovered {got!r}, generated {want!r}"
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
 @given(
     locked=st.lists(st.sampled_from(COORDINATES), min_size=3, max_size=3, unique=True),
     k=frames,
@@ -431,7 +431,7 @@ def test_set_r1z_is_absolute_and_matches_load(limb, demo_motion):
     assert limb.r1z_m == 0.0  # the shared fixture is untouched
 
 
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(k=frames, seed=seeds)
 def test_r1z_round_trip(limb, raised_limb, demo_motion, k, seed):
     rng = np.random.default_rng(seed)
