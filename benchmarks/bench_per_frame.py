@@ -47,11 +47,11 @@ def run(repeat: int) -> dict[str, dict[str, float]]:
         builder = SharingProblemBuilder(limb)
         qp = LoadSharingSolver()
         wrenches = np.zeros((5, 6))
-        q_prev = q_prev2 = None
+        q_before = None
         q = limb.natural_posture(*inputs[0])
         for k in range(n):
             t0 = clock()
-            guess = q if q_prev2 is None else 2.0 * q - q_prev2
+            guess = q if q_before is None else 2.0 * q - q_before  # secant predictor, as solve_displacement
             sol = disp.solve(guess, inputs[k])
             t1 = clock()
             three.solve(sol.q, Fd[k], Td[k], wrenches)
@@ -62,8 +62,7 @@ def run(repeat: int) -> dict[str, dict[str, float]]:
             t4 = clock()
             if sol.status != "ok":
                 raise RuntimeError(f"frame {k} did not converge: {sol.status}")
-            q_prev2, q_prev, q = q_prev, q, sol.q
-            q_prev2 = q_prev
+            q_before, q = (q, sol.q) if k > 0 else (None, sol.q)
             samples["displacement"].append(t1 - t0)
             samples["three_actuator"].append(t2 - t1)
             samples["multi_actuator"].append(t3 - t2)
@@ -79,7 +78,8 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     stats = run(args.repeat)
     base = stats["baseline_computeJointJacobians"]["median_us"]
-    print(f"limbmodel {limbmodel.__version__}, pinocchio {pin.__version__}, {platform.processor() or platform.machine()}")
+    machine = platform.processor() or platform.machine()
+    print(f"limbmodel {limbmodel.__version__}, pinocchio {pin.__version__}, {machine}")
     print(f"{'stage':34s} {'median µs':>10s} {'p95 µs':>10s} {'target µs':>10s} {'× baseline':>11s}")
     for name, s in stats.items():
         target = TARGETS_US.get(name)

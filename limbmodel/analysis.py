@@ -73,8 +73,9 @@ def analyze(
     out = TrialAnalysis(trial, motion)
     for k in load_scales:
         out.three[k] = three_actuator(
-            limb, motion, trial.Fd_N, trial.Td7_Nm, actuators, k, singular_cond, progress=stage(f"three-actuator k={k:g}")
-        )
+            limb, motion, trial.Fd_N, trial.Td7_Nm, actuators, k, singular_cond,
+            progress=stage(f"three-actuator k={k:g}"),
+        )  # fmt: skip
         out.multi[k] = multi_actuator(
             limb, motion, trial.Fd_N, trial.Td7_Nm, weights, k, bounds, progress=stage(f"multi-actuator k={k:g}")
         )

@@ -161,13 +161,14 @@ def get_argument_parser() -> argparse.ArgumentParser:
                        help="bound a QP variable (SI), e.g. T32x_Nm=-5:5; repeatable. Variables: "
                        + ",".join(VARIABLES))  # fmt: skip
         p.add_argument("--singular-cond", type=float, default=DEFAULT_SINGULAR_COND,
-                       help=f"condition number above which a three-actuator frame is singular (default {DEFAULT_SINGULAR_COND:g})")  # fmt: skip
+                       help="condition number above which a three-actuator frame is singular "
+                       f"(default {DEFAULT_SINGULAR_COND:g})")  # fmt: skip
         p.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
     pa = sub.add_parser("analyze", help="analyze a trial CSV (spec §6 columns, units in the names)")
     pa.add_argument("trial", type=Path, help="trial CSV file")
     pa.add_argument("--load-scale", type=float, default=1.0, help="factor k on the robot load F_d, T_d (default 1)")
-    pa.add_argument("--plots", action="store_true", help="also write the PNG figures (off by default: batch runs stay fast)")
+    pa.add_argument("--plots", action="store_true", help="also write the PNG figures (off by default)")
     common(pa)
     pd = sub.add_parser(
         "demo", help=f"analyze the bundled paper-like trial at k = {', '.join(map(str, DEMO_LOAD_SCALES))}, "

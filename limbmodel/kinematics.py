@@ -147,6 +147,10 @@ class DisplacementSolver:
     def solve(self, q_guess: np.ndarray, locked_values: np.ndarray) -> FrameSolution:
         """Solve one frame from ``q_guess`` with the locked coordinates set to ``locked_values``."""
         s = self.settings
+        if np.shape(locked_values) != (3,):
+            raise InvalidParameterError(
+                f"locked_values must hold 3 values, for {', '.join(self.locked)}; got shape {np.shape(locked_values)}"
+            )
         q = np.array(q_guess, dtype=float)
         q[self.locked_idx] = locked_values
         r = self.evaluator.evaluate(q).copy()
@@ -251,12 +255,12 @@ def solve_displacement(
     extrapolation of the last two good frames, or the last good frame.
     """
     solver = DisplacementSolver(limb, locked, settings)
-    values = np.atleast_2d(np.asarray(locked_values, dtype=float))
+    values = np.asarray(locked_values, dtype=float)
+    if values.ndim != 2 or values.shape[1] != 3 or values.shape[0] == 0:
+        raise InvalidParameterError(f"locked_values must be (N, 3) with N >= 1, got shape {values.shape}")
     n = values.shape[0]
-    if values.shape[1] != 3:
-        raise InvalidParameterError(f"locked_values must be (N, 3), got {values.shape}")
     if q0 is None:
-        guess_inputs = dict(zip(solver.locked, values[0]))
+        guess_inputs = dict(zip(solver.locked, values[0], strict=True))
         q0 = limb.natural_posture(
             guess_inputs.get("r1x", 0.0), guess_inputs.get("r1y", 0.0), guess_inputs.get("theta11", np.deg2rad(-93.5))
         )
@@ -266,7 +270,9 @@ def solve_displacement(
     res = np.full(n, np.nan)
     status = np.empty(n, dtype=object)
     iters = np.zeros(n, dtype=int)
-    last, before_last = np.asarray(q0, float), None
+    # ``last`` is the last good solution (or q0); ``before_last`` the good solution of the frame
+    # before it, only when both frames were solved in a row: then the guess is their secant.
+    last, before_last, previous_ok = np.asarray(q0, float), None, False
     for k in range(n):
         guess = last if before_last is None else 2.0 * last - before_last
         sol = solver.solve(guess, values[k])
@@ -275,9 +281,10 @@ def solve_displacement(
         res[k], status[k], iters[k] = sol.residual, sol.status, sol.iterations
         if sol.status == STATUS_OK:
             q_out[k] = sol.q
-            before_last, last = last, sol.q
+            before_last = last if previous_ok else None
+            last, previous_ok = sol.q, True
         else:
-            before_last = None
+            before_last, previous_ok = None, False
         if progress is not None:
             progress(k + 1, n)
     return Motion(

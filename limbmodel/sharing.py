@@ -212,7 +212,7 @@ class LoadSharingSolver:
         """Solve one frame's QP, warm-started from the previous solution."""
         qp = self.qp
         if (problem.lower is not None) != self.has_bounds:
-            raise InvalidParameterError("this solver was built with has_bounds=%s" % self.has_bounds)
+            raise InvalidParameterError(f"this solver was built with has_bounds={self.has_bounds}")
         box = {"l_box": problem.lower, "u_box": problem.upper} if self.has_bounds else {}
         if not self._initialized:
             qp.init(H=problem.H, g=self._g, A=problem.A, b=problem.b, **box)

@@ -66,7 +66,8 @@ class Statics:
              c.model.joint2_placement.dualAction)
             for c in limb.closures
         ]  # fmt: skip
-        loaded = {self.radius_joint} | {c.model.joint1_id for c in limb.closures} | {c.model.joint2_id for c in limb.closures}
+        loaded = {self.radius_joint}
+        loaded |= {j for c in limb.closures for j in (c.model.joint1_id, c.model.joint2_id)}
         self._loaded = sorted(loaded - {0})  # joint 0 is the universe: rnea ignores forces on it
         self._fext_local = np.zeros((model.njoints, 6))  # row 0: the universe, ignored by rnea
         self._wrench_ids = [model.getJointId(WRENCH_JOINTS[k][0]) for k in THREE_ACTUATOR_JOINTS]

@@ -146,7 +146,8 @@ def build_urdf(params: LimbParameters = PAPER) -> str:
             + _sphere_visual(np.zeros(3), _JOINT_RADIUS_M * 1.3, "joint")
             + _cylinder_visual(np.zeros(3), 0.5 * (p.r3_AB + p.r3_AC), _BONE_RADIUS_M * 1.4, "bone"),
         ),
-        "  <!-- Humeroradial J_B (spherical), frames 4-7: R_3_4 = A Rz(180 deg), then Rx(theta4) Ry(theta5) Rz(theta6) -->\n",
+        "  <!-- Humeroradial J_B (spherical), frames 4-7: R_3_4 = A Rz(180 deg),"
+        " then Rx(theta4) Ry(theta5) Rz(theta6) -->\n",
         _joint("theta4", rev, "humerus", "humeroradial_x_link", ex, p.r3_AB, r_elbow),
         _link("humeroradial_x_link"),
         _joint("theta5", rev, "humeroradial_x_link", "humeroradial_y_link", ey),

@@ -378,22 +378,20 @@ def test_invalid_locked_sets(limb, locked):
         solve_displacement(limb, np.zeros((2, 3)), locked=locked)
 
 
-@pytest.mark.parametrize("shape", [(5, 2), (5, 4), (1, 6), (5, 1)])
+@pytest.mark.parametrize("shape", [(5, 2), (5, 4), (1, 6), (5, 1), (0, 3)])
 def test_wrong_locked_values_shape_for_a_trial(limb, demo_trial, shape):
     values = np.resize(demo_trial.inputs[:5], shape)
     with pytest.raises(InvalidParameterError, match=r"\(N, 3\)"):
         solve_displacement(limb, values)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: DisplacementSolver.solve does not check locked_values' shape")
 @pytest.mark.parametrize("values", [[0.279], 0.279, [0.279, 0.301], [[0.279, 0.301, -1.63]] * 2])
 def test_wrong_locked_values_shape_for_one_frame(limb, demo_motion, values):
-    # [0.279] and 0.279 are silently broadcast to all three inputs (theta11 = 0.279 rad) and "solved"
+    # without a shape check, [0.279] and 0.279 would be broadcast to all three inputs and "solved"
     with pytest.raises(InvalidParameterError):
         DisplacementSolver(limb).solve(demo_motion.q[0], values)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: (N, 3, 1) passes the (N, 3) check, then fails inside numpy")
 def test_wrong_locked_values_ndim_for_a_trial(limb, demo_trial):
     with pytest.raises(InvalidParameterError):
         solve_displacement(limb, demo_trial.inputs[:5, :, None])
@@ -422,9 +420,11 @@ def test_set_r1z_is_absolute_and_matches_load(limb, demo_motion):
     fresh.set_r1z(0.01)  # not cumulative
     assert fresh.r1z_m == 0.01
     np.testing.assert_allclose(closure_residual(fresh, q), closure_residual(load(r1z_m=0.01), q), rtol=0, atol=0)
-    # the plane moved up by 1 cm: loop 1's linear residual at an r1z = 0 closed frame is 1 cm along z
+    # the plane moved up by 1 cm: at an r1z = 0 closed frame, loop 1's robot-side cut frame sits 1 cm
+    # below the ground-side one (log6(c1Mc2), linear part in frame 1 = frame 0 orientation)
     r = closure_residual(fresh, q)
-    np.testing.assert_allclose(np.abs(r[:3]), [0, 0, 0.01], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(r[:3], [0, 0, -0.01], rtol=0, atol=1e-12)
+    assert np.max(np.abs(r[3:6])) <= TOL
     assert np.max(np.abs(r[6:])) <= TOL  # loop 2 does not care
     fresh.set_r1z(0.0)
     assert np.max(np.abs(closure_residual(fresh, q))) <= TOL
@@ -481,10 +481,6 @@ def test_demo_stays_on_the_anatomical_branch(limb, demo_motion):
     assert np.max(np.abs(np.rad2deg(demo_motion.q[:, angle_idx]))) < 180.0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: solve_displacement extrapolates frame 1 from q0 (the guess), not from two solved frames",
-)
 def test_continuation_does_not_depend_on_how_far_the_first_guess_was(limb, demo_trial, demo_motion):
     """q0 converges to the same frame-0 solution, so every later frame must be the same too."""
     n = 10

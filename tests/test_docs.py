@@ -1,0 +1,59 @@
+"""The README's commands and code are the ones that CI runs and that work."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from limbmodel.cli import demo_trial_path
+
+ROOT = Path(__file__).resolve().parent.parent
+README = (ROOT / "README.md").read_text()
+
+
+def _blocks(lang: str) -> list[str]:
+    return re.findall(rf"```{lang}\n(.*?)```", README, flags=re.S)
+
+
+def test_quick_start_is_what_ci_runs():
+    quick = README.split("## Quick start", 1)[1].split("\n## ", 1)[0]
+    commands = [line for line in _blocks("bash")[0].splitlines() if line.strip()] if quick else []
+    assert len(commands) == 2, "the Quick start has exactly two commands"
+    assert all(c in quick for c in commands)
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    for command in commands:
+        assert command in ci, f"CI does not run the README command: {command}"
+
+
+def test_python_api_snippet_runs(tmp_path, monkeypatch):
+    (code,) = _blocks("python")
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(demo_trial_path(), tmp_path / "trial.csv")
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)
+    assert namespace["motion"].ok.all()
+    assert sorted(namespace["result"].multi) == [1.0, 1.5, 2.0]
+
+
+@pytest.mark.parametrize("column", ["theta11_deg", "hD_mm", "closure_residual", "cond", "singular", "objective"])
+def test_readme_names_output_columns(column):
+    assert f"{column}" in README
+
+
+def test_ruff_lint_and_format_are_clean():
+    ruff = shutil.which("ruff")
+    if ruff is None:
+        pytest.skip("ruff is not installed (it is in the [test] extra)")
+    for args in (["check", "."], ["format", "--check", "."]):
+        run = subprocess.run([ruff, *args], cwd=ROOT, capture_output=True, text=True)
+        assert run.returncode == 0, f"ruff {' '.join(args)}:\n{run.stdout}{run.stderr}"
+
+
+def test_package_entry_point_runs():
+    run = subprocess.run([sys.executable, "-m", "limbmodel", "--help"], capture_output=True, text=True)
+    assert run.returncode == 0 and "analyze" in run.stdout and "demo" in run.stdout
