@@ -69,8 +69,8 @@ class LimbModel:
 
     def __init__(self, params: LimbParameters = PAPER, urdf_text: str | None = None, r1z_m: float = 0.0):
         self.params = params
-        text = urdf_text if urdf_text is not None else build_urdf(params)
-        self.model: pin.Model = pin.buildModelFromXML(text)
+        self.urdf_text = urdf_text if urdf_text is not None else build_urdf(params)
+        self.model: pin.Model = pin.buildModelFromXML(self.urdf_text)
         self.model.gravity = pin.Motion(np.concatenate([params.gravity, np.zeros(3)]))
         self.data: pin.Data = self.model.createData()
         self._q_index = {name: self.model.idx_qs[self.model.getJointId(name)] for name in COORDINATES}
@@ -126,14 +126,17 @@ class LimbModel:
         return pin.updateFramePlacement(self.model, self.data, self.model.getFrameId(frame)).copy()
 
 
-def load(params: LimbParameters = PAPER, r1z_m: float = 0.0, from_shipped_urdf: bool = False) -> LimbModel:
+def shipped_urdf_text() -> str:
+    """The URDF shipped inside the package (``limbmodel/data/fr_sucr_s.urdf``), for the paper's limb."""
+    return resources.files("limbmodel").joinpath("data", URDF_NAME).read_text()
+
+
+def load(params: LimbParameters = PAPER, r1z_m: float = 0.0) -> LimbModel:
     """A ready model of the limb: Pinocchio tree plus the two loop closures.
 
-    ``params`` holds the geometry (m) and masses (kg); ``r1z_m`` is the height of
-    the robot plane (m). With ``from_shipped_urdf`` the packaged URDF file is read
-    instead of generating the text from ``params``.
+    ``params`` holds the geometry (m) and masses (kg): the paper's limb is read from
+    the shipped URDF, other parameters are turned into URDF by
+    :func:`limbmodel.urdf.build_urdf`. ``r1z_m`` is the height of the robot plane (m).
     """
-    text = None
-    if from_shipped_urdf:
-        text = resources.files("limbmodel").joinpath("data", URDF_NAME).read_text()
+    text = shipped_urdf_text() if params is PAPER else build_urdf(params)
     return LimbModel(params, urdf_text=text, r1z_m=r1z_m)

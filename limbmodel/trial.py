@@ -309,7 +309,7 @@ def write_multi_actuator(path: str | os.PathLike[str], result: MultiActuatorResu
     """Write forces_multi_actuator.csv: t_s, wrenches (N, N·m), objective, status, QP residuals, iterations."""
     cols = [("t_s", result.t_s, "%.9f"), *_wrench_columns(result.wrenches, MULTI_ACTUATOR_JOINTS)]
     cols += [
-        ("objective", result.objective, "%.3e"),
+        ("objective", result.objective, "%.9e"),
         ("status", result.status, "%s"),
         ("primal_residual", result.primal_residual, "%.3e"),
         ("dual_residual", result.dual_residual, "%.3e"),

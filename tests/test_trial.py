@@ -567,7 +567,7 @@ def test_write_multi_actuator_round_trip(tmp_path):
     np.testing.assert_allclose(column(rows, "t_s"), result.t_s, atol=1e-9)
     for name in ("objective", "primal_residual", "dual_residual"):
         np.testing.assert_allclose(column(rows, name), getattr(result, name), rtol=1e-3)
-    assert [r["objective"] for r in rows] == ["1.500e+00", "2.250e-02", "nan", "7.000e+00"]
+    assert [r["objective"] for r in rows] == ["1.500000000e+00", "2.250000000e-02", "nan", "7.000000000e+00"]
     assert [r["iterations"] for r in rows] == ["5", "6", "0", "8"]
     assert [r["status"] for r in rows] == list(result.status)
 
