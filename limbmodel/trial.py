@@ -223,8 +223,8 @@ def _check_row(
         raise TrialFormatError(path, message, line, names[3])
 
 
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    """Write UTF-8 text to ``path`` all at once: a temporary file in the same directory, then os.replace.
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write ``data`` to ``path`` all at once: a temporary file in the same directory, then os.replace.
 
     On any exception (KeyboardInterrupt included) the temporary file is removed and an existing
     ``path`` is left as it was. OS errors are raised as :class:`~limbmodel.errors.OutputError`.
@@ -236,8 +236,8 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     except OSError as e:
         raise OutputError(f"cannot write '{path}': {e.strerror or e}") from e
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -247,6 +247,11 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
         if isinstance(e, OSError):
             raise OutputError(f"cannot write '{path}': {e.strerror or e}") from e
         raise
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
+    """Write ``text`` as UTF-8 (newlines as given) with :func:`atomic_write_bytes`."""
+    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 Column = tuple[str, np.ndarray, str]
