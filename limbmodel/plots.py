@@ -1,0 +1,477 @@
+"""Figures of a trial analysis: the paper's Figs. 13–22 and a three- vs multi-actuator comparison.
+
+Every ``plot_*`` function takes result objects and returns a :class:`matplotlib.figure.Figure`
+built without pyplot (no window, no global figure registry), so it displays in a notebook and is
+freed like any other object. :func:`save_figure` writes one as a PNG atomically. Units on the axes
+follow the paper: s, mm, deg, N, N·m.
+
+Frames without a valid result are never drawn as numbers: their values are NaN, so the lines break
+there, and the frames are shaded as vertical spans, red for a singular three-actuator actuator set,
+grey for any other failure (e.g. a displacement frame that did not converge).
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+
+from limbmodel.kinematics import STATUS_OK, Motion
+from limbmodel.model import TRANSLATIONS
+from limbmodel.results import MultiActuatorResult, ThreeActuatorResult
+from limbmodel.statics import STATUS_SINGULAR
+from limbmodel.trial import Trial, atomic_write_bytes
+
+DPI = 150
+FONT_SIZE = 10
+SMALL_FONT_SIZE = 9
+SINGULAR_COLOR = "tab:red"
+FAILED_COLOR = "0.55"
+THREE_COLOR = "tab:purple"
+SPAN_ALPHA = 0.3
+SINGULAR_LABEL = "singular actuator set"
+ZERO_TOLERANCE = 1e-9
+"""A wrench component whose max |value| is below this (N, N·m) is identically zero: shown as such."""
+
+Result = ThreeActuatorResult | MultiActuatorResult
+ResultsByScale = Result | Mapping[float, Result]
+
+JOINT_WORDS: dict[str, tuple[str, str]] = {
+    "12": ("ground on humerus", "shoulder J_A"),
+    "32": ("radius on humerus", "humeroradial J_B"),
+    "42": ("ulna on humerus", "humeroulnar J_C"),
+    "43": ("ulna on radius", "radioulnar J_D"),
+    "13": ("robot on radius", "wrist J_E"),
+}
+"""Joint ij -> (who acts on whom, which joint), for titles: 'F42: ulna on humerus (humeroulnar J_C)'."""
+
+COORDINATE_LABELS: dict[str, str] = {
+    "theta1": "θ1 (shoulder Z0)",
+    "theta2": "θ2 (shoulder X1)",
+    "theta3": "θ3 (shoulder Z2)",
+    "theta4": "θ4 (humeroradial X4)",
+    "theta5": "θ5 (humeroradial Y5)",
+    "theta6": "θ6 (humeroradial Z6)",
+    "theta7": "θ7 (humeroulnar X13)",
+    "theta8": "θ8 (humeroulnar Y14)",
+    "theta9": "θ9 (radioulnar Z16)",
+    "hD": "hD (radioulnar slide along Y17)",
+    "theta10": "θ10 (radioulnar Y18)",
+    "theta11": "θ11 (wrist Z8)",
+    "theta12": "θ12 (wrist Y9)",
+    "r1x": "r1x (wrist plane X10)",
+    "r1y": "r1y (wrist plane Y10)",
+}
+"""Coordinate -> symbol with the joint in words and its axis (spec §1)."""
+
+DISPLACEMENT_LAYOUT: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("shoulder J_A", ("theta1", "theta2", "theta3")),
+    ("humeroradial J_B", ("theta4", "theta5", "theta6")),
+    ("humeroulnar J_C", ("theta7", "theta8")),
+    ("radioulnar J_D", ("theta9", "hD", "theta10")),
+    ("wrist J_E", ("theta11", "theta12")),
+)
+"""Rows of Fig. 14: one joint per row, one coordinate per panel."""
+
+FIGURE_FILES: tuple[str, ...] = (
+    "fig13_wrist_path.png",
+    "fig14_displacement.png",
+    "fig15_three_F42.png",
+    "fig16_three_T42.png",
+    "fig17_three_F32.png",
+    "fig18_three_T32.png",
+    "fig19_multi_F32.png",
+    "fig20_multi_T32.png",
+    "fig21_multi_F12.png",
+    "fig22_multi_T12.png",
+    "compare_three_vs_multi.png",
+)
+"""The PNG files :func:`analysis_figures` makes, whatever the load scales."""
+
+
+# --- helpers ----------------------------------------------------------------------------------------------
+
+
+def _symbol(name: str) -> str:
+    """'θ4' for theta4, 'hD' for hD."""
+    return name.replace("theta", "θ")
+
+
+def _scales_text(scales: Sequence[float]) -> str:
+    return "k = " + ", ".join(f"{k:g}" for k in scales)
+
+
+def contiguous_runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """The [start, stop) index ranges of the runs of True in a 1-D boolean mask."""
+    m = np.asarray(mask, dtype=bool).astype(np.int8)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], m, [0]])))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def run_time_span(t_s: np.ndarray, start: int, stop: int) -> tuple[float, float]:
+    """Time span shaded for frames [start, stop): out to the midpoints with the neighbouring frames."""
+    t = np.asarray(t_s, float)
+    lo = 0.5 * (t[start - 1] + t[start]) if start > 0 else t[start]
+    hi = 0.5 * (t[stop - 1] + t[stop]) if stop < len(t) else t[stop - 1]
+    return float(lo), float(hi)
+
+
+def frame_masks(obj: Motion | Result) -> tuple[np.ndarray, np.ndarray]:
+    """(singular, failed) frame masks of a result: failed means not ok and not singular."""
+    status = np.asarray(obj.status).astype(str)
+    singular = status == STATUS_SINGULAR
+    if isinstance(obj, ThreeActuatorResult):
+        singular = singular | np.asarray(obj.singular, dtype=bool)
+    failed = (status != STATUS_OK) & ~singular
+    return singular, failed
+
+
+def _failed_statuses(objs: Sequence[Motion | Result]) -> list[str]:
+    names: set[str] = set()
+    for o in objs:
+        _, failed = frame_masks(o)
+        names.update(np.asarray(o.status).astype(str)[failed].tolist())
+    return sorted(names)
+
+
+def shade_frames(ax: Axes, t_s: np.ndarray, mask: np.ndarray, color: str, label: str) -> list:
+    """Shade each contiguous run of ``mask`` as a vertical span; the first span carries ``label``."""
+    spans = []
+    for start, stop in contiguous_runs(mask):
+        lo, hi = run_time_span(t_s, start, stop)
+        lab = label if not spans else "_nolegend_"
+        spans.append(ax.axvspan(lo, hi, facecolor=color, alpha=SPAN_ALPHA, lw=0, zorder=0, label=lab))
+    return spans
+
+
+def _shade_invalid(axes: Sequence[Axes], t_s: np.ndarray, objs: Sequence[Motion | Result]) -> list:
+    """Shade the union of the objects' singular and failed frames on every axis; return legend handles."""
+    n = len(t_s)
+    singular, failed = np.zeros(n, bool), np.zeros(n, bool)
+    actuators: tuple[str, ...] = ()
+    for o in objs:
+        s, f = frame_masks(o)
+        singular |= s
+        failed |= f
+        if isinstance(o, ThreeActuatorResult) and s.any():
+            actuators = o.actuators
+    sing_label = SINGULAR_LABEL + (f" ({', '.join(map(_symbol, actuators))})" if actuators else "")
+    failed_label = f"no valid result ({', '.join(_failed_statuses(objs))})"
+    for ax in axes:
+        shade_frames(ax, t_s, singular, SINGULAR_COLOR, sing_label)
+        shade_frames(ax, t_s, failed, FAILED_COLOR, failed_label)
+    handles = []
+    if singular.any():
+        handles.append(Patch(facecolor=SINGULAR_COLOR, alpha=SPAN_ALPHA, label=sing_label))
+    if failed.any():
+        handles.append(Patch(facecolor=FAILED_COLOR, alpha=SPAN_ALPHA, label=failed_label))
+    return handles
+
+
+def _style(ax: Axes) -> None:
+    ax.tick_params(labelsize=SMALL_FONT_SIZE)
+    ax.grid(True, lw=0.5, alpha=0.4)
+
+
+def _no_offset(ax: Axes, values: np.ndarray, min_span: float) -> None:
+    """Plain tick labels (no offset) and a y-range of at least ``min_span`` around nearly constant data."""
+    ax.ticklabel_format(axis="y", useOffset=False, style="plain")
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    if v.size and v.max() - v.min() < min_span:
+        mid = 0.5 * (v.max() + v.min())
+        ax.set_ylim(mid - min_span / 2, mid + min_span / 2)
+
+
+def _as_by_scale(results: ResultsByScale) -> dict[float, Result]:
+    if isinstance(results, (ThreeActuatorResult, MultiActuatorResult)):
+        return {results.load_scale: results}
+    out = dict(results)
+    if not out:
+        raise ValueError("no results to plot")
+    return out
+
+
+def _analysis_name(result: Result) -> str:
+    if isinstance(result, ThreeActuatorResult):
+        return f"three-actuator analysis (actuators {', '.join(map(_symbol, result.actuators))})"
+    return "multi-actuator analysis (load-sharing QP)"
+
+
+def reference_scale(scales: Sequence[float]) -> float:
+    """The load scale of the single-k figures: k = 1 if available, else the smallest."""
+    scales = list(scales)
+    return 1.0 if 1.0 in scales else min(scales)
+
+
+def _scale_styles(scales: Sequence[float]) -> dict[float, dict]:
+    """Colour and dash pattern per load scale, so overlapping curves stay distinguishable."""
+    palette = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
+    dashes = ("-", "--", ":", "-.")
+    return {k: {"color": palette[i % len(palette)], "ls": dashes[i % len(dashes)]} for i, k in enumerate(scales)}
+
+
+def _wrench_title(joint: str, kind: str) -> str:
+    who, where = JOINT_WORDS[joint]
+    about = {"12": "J_A", "32": "J_B", "42": "J_C", "43": "J_Dr", "13": "J_E"}[joint]
+    what = "force" if kind == "F" else f"torque about {about}"
+    return f"{kind}{joint}: {who} ({where}), {what}, frame 0"
+
+
+def _figure(figsize: tuple[float, float]) -> Figure:
+    return Figure(figsize=figsize, dpi=DPI, layout="constrained")
+
+
+# --- the figures ------------------------------------------------------------------------------------------
+
+
+def plot_wrist_path(source: Trial | Motion, three: ThreeActuatorResult | None = None, title: str = "") -> Figure:
+    """Fig. 13: the wrist-centre path r1y vs r1x (mm), start and end marked, direction arrows.
+
+    ``source`` is the trial (its measured path) or the solved motion. With ``three``, its singular
+    frames are marked on the path.
+    """
+    if isinstance(source, Trial):
+        t, x, y = source.t_s, source.r1_m[:, 0] * 1e3, source.r1_m[:, 1] * 1e3
+    else:
+        t, x, y = source.t_s, source["r1x"] * 1e3, source["r1y"] * 1e3
+    fig = _figure((6.4, 6.0))
+    ax = fig.add_subplot()
+    ax.plot(x, y, color="tab:blue", lw=1.8, label="wrist centre J_E")
+    n = len(t)
+    for i in np.linspace(0, n - 2, 7, dtype=int)[1:-1]:  # direction of travel
+        ax.annotate(
+            "", xy=(x[i + 1], y[i + 1]), xytext=(x[i], y[i]),
+            arrowprops={"arrowstyle": "-|>", "color": "tab:blue", "lw": 1.5, "mutation_scale": 16},
+        )  # fmt: skip
+    ax.plot(x[0], y[0], "o", ms=9, color="tab:green", label=f"start, t = {t[0]:g} s", zorder=3)
+    ax.plot(x[-1], y[-1], "s", ms=9, mfc="none", mew=2, color="black", label=f"end, t = {t[-1]:g} s", zorder=3)
+    if three is not None:
+        singular, _ = frame_masks(three)
+        if singular.any():
+            ax.plot(
+                x[singular], y[singular], "x", ms=7, mew=2, color=SINGULAR_COLOR, zorder=4,
+                label=f"{SINGULAR_LABEL} ({', '.join(map(_symbol, three.actuators))})",
+            )  # fmt: skip
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("r1x (mm)", fontsize=FONT_SIZE)
+    ax.set_ylabel("r1y (mm)", fontsize=FONT_SIZE)
+    ax.set_title(title or "Fig. 13 — path of the wrist centre J_E in the robot plane (frame 0)", fontsize=FONT_SIZE + 1)
+    _style(ax)
+    ax.legend(fontsize=SMALL_FONT_SIZE, loc="best")
+    return fig
+
+
+def plot_displacement(motion: Motion, title: str = "") -> Figure:
+    """Fig. 14: θ1..θ12 (deg) and hD (mm) vs time, one panel per coordinate, one joint per row."""
+    ncols = max(len(c) for _, c in DISPLACEMENT_LAYOUT)
+    fig = _figure((13.0, 11.5))
+    grid = fig.subplots(len(DISPLACEMENT_LAYOUT), ncols, sharex=True, squeeze=False)
+    t = motion.t_s
+    for r, (_, coords) in enumerate(DISPLACEMENT_LAYOUT):
+        for c in range(ncols):
+            ax = grid[r, c]
+            if c >= len(coords):
+                ax.set_visible(False)
+                continue
+            name = coords[c]
+            is_length = name in TRANSLATIONS
+            values = motion[name] * 1e3 if is_length else np.rad2deg(motion[name])
+            ax.plot(t, values, color=f"C{r}", lw=1.6, label=COORDINATE_LABELS[name])
+            ax.set_ylabel(f"{_symbol(name)} ({'mm' if is_length else 'deg'})", fontsize=FONT_SIZE)
+            _no_offset(ax, values, 0.01 if is_length else 0.1)
+            _style(ax)
+            handles = _shade_invalid([ax], t, [motion])
+            ax.legend(handles=[*ax.get_legend_handles_labels()[0][:1], *handles], fontsize=SMALL_FONT_SIZE,
+                      loc="best", framealpha=0.8)  # fmt: skip
+            if r == len(DISPLACEMENT_LAYOUT) - 1 or c >= len(DISPLACEMENT_LAYOUT[r + 1][1]):
+                ax.set_xlabel("time t (s)", fontsize=FONT_SIZE)
+                ax.xaxis.set_tick_params(labelbottom=True)
+    fig.suptitle(
+        title or f"Fig. 14 — displacement analysis: joint coordinates vs time ({len(motion)} frames)",
+        fontsize=FONT_SIZE + 2,
+    )
+    return fig
+
+
+def plot_wrench(results: ResultsByScale, joint: str, kind: str, figure_label: str = "") -> Figure:
+    """Components x, y, z (frame 0) of F_ij (``kind='F'``, N) or T_ij (``'T'``, N·m) vs time.
+
+    ``results`` is one three- or multi-actuator result, or a dict of them by load scale k (one line
+    per k). Singular and failed frames are shaded, never drawn. A wrench that is identically zero
+    (e.g. three-actuator T32 with the shoulder actuated) is said so on the figure.
+    """
+    if kind not in ("F", "T"):
+        raise ValueError(f"kind must be 'F' or 'T', got {kind!r}")
+    by_k = _as_by_scale(results)
+    scales = sorted(by_k)
+    first = by_k[scales[0]]
+    if joint not in first.wrenches.joints:
+        raise ValueError(f"no joint {joint!r} in this result; joints: {', '.join(first.wrenches.joints)}")
+    unit = "N" if kind == "F" else "N·m"
+    styles = _scale_styles(scales)
+    fig = _figure((8.5, 7.6))
+    axes = fig.subplots(3, 1, sharex=True)
+    t = first.t_s
+    peak = 0.0
+    for k in scales:
+        r = by_k[k]
+        values = r.wrenches.force_N[joint] if kind == "F" else r.wrenches.torque_Nm[joint]
+        if np.isfinite(values).any():
+            peak = max(peak, float(np.nanmax(np.abs(values))))
+        for a, ax in enumerate(axes):
+            ax.plot(r.t_s, values[:, a], lw=1.6, label=f"k = {k:g}", **styles[k])
+    handles = _shade_invalid(axes, t, [by_k[k] for k in scales])
+    for a, ax in enumerate(axes):
+        ax.set_ylabel(f"{kind}{joint}{'xyz'[a]} ({unit})", fontsize=FONT_SIZE)
+        _style(ax)
+        ax.ticklabel_format(axis="y", useOffset=False)
+    axes[-1].set_xlabel("time t (s)", fontsize=FONT_SIZE)
+    if peak < ZERO_TOLERANCE:
+        for ax in axes:
+            ax.set_ylim(-1.0, 1.0)
+        axes[0].text(
+            0.5, 0.85, f"{kind}{joint} ≡ 0 at every load scale (max |{kind}{joint}| = {peak:.1e} {unit})",
+            transform=axes[0].transAxes, ha="center", fontsize=FONT_SIZE,
+            bbox={"facecolor": "white", "edgecolor": "0.7", "alpha": 0.9},
+        )  # fmt: skip
+    lines = [Line2D([], [], lw=1.6, label=f"k = {k:g}", **styles[k]) for k in scales]
+    fig.legend(handles=lines + handles, loc="outside lower center", ncols=len(lines) + len(handles),
+               fontsize=SMALL_FONT_SIZE, frameon=False)  # fmt: skip
+    load = f"load scale {_scales_text(scales)}"
+    head = f"{figure_label} — " if figure_label else ""
+    fig.suptitle(f"{head}{_analysis_name(first)}, {load}\n{_wrench_title(joint, kind)}", fontsize=FONT_SIZE + 1)
+    return fig
+
+
+def plot_comparison(
+    three: ThreeActuatorResult,
+    multi: MultiActuatorResult,
+    joints: Sequence[str] = ("12", "32", "42"),
+    clip_quantile: float | None = 0.95,
+) -> Figure:
+    """Three- vs multi-actuator |F_ij| (N) and |T_ij| (N·m) vs time, one row per joint.
+
+    Near a three-actuator singularity the three-actuator loads grow without bound. With
+    ``clip_quantile``, each axis is scaled to that quantile of the values shown (at least the
+    whole multi-actuator curve), and every peak left off the scale is marked at the top edge
+    and written out, so nothing is hidden; ``None`` scales to the full data.
+    """
+    fig = _figure((12.0, 3.0 * len(joints) + 1.2))
+    axes = fig.subplots(len(joints), 2, sharex=True, squeeze=False)
+    t = three.t_s
+    for r, joint in enumerate(joints):
+        for c, kind in enumerate("FT"):
+            ax = axes[r, c]
+            unit = "N" if kind == "F" else "N·m"
+            curves = []
+            for res, style, color, name in (
+                (three, "-", THREE_COLOR, "three-actuator"),
+                (multi, "--", "tab:blue", "multi-actuator"),
+            ):
+                w = res.wrenches.force_N[joint] if kind == "F" else res.wrenches.torque_Nm[joint]
+                mag = np.linalg.norm(w, axis=1)
+                curves.append(mag)
+                ax.plot(res.t_s, mag, style, color=color, lw=1.6, label=name)
+            _limit_with_marks(ax, t, curves, [THREE_COLOR, "tab:blue"], unit, clip_quantile)
+            zero = [name for name, cv in zip(("three-actuator", "multi-actuator"), curves, strict=True)
+                    if np.isfinite(cv).any() and np.nanmax(cv) < ZERO_TOLERANCE]  # fmt: skip
+            for name in zero:
+                ax.text(0.5, 0.04, f"{name} |{kind}{joint}| ≡ 0", transform=ax.transAxes, ha="center",
+                        va="bottom", fontsize=SMALL_FONT_SIZE, color=THREE_COLOR if name[0] == "t" else "tab:blue",
+                        bbox={"facecolor": "white", "edgecolor": "0.8", "alpha": 0.85})  # fmt: skip
+            who, where = JOINT_WORDS[joint]
+            ax.set_title(f"|{kind}{joint}|: {who} ({where})", fontsize=FONT_SIZE)
+            ax.set_ylabel(f"|{kind}{joint}| ({unit})", fontsize=FONT_SIZE)
+            _style(ax)
+    for ax in axes[-1]:
+        ax.set_xlabel("time t (s)", fontsize=FONT_SIZE)
+    handles = _shade_invalid(axes.ravel(), t, [three, multi])
+    lines = [
+        Line2D([], [], color=THREE_COLOR, lw=1.6, label=f"three-actuator ({', '.join(map(_symbol, three.actuators))})"),
+        Line2D([], [], color="tab:blue", ls="--", lw=1.6, label="multi-actuator (load-sharing QP)"),
+    ]
+    fig.legend(handles=lines + handles, loc="outside lower center", ncols=len(lines) + len(handles),
+               fontsize=SMALL_FONT_SIZE, frameon=False)  # fmt: skip
+    fig.suptitle(
+        f"Three-actuator vs multi-actuator analysis: joint load magnitudes, load scale k = {three.load_scale:g}",
+        fontsize=FONT_SIZE + 2,
+    )
+    return fig
+
+
+def _limit_with_marks(
+    ax: Axes, t: np.ndarray, curves: Sequence[np.ndarray], colors: Sequence[str], unit: str, q: float | None
+) -> None:
+    """Y-range 0..top; mark and label the runs of each curve that exceed it (see plot_comparison)."""
+    finite = [c[np.isfinite(c)] for c in curves]
+    full = max((float(c.max()) for c in finite if c.size), default=1.0)
+    top = full
+    if q is not None:
+        shown = np.concatenate([c for c in finite if c.size] or [np.zeros(1)])
+        top = max(float(np.quantile(shown, q)) * 1.3, max((float(c.max()) for c in finite[1:] if c.size), default=0))
+        top = min(top * 1.05, full * 1.05)
+    top = top if top > ZERO_TOLERANCE else 1.0
+    ax.set_ylim(0.0, top * 1.02 if top >= full else top)
+    worst: tuple[float, float] | None = None
+    for curve, color in zip(curves, colors, strict=True):
+        over = np.isfinite(curve) & (curve > top)
+        for start, stop in contiguous_runs(over):
+            i = start + int(np.nanargmax(curve[start:stop]))
+            ax.plot(t[i], top, marker="^", ms=8, color=color, clip_on=False, zorder=5)
+            if worst is None or curve[i] > worst[0]:
+                worst = (float(curve[i]), float(t[i]))
+    if worst is not None:
+        note = ax.text(
+            0.02, 0.96, f"▲ off scale; max {worst[0]:.3g} {unit}\nat t = {worst[1]:.2f} s", transform=ax.transAxes,
+            va="top", ha="left", fontsize=SMALL_FONT_SIZE,
+            bbox={"facecolor": "white", "edgecolor": "0.8", "alpha": 0.85},
+        )  # fmt: skip
+        note.set_in_layout(False)
+
+
+# --- a whole analysis -------------------------------------------------------------------------------------
+
+
+def analysis_figures(result) -> dict[str, Callable[[], Figure]]:
+    """File name -> figure builder for every figure of a :class:`~limbmodel.analysis.TrialAnalysis`.
+
+    The names are :data:`FIGURE_FILES`. The single-k figures (15, 16, 19, 20 and the comparison)
+    use k = 1 if it was analysed, else the smallest k; the load-scale figures (17, 18, 21, 22) show
+    every k analysed.
+    """
+    three, multi = result.three, result.multi
+    k_ref = reference_scale(three)
+    three_ref = three[k_ref]
+    multi_ref = multi[k_ref] if k_ref in multi else multi[reference_scale(multi)]
+    return {
+        "fig13_wrist_path.png": lambda: plot_wrist_path(result.trial, three_ref),
+        "fig14_displacement.png": lambda: plot_displacement(result.motion),
+        "fig15_three_F42.png": lambda: plot_wrench(three_ref, "42", "F", "Fig. 15"),
+        "fig16_three_T42.png": lambda: plot_wrench(three_ref, "42", "T", "Fig. 16"),
+        "fig17_three_F32.png": lambda: plot_wrench(three, "32", "F", "Fig. 17"),
+        "fig18_three_T32.png": lambda: plot_wrench(three, "32", "T", "Fig. 18"),
+        "fig19_multi_F32.png": lambda: plot_wrench(multi_ref, "32", "F", "Fig. 19"),
+        "fig20_multi_T32.png": lambda: plot_wrench(multi_ref, "32", "T", "Fig. 20"),
+        "fig21_multi_F12.png": lambda: plot_wrench(multi, "12", "F", "Fig. 21"),
+        "fig22_multi_T12.png": lambda: plot_wrench(multi, "12", "T", "Fig. 22"),
+        "compare_three_vs_multi.png": lambda: plot_comparison(three_ref, multi_ref),
+    }
+
+
+def figure_png(fig: Figure, dpi: int = DPI) -> bytes:
+    """The figure rendered as PNG bytes."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    return buf.getvalue()
+
+
+def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = DPI) -> None:
+    """Write the figure as a PNG, atomically (a temporary file in the same directory, then os.replace)."""
+    atomic_write_bytes(path, figure_png(fig, dpi))

@@ -1,0 +1,284 @@
+"""Figures and report.md of a trial analysis, written atomically into an output directory.
+
+The CLI calls :func:`planned_report_files` before any computation (for its overwrite check) and
+:func:`write_figures_and_report` after the analysis. Every number in the report ignores frames
+without a valid result (NaN): singular three-actuator frames and failed frames.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from limbmodel.analysis import TrialAnalysis
+from limbmodel.plots import (
+    FIGURE_FILES,
+    JOINT_WORDS,
+    ZERO_TOLERANCE,
+    analysis_figures,
+    contiguous_runs,
+    frame_masks,
+    reference_scale,
+    save_figure,
+)
+from limbmodel.results import MOMENT_POINTS, THREE_ACTUATOR_JOINTS, ThreeActuatorResult
+from limbmodel.trial import atomic_write_text
+
+REPORT_FILE = "report.md"
+CITATION = (
+    "S.-T. Chiou, H.-C. Liou, M.-S. Ju and C.-C. K. Lin, “Displacement and Force Analyses of an Upper Limb "
+    "Driving a Rehabilitation Robot Using F_R-SUCr-U Model”, *Journal of the Chinese Society of Mechanical "
+    "Engineers* (J. CSME) 39(3), 2018."
+)
+NEAR_SINGULAR_S = 0.1
+"""A three-actuator peak within this time (s) of a singular run is marked as next to it."""
+
+
+def planned_report_files(load_scales: Sequence[float], with_report: bool) -> list[str]:
+    """Names (relative to the output directory) that :func:`write_figures_and_report` writes.
+
+    The figure set does not depend on the load scales: the load-scale figures show however many
+    were analysed.
+    """
+    return [*FIGURE_FILES, *([REPORT_FILE] if with_report else [])]
+
+
+def write_figures_and_report(result: TrialAnalysis, out: str | os.PathLike[str], with_report: bool) -> list[Path]:
+    """Write every figure as a PNG (and report.md if ``with_report``) into ``out``; return the paths.
+
+    Each file is written atomically (temporary file in ``out``, then os.replace).
+    """
+    out = Path(out)
+    paths = []
+    for name, build in analysis_figures(result).items():
+        fig = build()
+        save_figure(fig, out / name)
+        fig.clear()
+        paths.append(out / name)
+    if with_report:
+        atomic_write_text(out / REPORT_FILE, render_report(result))
+        paths.append(out / REPORT_FILE)
+    return paths
+
+
+# --- the numbers --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Peak:
+    """Largest magnitude of a vector quantity over a trial and when it occurs (NaN if no valid frame)."""
+
+    value: float
+    t_s: float
+    index: int
+
+
+def peak_magnitude(values: np.ndarray, t_s: np.ndarray) -> Peak:
+    """Peak of |v| (Euclidean norm per frame) over the frames where v is finite."""
+    mag = np.linalg.norm(np.asarray(values, float), axis=1)
+    if not np.isfinite(mag).any():
+        return Peak(float("nan"), float("nan"), -1)
+    i = int(np.nanargmax(mag))
+    return Peak(float(mag[i]), float(t_s[i]), i)
+
+
+@dataclass(frozen=True)
+class SingularRun:
+    """One contiguous run of singular three-actuator frames [start, stop)."""
+
+    start: int
+    stop: int
+    t_first_s: float
+    t_last_s: float
+    theta11_first_deg: float
+    theta11_last_deg: float
+    max_cond: float
+
+    @property
+    def frames(self) -> int:
+        return self.stop - self.start
+
+
+def singular_runs(three: ThreeActuatorResult, theta11_rad: np.ndarray) -> list[SingularRun]:
+    """The runs of singular frames of a three-actuator result, with their times and θ11 ranges."""
+    singular, _ = frame_masks(three)
+    th = np.rad2deg(np.asarray(theta11_rad, float))
+    runs = []
+    for a, b in contiguous_runs(singular):
+        cond = three.cond[a:b]
+        runs.append(
+            SingularRun(
+                a, b, float(three.t_s[a]), float(three.t_s[b - 1]), float(th[a]), float(th[b - 1]),
+                float(np.nanmax(cond)) if np.isfinite(cond).any() else float("nan"),
+            )
+        )  # fmt: skip
+    return runs
+
+
+def _near_singular(t: float, runs: Sequence[SingularRun]) -> bool:
+    return any(r.t_first_s - NEAR_SINGULAR_S <= t <= r.t_last_s + NEAR_SINGULAR_S for r in runs)
+
+
+def _nanmax(a: np.ndarray) -> float:
+    a = np.asarray(a, float)
+    return float(np.nanmax(a)) if np.isfinite(a).any() else float("nan")
+
+
+def _symbol(name: str) -> str:
+    return name.replace("theta", "θ")
+
+
+def _k(k: float) -> str:
+    return f"{k:g}"
+
+
+# --- the report ---------------------------------------------------------------------------------------------
+
+
+def figure_captions(result: TrialAnalysis) -> dict[str, str]:
+    """One-line caption per figure file."""
+    scales = ", ".join(_k(k) for k in sorted(result.three))
+    k3 = reference_scale(result.three)
+    km = k3 if k3 in result.multi else reference_scale(result.multi)
+    act = ", ".join(_symbol(a) for a in result.three[k3].actuators)
+    return {
+        "fig13_wrist_path.png": "Fig. 13 — path of the wrist centre J_E (r1x, r1y, mm); three-actuator singular "
+        "frames marked.",
+        "fig14_displacement.png": "Fig. 14 — displacement analysis: θ1…θ12 (deg) and hD (mm) vs time, one row per "
+        "joint.",
+        "fig15_three_F42.png": f"Fig. 15 — three-actuator ({act}) F42, ulna on humerus (humeroulnar J_C), N, "
+        f"k = {_k(k3)}.",
+        "fig16_three_T42.png": f"Fig. 16 — three-actuator ({act}) T42 about J_C, N·m, k = {_k(k3)}.",
+        "fig17_three_F32.png": f"Fig. 17 — three-actuator ({act}) F32, radius on humerus (humeroradial J_B), N, "
+        f"k = {scales}.",
+        "fig18_three_T32.png": f"Fig. 18 — three-actuator ({act}) T32 about J_B, N·m, k = {scales}.",
+        "fig19_multi_F32.png": f"Fig. 19 — multi-actuator F32, radius on humerus (humeroradial J_B), N, k = {_k(km)}.",
+        "fig20_multi_T32.png": f"Fig. 20 — multi-actuator T32 about J_B, N·m, k = {_k(km)}.",
+        "fig21_multi_F12.png": f"Fig. 21 — multi-actuator F12, ground on humerus (shoulder J_A), N, k = {scales}.",
+        "fig22_multi_T12.png": f"Fig. 22 — multi-actuator T12 about J_A, N·m, k = {scales}.",
+        "compare_three_vs_multi.png": "Comparison — three- vs multi-actuator |F| and |T| at J_A, J_B, J_C, "
+        f"k = {_k(k3)}; off-scale three-actuator peaks marked ▲.",
+    }
+
+
+def _joint_label(joint: str, kind: str) -> str:
+    who, where = JOINT_WORDS[joint]
+    return f"{kind}{joint} ({where}, {who})"
+
+
+def _peak_table(result: TrialAnalysis, kind: str, runs_by_k: dict[float, list[SingularRun]]) -> list[str]:
+    unit = "N" if kind == "F" else "N·m"
+    lines = [
+        f"| joint | k | three-actuator peak \\|{kind}\\| ({unit}) | t (s) | "
+        f"multi-actuator peak \\|{kind}\\| ({unit}) | t (s) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for joint in THREE_ACTUATOR_JOINTS:
+        for k in sorted(result.three):
+            three = result.three[k]
+            w3 = three.wrenches.force_N[joint] if kind == "F" else three.wrenches.torque_Nm[joint]
+            p3 = peak_magnitude(w3, three.t_s)
+            if p3.value < ZERO_TOLERANCE:  # identically zero: the time of a rounding-noise peak means nothing
+                cells3 = [f"{p3.value:.4g}", "— (≡ 0)"]
+            else:
+                mark = " *" if _near_singular(p3.t_s, runs_by_k[k]) else ""
+                cells3 = [f"{p3.value:.4g}", f"{p3.t_s:.2f}{mark}"]
+            multi = result.multi.get(k)
+            if multi is not None and joint in multi.wrenches.joints:
+                wm = multi.wrenches.force_N[joint] if kind == "F" else multi.wrenches.torque_Nm[joint]
+                pm = peak_magnitude(wm, multi.t_s)
+                cellsm = [f"{pm.value:.4g}", f"{pm.t_s:.2f}"]
+            else:
+                cellsm = ["—", "—"]
+            lines.append(f"| {_joint_label(joint, kind)} | {_k(k)} | {' | '.join(cells3)} | {' | '.join(cellsm)} |")
+    return lines
+
+
+def render_report(result: TrialAnalysis) -> str:
+    """The markdown text of report.md."""
+    trial, motion = result.trial, result.motion
+    n = len(motion)
+    t = motion.t_s
+    name = trial.path.name if trial.path is not None else "(in-memory trial)"
+    scales = sorted(result.three)
+    rate = (n - 1) / (t[-1] - t[0]) if n > 1 and t[-1] > t[0] else float("nan")
+    L: list[str] = [f"# limbmodel report: {name}", "", f"Model and method: {CITATION}", ""]
+
+    L += ["## Trial", ""]
+    L.append(
+        f"- trial `{name}`: **{n} frames**, t = {t[0]:g}–{t[-1]:g} s ({rate:.4g} Hz), r1z = {motion.r1z_m * 1e3:g} mm"
+    )
+    L.append(f"- load scales analysed: k = {', '.join(map(_k, scales))} (k multiplies the robot load F_d, T_d; "
+             "not gravity)")  # fmt: skip
+    L.append("")
+
+    L += ["## Displacement analysis", ""]
+    ok = int(motion.ok.sum())
+    L.append(f"- frames solved: {ok}/{n}")
+    L.append(f"- max closure residual: {_nanmax(motion.closure_residual[motion.ok]) if ok else float('nan'):.2e} "
+             "(max-abs over the 12 closure equations, m / rad)")  # fmt: skip
+    failed = sorted(set(motion.status[~motion.ok].tolist()))
+    if failed:
+        L.append(f"- frames without a solution: {n - ok} ({', '.join(failed)})")
+    L.append("")
+
+    runs_by_k = {k: singular_runs(r, trial.theta11_rad) for k, r in result.three.items()}
+    L += ["## Three-actuator analysis", ""]
+    first = result.three[scales[0]]
+    act = ", ".join(_symbol(a) for a in first.actuators)
+    L.append(f"- actuator set: {act}; a frame is singular where the condition number of the 12×12 "
+             f"frictionless-closure matrix exceeds **{first.singular_cond:g}** (its wrenches are then not "
+             "reported, NaN)")  # fmt: skip
+    same = all(np.array_equal(frame_masks(r)[0], frame_masks(first)[0]) for r in result.three.values())
+    for k in scales if not same else scales[:1]:
+        r = result.three[k]
+        runs = runs_by_k[k]
+        count = sum(x.frames for x in runs)
+        where = "at every load scale" if same and len(scales) > 1 else f"at k = {_k(k)}"
+        L.append(f"- singular frames {where}: **{count}** of {n}, in {len(runs)} run(s); "
+                 f"max cond {_nanmax(r.cond):.3g}, min cond {np.nanmin(r.cond):.3g}")  # fmt: skip
+        if runs:
+            L += ["", "| run | frames | t (s) | θ11 (deg) | max cond |", "|---|---|---|---|---|"]
+            for i, x in enumerate(runs, 1):
+                L.append(f"| {i} | {x.frames} | {x.t_first_s:.2f}–{x.t_last_s:.2f} | "
+                         f"{x.theta11_first_deg:.2f} to {x.theta11_last_deg:.2f} | {x.max_cond:.3g} |")  # fmt: skip
+            L.append("")
+    for k in scales:
+        r = result.three[k]
+        _, other = frame_masks(r)
+        if other.any():
+            L.append(f"- other frames without a result at k = {_k(k)}: {int(other.sum())} "
+                     f"({', '.join(sorted(set(r.status[other].tolist())))})")  # fmt: skip
+    t32 = {k: _nanmax(np.abs(result.three[k].wrenches.torque_Nm["32"])) for k in scales}
+    zero = all(v < ZERO_TOLERANCE for v in t32.values())
+    L.append(f"- T32 ≡ 0 ({'yes' if zero else 'no'}): max |T32| = "
+             + ", ".join(f"{v:.2e} N·m (k = {_k(k)})" for k, v in t32.items()))  # fmt: skip
+    L.append("")
+
+    L += ["## Multi-actuator analysis (load-sharing QP)", ""]
+    for k in sorted(result.multi):
+        m = result.multi[k]
+        mok = m.status == "ok"
+        bad = sorted(set(m.status[~mok].tolist()))
+        L.append(f"- k = {_k(k)}: {int(mok.sum())}/{n} frames ok{' (' + ', '.join(bad) + ')' if bad else ''}; "
+                 f"QP max primal residual {_nanmax(m.primal_residual):.2e} (N, N·m), "
+                 f"max dual residual {_nanmax(m.dual_residual):.2e}")  # fmt: skip
+    L.append("")
+
+    L += ["## Peak joint loads", ""]
+    L.append("Peak magnitude (Euclidean norm of the frame-0 vector) over the frames with a valid result, and the "
+             "time it occurs. Each torque is taken about its joint's point "
+             f"({', '.join(f'{j}: {p}' for j, p in MOMENT_POINTS.items())}). The multi-actuator analysis has no "
+             f"F13, T13 (the robot acts through F_d, T_d). * marks a three-actuator peak within {NEAR_SINGULAR_S:g} s "
+             "of a singular run, where the three-actuator loads grow without bound.")  # fmt: skip
+    L += ["", "### Peak |joint torque|", "", *_peak_table(result, "T", runs_by_k)]
+    L += ["", "### Peak |joint force|", "", *_peak_table(result, "F", runs_by_k), ""]
+
+    L += ["## Figures", ""]
+    for file, caption in figure_captions(result).items():
+        L += [f"![{caption.split(' — ')[0]}]({file})", "", f"*{caption}* ([{file}]({file}))", ""]
+    return "\n".join(L).rstrip() + "\n"
