@@ -109,7 +109,8 @@ class DisplacementSolver:
 
     Newton's method with a backtracking line search on the residual norm, and a
     damped least-squares (Levenberg-Marquardt) step where the Newton matrix is
-    singular. The LU factors of the Newton matrix are kept from step to step and
+    singular. With r1x and r1y locked, a wrist beyond the reach of humerus plus
+    radius is reported 'unreachable' at once. The LU factors of the Newton matrix are kept from step to step and
     from frame to frame while they still contract the residual at least
     ``1 / REUSE_CONTRACTION`` times per step; otherwise the exact Jacobian is
     recomputed. ``locked`` may be any 3 of :data:`limbmodel.model.COORDINATES`.
@@ -124,6 +125,10 @@ class DisplacementSolver:
         self.locked_idx = limb.indices(self.locked)
         self.free_idx = np.array([i for i in range(limb.nq) if i not in set(self.locked_idx)], dtype=int)
         self.evaluator = ClosureEvaluator(limb)
+        # With r1x and r1y locked, a wrist farther from the shoulder than humerus + radius is out of reach.
+        p = limb.params
+        self._reach_m = float(np.linalg.norm(p.r3_AB) + np.linalg.norm(p.r7_BE))
+        self._wrist_xy = [self.locked.index(c) for c in ("r1x", "r1y")] if {"r1x", "r1y"} <= set(self.locked) else None
         self._lu: LU | None = None
         self._jf: np.ndarray | None = None
 
@@ -154,6 +159,10 @@ class DisplacementSolver:
         q = np.array(q_guess, dtype=float)
         q[self.locked_idx] = locked_values
         r = self.evaluator.evaluate(q).copy()
+        if self._wrist_xy is not None:
+            x, y = (locked_values[i] for i in self._wrist_xy)
+            if x * x + y * y + self.limb.r1z_m**2 > self._reach_m**2:
+                return FrameSolution(q, float(np.abs(r).max()), 0, STATUS_UNREACHABLE)
         norm2 = float(r @ r)
         for it in range(s.max_iterations + 1):
             err = float(np.abs(r).max())

@@ -1,4 +1,4 @@
-"""Small dense LU solves with a condition estimate, straight through LAPACK (no per-call copies)."""
+"""Small dense LU solves and condition numbers, straight through LAPACK (no per-call copies)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from scipy.linalg import lapack
 
 
 class LU:
-    """LU factorization of a square matrix, with its 1-norm condition estimate.
+    """LU factorization of a square matrix, with its 1-norm condition number.
 
     ``LU(a)`` factors ``a``; :meth:`solve` solves ``a x = b``. A C-ordered ``a`` is
     factored as the Fortran-ordered transpose, so no copy is made.
@@ -27,12 +27,14 @@ class LU:
         return x
 
     def cond(self) -> float:
-        """Estimated 1-norm condition number of ``a^T`` (= inf-norm condition of ``a``); inf if singular."""
+        """1-norm condition number of ``a^T`` (= the inf-norm condition number of ``a``); inf if singular.
+
+        Exact, from the inverse: ``||a^T||_1 · ||a^-T||_1``.
+        """
         if self.singular:
             return float("inf")
-        anorm = lapack.dlange("1", self._source)
-        rcond, info = lapack.dgecon(self._lu, anorm)
-        return float("inf") if rcond == 0.0 else 1.0 / float(rcond)
+        inverse, info = lapack.dgetri(self._lu, self._piv)
+        return float(lapack.dlange("1", self._source) * lapack.dlange("1", inverse))
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -49,8 +49,8 @@ class ThreeActuatorResult:
 
     ``efforts`` is (N, 3): the generalized force each actuator applies along its
     coordinate's positive direction, on the distal body (N·m for angles, N for hD,
-    r1x, r1y); e.g. for θ1 it is T12·Z0. ``cond`` is LAPACK's estimate of the 1-norm
-    condition number of the 12×12 frictionless-closure matrix (SI units);
+    r1x, r1y); e.g. for θ1 it is T12·Z0. ``cond`` is the 1-norm condition number of the
+    transposed 12×12 frictionless-closure matrix (SI units);
     ``singular`` flags frames where the actuator set cannot hold the mechanism
     (cond above ``singular_cond``). ``status`` is 'ok',
     'singular', or the displacement status of a frame that did not converge.

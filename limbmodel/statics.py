@@ -25,7 +25,7 @@ STATUS_SINGULAR = "singular"
 DEFAULT_SINGULAR_COND = 1e4
 """Frames whose frictionless-closure matrix has a condition number above this are singular.
 
-The estimate is LAPACK's 1-norm condition number of the 12×12 matrix in SI units; on the demo
+The measure is the 1-norm condition number of the transposed 12×12 matrix in SI units; on the demo
 trial it is about 1e3 away from the singularity and 1e5 at its peak (θ11 ≈ −69.2°).
 """
 
@@ -155,6 +155,9 @@ class ThreeActuatorSolver:
         jf = st.constraint_jacobian[:, self.free_idx]
         lu = LU(jf, transpose=True)
         cond = lu.cond()
+        if lu.singular:  # exactly singular: no loop wrenches hold the mechanism
+            wrenches[:] = np.nan
+            return np.full(3, np.nan), np.full(12, np.nan), cond
         lam = lu.solve(rhs[self.free_idx])
         tau = st.joint_wrenches(q, lam, wrenches)
         return tau[self.act_idx], lam, cond

@@ -1,0 +1,464 @@
+"""MeshCat animation of a trial's solved motion: ``limbmodel view`` and ``limbmodel view --html``.
+
+The bones are the primitive visuals of the shipped URDF (``limbmodel/data/fr_sucr_s.urdf``),
+placed by Pinocchio at every solved frame of the displacement analysis. The scene also shows
+the wrist path r1 on the robot plane and, optionally, the multi-actuator joint forces as
+arrows at J_A, J_B, J_C and J_Dr (:data:`FORCE_SCALE_M_PER_N`). A frame that did not solve
+holds the last solved pose and is reported on stderr.
+
+MeshCat is an optional extra (``pip install "limbmodel[viz]"``), imported only when a viewer
+is made. The HTML export needs no server: :class:`SceneRecorder` keeps the scene in memory
+and packs it, with MeshCat's viewer script, into one self-contained file. The live viewer
+runs a MeshCat server process bound to 127.0.0.1 only (ZMQ and web), see :class:`MeshcatServer`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import contextlib
+import io
+import subprocess
+import sys
+import tempfile
+import threading
+from collections.abc import Callable
+from importlib import resources
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from limbmodel.cli import EXIT_FRAMES_FAILED, EXIT_OK, StderrProgress, demo_trial_path
+from limbmodel.errors import InvalidParameterError, LimbModelError, OutputError
+from limbmodel.kinematics import STATUS_OK, Motion, solve_displacement
+from limbmodel.model import LimbModel, load
+from limbmodel.results import MultiActuatorResult
+from limbmodel.sharing import multi_actuator
+from limbmodel.trial import Trial, atomic_write_text, read_trial
+from limbmodel.urdf import URDF_NAME
+
+MESHCAT_MISSING = "MeshCat is not installed: pip install 'limbmodel[viz]'"
+
+ROOT = "limbmodel"
+"""Top node of everything limbmodel draws in the MeshCat scene."""
+
+FORCE_SCALE_M_PER_N = 2e-3
+"""Length of a joint-force arrow: 2 mm per N."""
+
+FORCE_POINTS: dict[str, tuple[str, int]] = {
+    "12": ("humerus", 0xE377C2),  # J_A: ground on humerus
+    "32": ("radius", 0x2CA02C),  # J_B: radius on humerus
+    "42": ("ulna", 0x1F77B4),  # J_C: ulna on humerus
+    "43": ("loop2_radius", 0x9467BD),  # J_Dr: ulna on radius
+}
+"""Joint -> (model frame whose origin is the point the force acts at, arrow colour 0xRRGGBB)."""
+
+_ARROW_RADIUS_M = 0.004
+_PATH_COLOR, _PLANE_COLOR = 0xFF7F0E, 0x4C72B0
+_HIDDEN_SCALE = [1e-9, 1e-9, 1e-9]  # an arrow with no valid force on a frame shrinks to nothing
+_SERVER_START_TIMEOUT_S = 30.0
+
+# Runs meshcat's own server with its web (HTTP/websocket) side bound to 127.0.0.1 (meshcat binds
+# ZMQ to 127.0.0.1 but the web server to every interface), and ends it when its stdin closes, i.e.
+# when limbmodel exits in any way, even killed.
+_SERVER_LAUNCHER = """\
+import functools, os, sys, threading
+import tornado.web
+from meshcat.servers import zmqserver
+threading.Thread(target=lambda: (sys.stdin.buffer.read(), os._exit(0)), daemon=True).start()
+tornado.web.Application.listen = functools.partialmethod(tornado.web.Application.listen, address="127.0.0.1")
+zmqserver.main()
+"""
+
+
+class ViewerError(LimbModelError):
+    """The viewer cannot be made: MeshCat missing, server failure, or nothing to show."""
+
+
+def import_meshcat() -> ModuleType:
+    """The meshcat package (with its animation and geometry modules), or a ViewerError saying how to install it."""
+    try:
+        import meshcat
+        import meshcat.animation
+        import meshcat.geometry
+    except ImportError:
+        raise ViewerError(MESHCAT_MISSING) from None
+    return meshcat
+
+
+def shipped_urdf_path() -> Path:
+    """The URDF shipped in the package, whose primitive visuals are the bones."""
+    return Path(str(resources.files("limbmodel").joinpath("data", URDF_NAME)))
+
+
+class SceneRecorder:
+    """In-memory stand-in for meshcat's ``ViewerWindow``: records the scene; no server, no browser.
+
+    Use it as ``meshcat.Visualizer(window=SceneRecorder())``. Like MeshCat's server, it keeps
+    per scene node the last object, transform and animation and the properties set since the
+    object, and :meth:`get_scene` packs them into the same self-contained HTML as
+    ``meshcat.Visualizer().static_html()``.
+    """
+
+    def __init__(self):
+        from meshcat.servers.tree import SceneTree
+
+        self.tree = SceneTree()
+
+    def send(self, command: Any) -> None:
+        """Record one meshcat command (set_object, set_transform, set_property, set_animation)."""
+        import umsgpack
+        from meshcat.servers.tree import find_node
+
+        data = command.lower()
+        node = find_node(self.tree, [p for p in data["path"].split("/") if p])
+        packed = umsgpack.packb(data)
+        kind = data["type"]
+        if kind == "set_object":
+            node.object, node.properties = packed, []
+        elif kind == "set_transform":
+            node.transform = packed
+        elif kind == "set_property":
+            node.properties.append(packed)
+        elif kind == "set_animation":
+            node.animation = packed
+        else:
+            raise ViewerError(f"the HTML export cannot record a MeshCat '{kind}' command")
+
+    def get_scene(self) -> str:
+        """The recorded scene as one HTML page: MeshCat's viewer script plus every command, base64-inlined."""
+        from meshcat.servers.tree import walk
+
+        commands = []
+        for node in walk(self.tree):
+            blobs = [node.object, *node.properties, node.transform, node.animation]
+            commands += [_command_js(b) for b in blobs if b is not None]
+        script = (Path(import_meshcat().__file__).parent / "viewer" / "dist" / "main.min.js").read_text("utf-8")
+        return _HTML_PAGE.format(script=script, commands="".join(commands))
+
+
+def _command_js(blob: bytes) -> str:
+    """JavaScript that feeds one msgpack-packed command to the viewer, as MeshCat's server does."""
+    return (
+        f'\nfetch("data:application/octet-binary;base64,{base64.b64encode(blob).decode("ascii")}")\n'
+        "    .then(res => res.arrayBuffer())\n"
+        "    .then(buffer => viewer.handle_command_bytearray(new Uint8Array(buffer)));\n"
+    )
+
+
+_HTML_PAGE = """<!DOCTYPE html>
+<html>
+<head><meta charset="utf-8"><title>limbmodel: F_R-SUCr-S upper limb (MeshCat)</title></head>
+<body>
+<div id="meshcat-pane"></div>
+<script>
+{script}
+</script>
+<script>
+var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
+{commands}
+</script>
+<style>
+body {{ margin: 0; }}
+#meshcat-pane {{ width: 100vw; height: 100vh; overflow: hidden; }}
+</style>
+</body>
+</html>
+"""
+
+
+class MeshcatServer:
+    """A MeshCat server process listening on 127.0.0.1 only, and a ``meshcat.Visualizer`` connected to it.
+
+    A context manager: the process is killed and reaped on exit, whatever happened.
+    ``web_url`` is the address to open in a browser.
+    """
+
+    def __init__(self, timeout_s: float = _SERVER_START_TIMEOUT_S):
+        meshcat = import_meshcat()
+        self.visualizer = None
+        self._log = tempfile.TemporaryFile()  # noqa: SIM115 -- the server's stderr, open as long as it runs
+        self.process = subprocess.Popen(
+            [sys.executable, "-u", "-c", _SERVER_LAUNCHER],
+            stdin=subprocess.PIPE,  # never written: closes when limbmodel exits
+            stdout=subprocess.PIPE,
+            stderr=self._log,
+            start_new_session=True,  # Ctrl-C reaches limbmodel only; limbmodel stops the server
+        )
+        try:
+            zmq_url, self.web_url = self._read_urls(timeout_s)
+            with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints the URL; limbmodel prints it itself
+                self.visualizer = meshcat.Visualizer(zmq_url=zmq_url)
+        except BaseException:
+            self.close()
+            raise
+
+    def _read_urls(self, timeout_s: float) -> tuple[str, str]:
+        """The server's ZMQ and web URLs, from the first lines it prints; ViewerError if it does not start."""
+        urls: dict[str, str] = {}
+
+        def read() -> None:
+            for raw in self.process.stdout:
+                key, _, value = raw.decode("utf-8", "replace").strip().partition("=")
+                if key in ("zmq_url", "web_url"):
+                    urls[key] = value
+                if len(urls) == 2:
+                    return
+
+        reader = threading.Thread(target=read, daemon=True)
+        reader.start()
+        reader.join(timeout_s)
+        if len(urls) < 2:
+            if not reader.is_alive():  # its stdout closed: the server has exited or is exiting
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    self.process.wait(timeout=5.0)
+            code = self.process.poll()
+            state = f"exited with code {code}" if code is not None else f"did not start within {timeout_s:g} s"
+            self._log.seek(0)
+            log = self._log.read().decode("utf-8", "replace").strip()[-2000:]
+            raise ViewerError(f"the MeshCat server {state}" + (f":\n{log}" if log else ""))
+        return urls["zmq_url"], urls["web_url"]
+
+    def close(self) -> None:
+        """Stop the server process and release its pipes and the ZMQ socket."""
+        if self.process.poll() is None:
+            self.process.kill()
+        self.process.wait()
+        self.process.stdin.close()
+        self.process.stdout.close()
+        self._log.close()
+        if self.visualizer is not None:
+            self.visualizer.window.zmq_socket.close(linger=0)
+
+    def __enter__(self) -> MeshcatServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def serve_until_interrupted(server: MeshcatServer, poll_s: float = 0.2) -> None:
+    """Block until Ctrl-C (KeyboardInterrupt); a ViewerError if the server process dies first."""
+    try:
+        while True:
+            try:
+                code = server.process.wait(timeout=poll_s)
+            except subprocess.TimeoutExpired:
+                continue
+            raise ViewerError(f"the MeshCat server stopped unexpectedly (exit code {code})")
+    except KeyboardInterrupt:
+        return
+
+
+def held_poses(motion: Motion) -> np.ndarray:
+    """(N, nq) configurations to show: a frame that did not solve holds the last solved pose
+    (frames before the first solved one show that one). ViewerError if no frame solved."""
+    ok = motion.ok
+    if not ok.any():
+        raise ViewerError("no frame of the trial solved; there is no motion to show")
+    last = np.maximum.accumulate(np.where(ok, np.arange(len(ok)), -1))
+    last[last < 0] = np.flatnonzero(ok)[0]
+    return motion.q[last]
+
+
+def _add_arrow(meshcat: ModuleType, node: Any, color: int) -> None:
+    """A 1 m shaft along +Y from ``node``'s origin; scale the node's Y to size it.
+
+    MeshCat cylinders are centred on their Y axis, so the shaft is a child node lifted by 0.5 m.
+    Joint forces run mostly along the bones, so the shaft is drawn over them (no depth test;
+    transparent objects are drawn after the opaque bones).
+    """
+    material = meshcat.geometry.MeshLambertMaterial(color=color, transparent=True, opacity=0.95, depthTest=False)
+    node["shaft"].set_object(meshcat.geometry.Cylinder(1.0, _ARROW_RADIUS_M), material)
+    lift = np.eye(4)
+    lift[1, 3] = 0.5
+    node["shaft"].set_transform(lift)
+
+
+def _arrow_pose(point_m: np.ndarray, force_N: np.ndarray) -> tuple[np.ndarray, list[float]]:
+    """Transform (4, 4) and scale of the arrow of ``force_N`` (N) at ``point_m`` (m)."""
+    length = float(np.linalg.norm(force_N)) * FORCE_SCALE_M_PER_N
+    pose = np.eye(4)
+    pose[:3, 3] = point_m
+    if not np.isfinite(length) or length <= 0.0:
+        return pose, _HIDDEN_SCALE
+    pose[:3, :3] = pin.Quaternion.FromTwoVectors(np.array([0.0, 1.0, 0.0]), force_N / np.linalg.norm(force_N)).matrix()
+    return pose, [1.0, length, 1.0]
+
+
+def _add_robot_plane(meshcat: ModuleType, vis: Any, trial: Trial) -> None:
+    """The wrist path r1 as a line, on a translucent patch of the robot plane z = r1z."""
+    mg = meshcat.geometry
+    path = np.asarray(trial.r1_m, dtype=np.float32).T
+    line = mg.LineBasicMaterial(color=_PATH_COLOR, transparent=True, depthTest=False)  # drawn over the wrist
+    vis[f"{ROOT}/wrist_path"].set_object(mg.Line(mg.PointsGeometry(path), line))
+    lo, hi = trial.r1_m.min(axis=0) - 0.08, trial.r1_m.max(axis=0) + 0.08
+    thickness = 0.002
+    plane = mg.Box([hi[0] - lo[0], hi[1] - lo[1], thickness])
+    vis[f"{ROOT}/robot_plane"].set_object(plane, mg.MeshLambertMaterial(color=_PLANE_COLOR, opacity=0.25))
+    centre = np.eye(4)
+    centre[:3, 3] = [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, trial.r1z_m - thickness]
+    vis[f"{ROOT}/robot_plane"].set_transform(centre)
+
+
+def _centre_view(meshcat: ModuleType, vis: Any, centre_m: np.ndarray) -> None:
+    """Shift the drawing so that ``centre_m`` (m, frame 0) sits where MeshCat's camera orbits, and aim the camera.
+
+    MeshCat 0.3's camera always orbits the scene origin, so the limb moves instead. Frame 0 is drawn as a
+    triad at the shoulder J_A; MeshCat's own axes, which would no longer mark it, are hidden.
+    """
+    shift = np.eye(4)
+    shift[:3, 3] = -np.asarray(centre_m)
+    vis[ROOT].set_transform(shift)
+    vis[f"{ROOT}/frame0"].set_object(meshcat.geometry.triad(0.1))
+    vis["/Axes"].set_property("visible", False)
+    offset = np.array([0.15, -0.4, 0.3])  # camera from the centre, m, frame 0 (Z up): front, right, above
+    vis["/Cameras/default/rotated/<object>"].set_property("position", [offset[0], offset[2], -offset[1]])
+
+
+def build_scene(
+    vis: Any,
+    limb: LimbModel,
+    trial: Trial,
+    motion: Motion,
+    forces: MultiActuatorResult | None = None,
+    fps: float = 30.0,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> None:
+    """Load the bones, the robot plane and the wrist path into ``vis`` and animate the motion.
+
+    One animation frame per sample, played at ``fps`` (frames/s). With ``forces`` the joint
+    forces F12, F32, F42, F43 (N) are drawn as arrows at J_A, J_B, J_C, J_Dr.
+    """
+    meshcat = import_meshcat()
+    from pinocchio.visualize import MeshcatVisualizer
+
+    visual_model = pin.buildGeomFromUrdf(limb.model, str(shipped_urdf_path()), pin.GeometryType.VISUAL)
+    viz = MeshcatVisualizer(limb.model, None, visual_model)
+    viz.initViewer(viewer=vis)
+    viz.loadViewerModel(rootNodeName=f"{ROOT}/limb")
+    poses = held_poses(motion)
+    viz.display(poses[0])
+    _add_robot_plane(meshcat, vis, trial)
+    if forces is not None:
+        for joint, (_, color) in FORCE_POINTS.items():
+            _add_arrow(meshcat, vis[f"{ROOT}/forces/F{joint}"], color)
+    model, data, gdata = viz.model, viz.data, viz.visual_data
+    nodes = [viz.getViewerNodeName(g, pin.GeometryType.VISUAL) for g in visual_model.geometryObjects]
+    frame_ids = {joint: model.getFrameId(frame) for joint, (frame, _) in FORCE_POINTS.items()}
+    anim = meshcat.animation.Animation(default_framerate=fps)
+    n = len(poses)
+    for k, q in enumerate(poses):
+        pin.framesForwardKinematics(model, data, q)
+        pin.updateGeometryPlacements(model, data, visual_model, gdata)
+        frame = anim.at_frame(vis, k)
+        for node, placement in zip(nodes, gdata.oMg, strict=True):
+            frame[node].set_transform(placement.homogeneous)
+        if forces is not None:
+            for joint, fid in frame_ids.items():
+                pose, scale = _arrow_pose(data.oMf[fid].translation, forces.wrenches.force_N[joint][k])
+                frame[f"{ROOT}/forces/F{joint}"].set_transform(pose)
+                frame[f"{ROOT}/forces/F{joint}"].set_property("scale", "vector3", scale)
+        if progress is not None:
+            progress("animation", k + 1, n)
+    pin.framesForwardKinematics(model, data, poses[0])
+    points = np.vstack([trial.r1_m, *(data.oMf[fid].translation for fid in frame_ids.values())])
+    _centre_view(meshcat, vis, (points.min(axis=0) + points.max(axis=0)) / 2)
+    vis.set_animation(anim, play=True, repetitions=1)
+
+
+def solve_trial(
+    trial: Trial, with_forces: bool, progress: Callable[[str, int, int], None] | None = None
+) -> tuple[LimbModel, Motion, MultiActuatorResult | None]:
+    """The paper's limb, the trial's displacement analysis and, if asked, its multi-actuator forces (k = 1)."""
+    limb = load(r1z_m=trial.r1z_m)
+
+    def stage(name: str) -> Callable[[int, int], None] | None:
+        return None if progress is None else (lambda k, n: progress(name, k, n))
+
+    motion = solve_displacement(limb, trial.inputs, trial.t_s, progress=stage("displacement"))
+    forces = None
+    if with_forces:
+        forces = multi_actuator(limb, motion, trial.Fd_N, trial.Td7_Nm, progress=stage("multi-actuator k=1"))
+    return limb, motion, forces
+
+
+def _frames_without_result(motion: Motion, forces: MultiActuatorResult | None) -> int:
+    """Report on stderr the frames shown with a held pose or without force arrows; return how many."""
+    skipped = ~motion.ok
+    if skipped.any():
+        statuses, counts = np.unique(motion.status[skipped], return_counts=True)
+        reasons = ", ".join(f"{s}: {c}" for s, c in zip(statuses, counts, strict=True))
+        first = motion.t_s[np.flatnonzero(skipped)[0]]
+        print(
+            f"view: {int(skipped.sum())} of {len(motion)} frames did not solve ({reasons}; first at t = {first:.3f} s);"
+            " the limb holds its last solved pose there",
+            file=sys.stderr,
+        )
+    bad = skipped.copy()
+    if forces is not None:
+        no_force = (forces.status != STATUS_OK) & motion.ok
+        if no_force.any():
+            print(
+                f"view: {int(no_force.sum())} solved frames have no multi-actuator forces; no arrows there",
+                file=sys.stderr,
+            )
+        bad |= no_force
+    return int(bad.sum())
+
+
+def animation_fps(trial: Trial, fps: float | None) -> float:
+    """Frame rate (frames/s): ``fps`` if given, else one frame per sample at the trial's median time step."""
+    if fps is None:
+        dt = np.diff(trial.t_s)
+        return float(1.0 / np.median(dt)) if dt.size else 30.0
+    if not (np.isfinite(fps) and fps > 0):
+        raise InvalidParameterError(f"--fps must be a positive number of frames per second, got {fps:g}")
+    return float(fps)
+
+
+def _check_html_target(path: Path, overwrite: bool) -> None:
+    """Refuse before any work an HTML path that cannot be written or exists (unless ``overwrite``)."""
+    if path.is_dir():
+        raise OutputError(f"'{path}' is a directory; --html needs a file name")
+    if path.exists() and not overwrite:
+        raise OutputError(f"'{path}' already exists; pass --overwrite to replace it")
+    if not path.parent.is_dir():
+        raise OutputError(f"cannot write '{path}': directory '{path.parent}' does not exist")
+
+
+def view_command(args: argparse.Namespace) -> int:
+    """``limbmodel view``: animate a trial's solved motion, live in MeshCat or exported to ``--html``.
+
+    ``args`` holds ``trial`` (Path or None for the demo trial), ``html`` (Path or None),
+    ``fps`` (frames/s or None), ``forces``, ``overwrite`` and ``quiet``. The HTML export
+    returns 0, or 1 if some frames did not solve (written with held poses). The live viewer
+    prints its URL on stdout, serves until Ctrl-C and then returns 0.
+    """
+    meshcat = import_meshcat()
+    if args.html is not None:
+        _check_html_target(args.html, args.overwrite)
+    trial = read_trial(args.trial if args.trial is not None else demo_trial_path())
+    fps = animation_fps(trial, args.fps)
+    progress = StderrProgress(sys.stderr, quiet=args.quiet)
+    limb, motion, forces = solve_trial(trial, args.forces, progress)
+    failed = _frames_without_result(motion, forces)
+    if forces is not None and not args.quiet:
+        print(f"view: force arrows are {FORCE_SCALE_M_PER_N * 1e3:g} mm per N", file=sys.stderr)
+    if args.html is not None:
+        vis = meshcat.Visualizer(window=SceneRecorder())
+        build_scene(vis, limb, trial, motion, forces, fps, progress)
+        atomic_write_text(args.html, vis.static_html())
+        if not args.quiet:
+            print(f"wrote {args.html}", file=sys.stderr)
+        return EXIT_FRAMES_FAILED if failed else EXIT_OK
+    with MeshcatServer() as server:
+        build_scene(server.visualizer, limb, trial, motion, forces, fps, progress)
+        print(server.web_url, flush=True)
+        if not args.quiet:
+            print("view: serving the animation; press Ctrl-C to stop", file=sys.stderr)
+        serve_until_interrupted(server)
+    return EXIT_OK
