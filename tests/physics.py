@@ -16,12 +16,14 @@ robot load, the latter held constant in frame 0).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
 
-from limbmodel.model import COORDINATES, LimbModel
+from limbmodel.kinematics import STATUS_OK, DisplacementSolver, Motion, SolverSettings
+from limbmodel.model import COORDINATES, INPUTS, LimbModel
 
 # Coordinate -> (joint of the paper whose wrench it carries, sign of the parent->child wrench).
 # F_ij is what link i exerts on link j. S chain: ground (1) -> humerus (2); elbow spherical:
@@ -201,3 +203,36 @@ def potential_terms(limb: LimbModel, q: np.ndarray, Fd_N: np.ndarray) -> tuple[f
     G = geometry(limb, q)
     v = -(p.m2_kg * g @ G.com2 + p.m3_kg * g @ G.com3 + p.m4_kg * g @ G.com4) - np.asarray(Fd_N, float) @ G.E
     return float(v), G.R07
+
+
+def stacked_equilibrium(res: dict[str, np.ndarray]) -> np.ndarray:
+    """The 18 residuals in the order humerus F, T; ulna F, T; radius F, T."""
+    keys = ("humerus_F", "humerus_T", "ulna_F", "ulna_T", "radius_F", "radius_T")
+    return np.concatenate([res[k] for k in keys])
+
+
+def sub_motion(motion: Motion, rows) -> Motion:
+    """The frames ``rows`` (index array or slice) of a motion, as a new Motion."""
+    return dataclasses.replace(
+        motion,
+        t_s=motion.t_s[rows].copy(),
+        q=motion.q[rows].copy(),
+        closure_residual=motion.closure_residual[rows].copy(),
+        status=motion.status[rows].copy(),
+        iterations=motion.iterations[rows].copy(),
+    )
+
+
+def perturbed_configuration(
+    limb: LimbModel, q0: np.ndarray, offsets, locked=INPUTS, tolerance: float = 1e-12
+) -> np.ndarray | None:
+    """A closed configuration near q0: the ``locked`` coordinates moved by ``offsets``, closure re-solved.
+
+    Returns None if the solver does not converge or leaves the anatomical branch (|hD| > 5 mm).
+    """
+    solver = DisplacementSolver(limb, locked, SolverSettings(tolerance=tolerance))
+    idx = limb.indices(locked)
+    sol = solver.solve(q0, q0[idx] + np.asarray(offsets, float))
+    if sol.status != STATUS_OK or abs(sol.q[limb.index("hD")]) > 5e-3:
+        return None
+    return sol.q
