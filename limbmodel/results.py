@@ -72,9 +72,11 @@ class MultiActuatorResult:
     """Multi-actuator (load-sharing QP) force analysis of a trial.
 
     ``objective`` is J of spec eq. (24) (SI units); ``primal_residual`` the max-abs
-    equilibrium residual (N, N·m) and ``dual_residual`` the max-abs KKT stationarity
-    residual of the QP; ``iterations`` ProxSuite's iteration counts. ``status`` is
-    'ok', the ProxSuite status of a frame that failed, or the displacement status.
+    violation of equilibrium and bounds (N, N·m) and ``dual_residual`` the max-abs KKT
+    stationarity residual of the QP; ``iterations`` ProxSuite's iteration counts.
+    ``status`` is 'ok'; 'infeasible' where equilibrium and bounds cannot be met
+    together; 'max_iterations' where ProxSuite stopped short; or the displacement
+    status of a frame that has no configuration.
     """
 
     t_s: np.ndarray

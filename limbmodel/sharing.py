@@ -99,7 +99,8 @@ class SharingProblemBuilder:
     """Builds the equilibrium constraints (3)-(6), (25)-(26) at a configuration from Pinocchio's frames.
 
     ``A`` has constant identity blocks and four moment-arm blocks ``[r]×`` that change
-    with the configuration; :meth:`build` rewrites only those, in place.
+    with the configuration; :meth:`build` rewrites only those in its template and
+    returns a problem with its own copies.
     """
 
     # Column offset of each variable block in x: F12, T12, F32, T32, F42, T42, F43, T43.
@@ -168,7 +169,7 @@ class SharingProblemBuilder:
         b[9:12] = -cross(r_c4m, w4)
         b[12:15] = -Fd_N - w3
         b[15:18] = -(r07 @ Td7_Nm) - cross(r_be, Fd_N) - cross(r_b3m, w3)
-        return SharingProblem(self.H, self._A, b, self.lower, self.upper)
+        return SharingProblem(self.H, self._A.copy(), b.copy(), self.lower, self.upper)
 
 
 @dataclass
@@ -198,12 +199,16 @@ class LoadSharingSolver:
         proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED: STATUS_MAX_ITER,
     }
 
-    def __init__(self, has_bounds: bool = False, eps_abs: float = 1e-10, max_iter: int = 1000):
+    INFEASIBLE_RESIDUAL = 1e-6
+    """A frame that stops at the iteration limit with a primal residual above this (N, N·m) is infeasible."""
+
+    def __init__(self, has_bounds: bool = False, eps_abs: float = 1e-10, max_iter: int = 200, max_iter_in: int = 50):
         self.has_bounds = has_bounds
         self.qp = proxqp.dense.QP(24, 18, 0, has_bounds, proxqp.dense.HessianType.Diagonal)
         self.qp.settings.eps_abs = eps_abs
         self.qp.settings.eps_rel = 0.0
         self.qp.settings.max_iter = max_iter
+        self.qp.settings.max_iter_in = max_iter_in  # bounds ProxSuite's total work on an infeasible frame
         self.qp.settings.verbose = False
         self._initialized = False
         self._g = np.zeros(24)
@@ -227,6 +232,10 @@ class LoadSharingSolver:
         x = res.x.copy()
         status = self._STATUS.get(res.info.status, str(res.info.status))
         primal = float(np.abs(problem.A @ x - problem.b).max())
+        if self.has_bounds:
+            primal = max(primal, float(np.max(problem.lower - x)), float(np.max(x - problem.upper)))
+        if status == STATUS_MAX_ITER and primal > self.INFEASIBLE_RESIDUAL:
+            status = STATUS_INFEASIBLE  # equilibrium and bounds cannot be met together
         stationarity = problem.H @ x + problem.A.T @ res.y
         if self.has_bounds:
             stationarity += res.z

@@ -48,6 +48,18 @@ COORDINATE_JOINT: dict[str, tuple[str, float]] = {
 }
 
 WRENCH_COLUMNS_JOINTS = ("12", "32", "42", "43", "13")
+TOL = 1e-9  # N, N·m: the tolerance of every equilibrium / frictionless check
+
+
+def tolerance(mag: float, closure: float = 0.0) -> float:
+    """1e-9 absolute, loosened by 1e-13 relative for ill-conditioned (large-force) frames.
+
+    ``closure`` is the configuration's closure residual (m, rad): eqs. (3)-(8) and the
+    joint axes hold exactly only on a closed loop, so a force of size ``mag`` leaves a
+    moment error of about ``mag * closure``. The demo motion is closed to 1e-10, the
+    configurations the tests generate to 1e-12.
+    """
+    return TOL + (1e-13 + closure) * mag
 
 
 def wrench_columns(joints=WRENCH_COLUMNS_JOINTS) -> list[str]:

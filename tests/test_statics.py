@@ -1,0 +1,398 @@
+"""Three-actuator force analysis (spec §5): golden values, equilibrium, frictionless joints, virtual work.
+
+The physics is checked against equations written out independently in ``physics.py``.
+Generalized-force sign convention (that of ``pinocchio.rnea`` and of the reported efforts):
+tau_i is the generalized force the parent side of coordinate i's joint exerts on the child side,
+so that tau_i = dV/dq_i along the closed-loop motion with the other two actuators locked, where
+V = -sum_i m_i g·c_i - F_d·J_E - T_d0·phi is the potential of gravity and of the robot load
+(F_d and T_d0 = R_0_7 T_d7 held constant in frame 0, phi the rotation of the radius).
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import physics as ph
+import pinocchio as pin
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from limbmodel.errors import InvalidParameterError, UnknownCoordinateError
+from limbmodel.kinematics import DisplacementSolver, SolverSettings, closure_jacobian
+from limbmodel.model import COORDINATES, DEFAULT_ACTUATORS
+from limbmodel.results import THREE_ACTUATOR_JOINTS
+from limbmodel.statics import DEFAULT_SINGULAR_COND, STATUS_SINGULAR, ThreeActuatorSolver, three_actuator
+
+N_DEMO = 889
+TOL = ph.TOL  # N, N·m
+COLUMNS = ph.wrench_columns()
+SUBSETS = list(itertools.combinations(COORDINATES, 3))
+SINGULAR_TIMES_S = (4.94, 8.38)
+SINGULAR_THETA11_DEG = -69.2
+
+frames = st.integers(0, N_DEMO - 1)
+loads = st.lists(st.floats(-20.0, 20.0), min_size=6, max_size=6).map(lambda v: (np.array(v[:3]), np.array(v[3:]) / 10))
+offsets = st.tuples(st.floats(-0.02, 0.02), st.floats(-0.02, 0.02), st.floats(-0.2, 0.2))
+
+
+def result_columns(result) -> dict[str, np.ndarray]:
+    """{'F12x_N': (N,), ...} from a result's wrenches."""
+    out = {}
+    for j in result.wrenches.joints:
+        for kind, arr in (("F", result.wrenches.force_N[j]), ("T", result.wrenches.torque_Nm[j])):
+            for a, ax in enumerate("xyz"):
+                out[f"{kind}{j}{ax}_{'N' if kind == 'F' else 'Nm'}"] = arr[:, a]
+    return out
+
+
+def stacked(result) -> np.ndarray:
+    """(N, 30) wrench matrix of a result, spec column order."""
+    cols = result_columns(result)
+    return np.column_stack([cols[c] for c in COLUMNS])
+
+
+@pytest.fixture(scope="module")
+def default_result(limb, demo_motion, demo_trial):
+    return three_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm)
+
+
+def solve_frame(limb, q, Fd, Td7, actuators=DEFAULT_ACTUATORS):
+    """(efforts, wrenches dict, cond, solver, lam) from ThreeActuatorSolver at one configuration."""
+    solver = ThreeActuatorSolver(limb, actuators)
+    out = np.zeros((len(THREE_ACTUATOR_JOINTS), 6))
+    eff, lam, cond = solver.solve(q, np.asarray(Fd, float), np.asarray(Td7, float), out)
+    return eff, ph.wrenches_from_frame(out, THREE_ACTUATOR_JOINTS), cond, solver, lam
+
+
+def check_frictionless(limb, q, w, actuators, efforts, closure=0.0):
+    """Spec eqs. (9)-(23): zero generalized force on the 12 free coordinates, the efforts on the actuated."""
+    assert all(np.all(np.isfinite(np.concatenate(v))) for v in w.values()), w
+    gf = ph.generalized_forces(limb, q, w)
+    mag = max(float(np.max(np.abs(np.concatenate(v)))) for v in w.values())
+    tol = ph.tolerance(mag, closure)
+    free = {n: gf[n] for n in COORDINATES if n not in actuators}
+    assert len(free) == 12
+    bad = {n: v for n, v in free.items() if abs(v) > tol}
+    assert not bad, f"non-zero generalized force on frictionless coordinates {bad} (tol {tol:.1e})"
+    for name, e in zip(actuators, efforts, strict=True):
+        assert abs(gf[name] - e) <= tol, (name, gf[name], e)
+
+
+# --- golden values ---------------------------------------------------------------------------
+
+
+def test_golden_three_actuator_ok_frames(default_result, reference):
+    ref = reference["forces_three_actuator"]
+    assert len(ref) == N_DEMO == len(default_result.t_s)
+    np.testing.assert_allclose(default_result.t_s, ref["t_s"], atol=1e-9)
+    ok = default_result.status == "ok"
+    assert ok.sum() > 0.95 * N_DEMO
+    cols = result_columns(default_result)
+    assert set(cols) == set(COLUMNS)
+    for c in COLUMNS:
+        err = np.abs(cols[c][ok] - ref[c][ok])
+        assert np.all(np.isfinite(cols[c][ok])), c
+        assert err.max() <= 1e-6, f"{c}: max error {err.max():.3e} at t={ref['t_s'][ok][err.argmax()]}"
+
+
+def test_golden_ill_conditioned_frames_solved_directly(limb, demo_motion, demo_trial, default_result, reference):
+    """Frames flagged singular (NaN by design), and every frame near the singularity, solved one by one."""
+    ref = reference["forces_three_actuator"]
+    near = np.flatnonzero(default_result.singular | (default_result.cond > 1e4))
+    assert len(near) >= 4, "expected ill-conditioned frames near t = 4.94 s and 8.38 s"
+    solver = ThreeActuatorSolver(limb)
+    out = np.zeros((5, 6))
+    for k in near:
+        solver.solve(demo_motion.q[k], demo_trial.Fd_N[k], demo_trial.Td7_Nm[k], out)
+        mine = out.reshape(-1)  # joint-major, F then T: the spec column order
+        theirs = np.array([ref[c][k] for c in COLUMNS])
+        scale = np.abs(theirs).max()
+        assert np.abs(mine - theirs).max() <= 1e-6 * scale, (k, np.abs(mine - theirs).max(), scale)
+
+
+def test_singularity_is_flagged_at_theta11_minus_69(default_result, demo_motion):
+    """Spec §5: the demo trial's singularity (theta11 ≈ -69.2°, t ≈ 4.94 s, 8.38 s) is detected and flagged."""
+    r = default_result
+    for t0 in SINGULAR_TIMES_S:
+        window = np.abs(r.t_s - t0) <= 0.015
+        assert r.singular[window].any(), (
+            f"no frame flagged singular near t={t0} s; cond there {r.cond[window]} "
+            f"(threshold {r.singular_cond:.0e}), |F32z| {np.abs(r.wrenches.force_N['32'][window, 2])}"
+        )
+    flagged = r.singular
+    assert np.all(r.status[flagged] == STATUS_SINGULAR)
+    assert np.all(r.cond[flagged] > r.singular_cond)
+    assert np.all(np.abs(np.rad2deg(demo_motion["theta11"][flagged]) - SINGULAR_THETA11_DEG) < 2.0)
+    assert np.all(np.isnan(stacked(r)[flagged])) and np.all(np.isnan(r.efforts[flagged]))
+    # No frame left unflagged carries the blown-up values.
+    ok = r.status == "ok"
+    frame_max = np.abs(stacked(r)[ok]).max(axis=1)
+    typical = np.median(frame_max)
+    assert frame_max.max() < 20 * typical, (frame_max.max(), typical, r.t_s[ok][frame_max.argmax()])
+
+
+def test_singular_flagging_mechanics(limb, demo_motion, demo_trial, default_result):
+    """With a threshold the demo trial reaches, exactly the frames above it are flagged and blanked."""
+    threshold = 3 * DEFAULT_SINGULAR_COND
+    r = three_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, singular_cond=threshold)
+    np.testing.assert_allclose(r.cond, default_result.cond, rtol=1e-9)
+    flagged = r.cond > threshold
+    assert flagged.sum() >= 2
+    np.testing.assert_array_equal(r.singular, flagged)
+    np.testing.assert_array_equal(r.status == STATUS_SINGULAR, flagged)
+    assert np.all(np.isnan(stacked(r)[flagged])) and np.all(np.isnan(r.efforts[flagged]))
+    assert np.all(np.isfinite(stacked(r)[~flagged])) and np.all(np.isfinite(r.efforts[~flagged]))
+    ts = r.t_s[flagged]
+    assert np.all(np.min(np.abs(ts[:, None] - np.array(SINGULAR_TIMES_S)[None, :]), axis=1) <= 0.02), ts
+    for t0 in SINGULAR_TIMES_S:
+        assert np.any(np.abs(ts - t0) <= 0.02), (t0, ts)
+    assert np.all(np.abs(np.rad2deg(demo_motion["theta11"][flagged]) - SINGULAR_THETA11_DEG) < 1.0)
+    # Frames unflagged under both thresholds are unchanged by it.
+    both = ~flagged & (default_result.status == "ok")
+    assert both.sum() > 0.95 * N_DEMO
+    np.testing.assert_array_equal(stacked(r)[both], stacked(default_result)[both])
+
+
+# --- equilibrium (spec eqs. 3-8) ---------------------------------------------------------------
+
+
+def test_masses_are_the_papers(limb):
+    p = limb.params
+    assert p.m2_kg == pytest.approx(2.1, abs=1e-12)
+    assert p.m3_kg == pytest.approx(0.6, abs=1e-12)
+    assert p.m4_kg == pytest.approx(0.6, abs=1e-12)
+    np.testing.assert_allclose(p.gravity, [0.0, 0.0, -9.81])
+
+
+def test_equilibrium_every_demo_frame(limb, demo_motion, demo_trial, default_result):
+    ok = np.flatnonzero(default_result.status == "ok")
+    x = stacked(default_result)
+    worst = 0.0
+    for k in ok:
+        w = ph.wrenches_from_frame(x[k].reshape(5, 6))
+        res = ph.max_equilibrium_residual(limb, demo_motion.q[k], w, demo_trial.Fd_N[k], demo_trial.Td7_Nm[k])
+        mag = np.abs(x[k]).max()
+        assert res <= ph.tolerance(mag, demo_motion.closure_residual[k]), (k, res)
+        worst = max(worst, res)
+    assert worst > 0.0  # the residuals are really computed
+
+
+@settings(deadline=None, max_examples=20)
+@given(k=frames, d=offsets, load=loads)
+def test_equilibrium_random_closed_configurations(limb, demo_motion, k, d, load):
+    q = ph.perturbed_configuration(limb, demo_motion.q[k], d)
+    assume(q is not None)
+    Fd, Td7 = load
+    eff, w, cond, _, _ = solve_frame(limb, q, Fd, Td7)
+    assume(cond < DEFAULT_SINGULAR_COND)
+    mag = max(float(np.max(np.abs(np.concatenate(v)))) for v in w.values())
+    res = ph.equilibrium_residuals(limb, q, w, Fd, Td7)
+    for body, r in res.items():
+        assert np.max(np.abs(r)) <= ph.tolerance(mag), (body, r)
+    check_frictionless(limb, q, w, DEFAULT_ACTUATORS, eff)
+    assert np.max(np.abs(w["32"][1])) <= ph.tolerance(mag)  # T32 = 0 for the shoulder actuators
+
+
+# --- frictionless joints (spec eqs. 9-23) -----------------------------------------------------
+
+
+def test_frictionless_default_actuators_demo(limb, demo_motion, demo_trial, default_result):
+    ok = np.flatnonzero(default_result.status == "ok")
+    x = stacked(default_result)
+    for k in ok[::4]:
+        w = ph.wrenches_from_frame(x[k].reshape(5, 6))
+        check_frictionless(
+            limb, demo_motion.q[k], w, DEFAULT_ACTUATORS, default_result.efforts[k], demo_motion.closure_residual[k]
+        )
+
+
+def test_frictionless_axes_pass_through_joint_centres(limb, demo_motion):
+    """The axes of spec eqs. (9)-(23): every axis through its joint centre, theta9's through J_Du."""
+    q = demo_motion.q[300]
+    G = ph.geometry(limb, q)
+    axes = ph.coordinate_axes(limb, q)
+    centre = {"12": G.A, "32": G.B, "42": G.C, "43": G.Dr, "13": G.E}
+    for name, (joint, _) in ph.COORDINATE_JOINT.items():
+        point, lin, ang = axes[name]
+        assert np.linalg.norm(lin) + np.linalg.norm(ang) == pytest.approx(1.0, abs=1e-12)
+        if np.linalg.norm(ang) > 0.5:  # revolute: the axis line contains the joint centre
+            expected = G.Du if name == "theta9" else centre[joint]
+            assert np.linalg.norm(np.cross(point - expected, ang)) < 1e-9, name  # closed to 1e-10
+    # Loop 1: frame 10 parallel to frame 0, so the r1x, r1y slides run along -X0, -Y0 (the chain's direction).
+    np.testing.assert_allclose(axes["r1x"][1], [-1, 0, 0], atol=1e-10)
+    np.testing.assert_allclose(axes["r1y"][1], [0, -1, 0], atol=1e-10)
+    np.testing.assert_allclose(axes["theta1"][2], [0, 0, 1], atol=1e-12)
+
+
+@settings(deadline=None, max_examples=20)
+@given(subset=st.sampled_from(SUBSETS), k=frames, load=loads)
+def test_frictionless_random_actuator_sets(limb, demo_motion, subset, k, load):
+    q = demo_motion.q[k]
+    Fd, Td7 = load
+    eff, w, cond, _, _ = solve_frame(limb, q, Fd, Td7, subset)
+    if cond > DEFAULT_SINGULAR_COND:
+        # Such a frame is flagged and blanked by the analysis, without raising.
+        r = three_actuator(limb, ph.sub_motion(demo_motion, [k]), Fd[None], Td7[None], actuators=subset)
+        assert r.singular[0] and r.status[0] == STATUS_SINGULAR
+        assert np.all(np.isnan(stacked(r))) and np.all(np.isnan(r.efforts))
+        return
+    closure = demo_motion.closure_residual[k]
+    check_frictionless(limb, q, w, subset, eff, closure)
+    mag = max(float(np.max(np.abs(np.concatenate(v)))) for v in w.values())
+    assert ph.max_equilibrium_residual(limb, q, w, Fd, Td7) <= ph.tolerance(mag, closure)
+
+
+@pytest.mark.parametrize("actuators", [DEFAULT_ACTUATORS, ("r1x", "r1y", "theta11"), ("theta12", "hD", "theta7")])
+def test_rnea_efforts_vanish_on_free_coordinates(limb, demo_motion, demo_trial, actuators):
+    """Statics.joint_wrenches: rnea with the solved loop wrenches leaves tau = 0 off the actuators."""
+    out = np.zeros((5, 6))
+    for k in range(0, N_DEMO, 37):
+        eff, w, cond, solver, lam = solve_frame(
+            limb, demo_motion.q[k], demo_trial.Fd_N[k], demo_trial.Td7_Nm[k], actuators
+        )
+        assert cond < DEFAULT_SINGULAR_COND
+        solver.statics.update(demo_motion.q[k], demo_trial.Fd_N[k], demo_trial.Td7_Nm[k])
+        tau = solver.statics.joint_wrenches(demo_motion.q[k], lam, out)
+        mag = np.abs(out).max()
+        assert np.abs(tau[solver.free_idx]).max() <= ph.tolerance(mag), (k, tau[solver.free_idx])
+        np.testing.assert_allclose(tau[solver.act_idx], eff, atol=1e-12)
+
+
+# --- virtual work ------------------------------------------------------------------------------
+
+
+def virtual_work_efforts(limb, q, Fd, Td7, actuators, h=1e-6):
+    """dV/dq_i along the closed motion with the other two actuators locked, by finite differences.
+
+    Central differences of V over closure solves at ±h, ±2h, ±4h, Richardson-extrapolated twice
+    (from h, 2h and from 2h, 4h). Returns (estimate, spread between the two extrapolations), or
+    None if a perturbed closure does not solve (a turning point of the constrained motion nearby).
+    """
+    solver = DisplacementSolver(limb, actuators, SolverSettings(tolerance=1e-13))
+    idx = limb.indices(actuators)
+    Td0 = ph.geometry(limb, q).R07 @ Td7
+
+    def central(i, step):
+        v, rot = [], []
+        for s in (1.0, -1.0):
+            locked = q[idx].copy()
+            locked[i] += s * step
+            sol = solver.solve(q, locked)
+            if sol.status != "ok":
+                return None
+            vi, ri = ph.potential_terms(limb, sol.q, Fd)
+            v.append(vi)
+            rot.append(ri)
+        dphi = pin.log3(rot[0] @ rot[1].T)  # small rotation of the radius, frame 0
+        return (v[0] - v[1] - Td0 @ dphi) / (2 * step)
+
+    fine, coarse = [], []
+    for i in range(3):
+        d = [central(i, m * h) for m in (1, 2, 4)]
+        if any(x is None for x in d):
+            return None
+        fine.append((4 * d[0] - d[1]) / 3)
+        coarse.append((4 * d[1] - d[2]) / 3)
+    fine = np.array(fine)
+    return fine, float(np.abs(fine - np.array(coarse)).max())
+
+
+def efforts_tolerance(eff) -> float:
+    return 1e-6 * float(np.abs(eff).max()) + 1e-8
+
+
+@pytest.mark.parametrize("k", [0, 150, 300, 450, 600, 750, 888])
+def test_virtual_work_default_actuators(limb, demo_motion, demo_trial, default_result, k):
+    q, Fd, Td7 = demo_motion.q[k], demo_trial.Fd_N[k], demo_trial.Td7_Nm[k]
+    eff = default_result.efforts[k]
+    fd = virtual_work_efforts(limb, q, Fd, Td7, DEFAULT_ACTUATORS)
+    assert fd is not None
+    estimate, spread = fd
+    assert spread <= 0.1 * efforts_tolerance(eff)  # the finite differences have converged
+    assert np.abs(eff - estimate).max() <= efforts_tolerance(eff), (eff, estimate)
+
+
+@settings(deadline=None, max_examples=15)
+@given(subset=st.sampled_from(SUBSETS), k=frames, load=loads)
+def test_virtual_work_random_actuator_sets(limb, demo_motion, subset, k, load):
+    q = demo_motion.q[k]
+    Fd, Td7 = load
+    eff, _, cond, _, _ = solve_frame(limb, q, Fd, Td7, subset)
+    assume(cond < 1e4)  # away from the singularities of this actuator set
+    fd = virtual_work_efforts(limb, q, Fd, Td7, subset)
+    assume(fd is not None)
+    estimate, spread = fd
+    # Near a turning point of the constrained motion the differences converge slowly: skip those.
+    assume(spread <= 0.1 * efforts_tolerance(eff))
+    assert np.abs(eff - estimate).max() <= efforts_tolerance(eff), (subset, eff, estimate)
+
+
+# --- the paper's findings and bad inputs -------------------------------------------------------
+
+
+@pytest.mark.parametrize("k", [1.0, 1.5, 2.0])
+def test_T32_vanishes_for_shoulder_actuators(limb, demo_motion, demo_trial, k):
+    r = three_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, load_scale=k)
+    ok = r.status == "ok"
+    assert ok.sum() > 0.95 * N_DEMO
+    assert np.abs(r.wrenches.torque_Nm["32"][ok]).max() <= TOL
+    assert np.abs(r.wrenches.force_N["32"][ok]).max() > 10.0  # the elbow still carries load
+
+
+def test_forces_affine_not_proportional_in_load_scale(limb, demo_motion, demo_trial):
+    res = {
+        k: three_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, load_scale=k)
+        for k in (0.0, 1.0, 1.5, 2.0)
+    }
+    x = {k: stacked(r) for k, r in res.items()}
+    good = np.all([r.status == "ok" for r in res.values()], axis=0) & (res[1.0].cond < 1e4)
+    assert good.sum() > 0.9 * N_DEMO
+    scale = 1.0 + np.abs(x[2.0][good])
+    # Affine: x(1.5) is the mean of x(1) and x(2); x(2) - 2 x(1) is minus the gravity-only forces x(0).
+    assert np.max(np.abs(x[1.5][good] - 0.5 * (x[1.0][good] + x[2.0][good])) / scale) <= 1e-10
+    assert np.max(np.abs(x[2.0][good] - 2 * x[1.0][good] + x[0.0][good]) / scale) <= 1e-10
+    # Not proportional: F32 at k = 2 is far from twice F32 at k = 1 (gravity is not scaled).
+    f32 = {k: r.wrenches.force_N["32"][good] for k, r in res.items()}
+    gap = np.linalg.norm(f32[2.0] - 2 * f32[1.0], axis=1)
+    assert gap.min() > 0.5, gap.min()  # > 1e9 times the round-off of the affine identities above
+    assert np.abs(x[2.0][good] - 2 * x[1.0][good]).max() > 10.0
+
+
+def test_unknown_actuator_lists_valid_names(limb, demo_motion, demo_trial):
+    with pytest.raises(UnknownCoordinateError) as e:
+        three_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, actuators=("theta1", "elbow", "theta3"))
+    assert "elbow" in str(e.value)
+    assert all(n in str(e.value) for n in COORDINATES)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"actuators": ("theta1", "theta1", "theta3")},
+        {"actuators": ("theta1", "theta2")},
+        {"load_scale": -1.0},
+        {"load_scale": float("nan")},
+        {"singular_cond": 0.5},
+    ],
+)
+def test_bad_parameters_raise(limb, demo_motion, demo_trial, kwargs):
+    with pytest.raises(InvalidParameterError):
+        three_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, **kwargs)
+
+
+def test_structurally_singular_actuator_set(limb, demo_motion, demo_trial):
+    """theta4-6 locked: loop 2 (2 internal DOF) is over-locked, so the frictionless system is rank-deficient."""
+    actuators = ("theta4", "theta5", "theta6")
+    for k in (0, 444, 888):
+        jac = closure_jacobian(limb, demo_motion.q[k])
+        free = [limb.index(n) for n in COORDINATES if n not in actuators]
+        sv = np.linalg.svd(jac[:, free], compute_uv=False)
+        assert sv[-1] < 1e-12 * sv[0], sv
+    r = three_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, actuators=actuators)
+    assert np.all(r.singular)
+    assert np.all(r.status == STATUS_SINGULAR)
+    assert np.all(r.cond > DEFAULT_SINGULAR_COND)
+    assert np.all(np.isnan(stacked(r))) and np.all(np.isnan(r.efforts))
+    assert r.actuators == actuators
