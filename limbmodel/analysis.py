@@ -10,7 +10,13 @@ from limbmodel.model import DEFAULT_ACTUATORS, LimbModel, load
 from limbmodel.params import PAPER, LimbParameters
 from limbmodel.results import MultiActuatorResult, ThreeActuatorResult
 from limbmodel.sharing import SharingWeights, bounds_arrays, multi_actuator
-from limbmodel.statics import DEFAULT_SINGULAR_COND, STATUS_SINGULAR, check_load_scale, three_actuator
+from limbmodel.statics import (
+    DEFAULT_SINGULAR_COND,
+    STATUS_SINGULAR,
+    check_load_scale,
+    check_singular_cond,
+    three_actuator,
+)
 from limbmodel.trial import Trial
 
 Progress = Callable[[str, int, int], None]
@@ -40,11 +46,15 @@ class TrialAnalysis:
 
 
 def check_options(
-    actuators: Sequence[str], load_scales: Sequence[float], bounds: Mapping[str, tuple[float, float]] | None
+    actuators: Sequence[str],
+    load_scales: Sequence[float],
+    bounds: Mapping[str, tuple[float, float]] | None,
+    singular_cond: float = DEFAULT_SINGULAR_COND,
 ) -> tuple[str, str, str]:
     """Reject bad analysis options before any work is done; return the actuators as a tuple."""
     for k in load_scales:
         check_load_scale(k)
+    check_singular_cond(singular_cond)
     bounds_arrays(bounds)
     return validate_coordinate_set(actuators, "actuators")
 
@@ -62,7 +72,7 @@ def analyze(
     progress: Progress | None = None,
 ) -> TrialAnalysis:
     """Run the displacement analysis, then the three- and multi-actuator analyses at each load scale."""
-    actuators = check_options(actuators, load_scales, bounds)
+    actuators = check_options(actuators, load_scales, bounds, singular_cond)
     limb = limb or load(params)
     limb.set_r1z(trial.r1z_m)
 

@@ -1,26 +1,40 @@
-"""Command-line interface: ``limbmodel analyze``, ``limbmodel demo``.
+"""Command-line interface: ``limbmodel analyze``, ``limbmodel demo``, ``limbmodel view``.
 
 Exit codes: 0 every frame solved, 1 some frames failed (results written with a
 per-frame status), 2 bad input (nothing written), 130 interrupted (nothing half-written).
+
+This module imports only the standard library and :mod:`limbmodel.names` at start-up:
+Ctrl-C is caught from the first moment of :func:`main`, and the heavy libraries load
+inside it.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from limbmodel.analysis import TrialAnalysis, analyze, check_options
-from limbmodel.errors import InvalidParameterError, LimbModelError, OutputError
-from limbmodel.model import COORDINATES, DEFAULT_ACTUATORS
-from limbmodel.sharing import VARIABLES, SharingWeights
-from limbmodel.statics import DEFAULT_SINGULAR_COND
-from limbmodel.trial import read_trial, write_displacement, write_multi_actuator, write_three_actuator
+from limbmodel.errors import LimbModelError, OutputError
+from limbmodel.names import COORDINATES, DEFAULT_ACTUATORS, DEFAULT_SINGULAR_COND, PAPER_S1_M, QP_VARIABLES
+
+if TYPE_CHECKING:
+    from limbmodel.analysis import TrialAnalysis
 
 EXIT_OK, EXIT_FRAMES_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+TRIAL_COLUMNS_HELP = (
+    "Trial CSV columns (units in the names): t_s, r1x_mm|r1x_m, r1y_mm|r1y_m, r1z_mm|r1z_m (constant), "
+    "theta11_deg|theta11_rad, Fdx_N, Fdy_N, Fdz_N (frame 0), Tdx_Nm, Tdy_Nm, Tdz_Nm (frame 7)."
+)
+EXIT_CODES_HELP = (
+    "Exit codes: 0 all frames solved; 1 some frames failed or singular (written with per-frame status); "
+    "2 bad input (nothing written); 130 interrupted (no half-written file)."
+)
 DEMO_LOAD_SCALES = (1.0, 1.5, 2.0)
 
 
@@ -29,15 +43,53 @@ def demo_trial_path() -> Path:
     return Path(str(resources.files("limbmodel").joinpath("data", "paper_like_trial.csv")))
 
 
-class StderrProgress:
-    """Per-stage progress on stderr: a live counter on a terminal, one line per stage otherwise."""
+class InterruptGuard:
+    """Turns Ctrl-C into a request acted on at safe points (between frames and files).
 
-    def __init__(self, stream=sys.stderr, quiet: bool = False):
-        self.stream, self.quiet = stream, quiet
-        self.tty = hasattr(stream, "isatty") and stream.isatty()
+    Python's default handler raises KeyboardInterrupt wherever the signal lands, even
+    inside a finalizer, where it is swallowed. Here the first Ctrl-C sets a flag that
+    :meth:`check` turns into KeyboardInterrupt; a second one interrupts at once.
+    Only the main thread can install signal handlers; elsewhere the guard does nothing.
+    """
+
+    def __init__(self):
+        self.requested = False
+        self._previous = None
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def check(self) -> None:
+        """Raise KeyboardInterrupt if Ctrl-C was pressed since the guard was installed."""
+        if self.requested:
+            raise KeyboardInterrupt
+
+    def restore(self) -> None:
+        """Put back the previous SIGINT handler."""
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+
+
+class StderrProgress:
+    """Per-stage progress on stderr: a live counter on a terminal, one line per stage otherwise.
+
+    ``interrupt`` (if given) is checked on every call, so Ctrl-C stops a run between frames.
+    """
+
+    def __init__(self, stream=None, quiet: bool = False, interrupt: InterruptGuard | None = None):
+        self.stream = stream if stream is not None else sys.stderr
+        self.quiet, self.interrupt = quiet, interrupt
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self._stage, self._t0, self._last = None, 0.0, 0.0
 
     def __call__(self, stage: str, done: int, total: int) -> None:
+        if self.interrupt is not None:
+            self.interrupt.check()
         if self.quiet:
             return
         now = time.perf_counter()
@@ -58,6 +110,8 @@ def _scale_tag(k: float) -> str:
 
 def output_writers(result: TrialAnalysis) -> dict[str, Callable[[Path], None]]:
     """File name -> writer for every result file; load scales other than 1 get a ``_k{K}`` suffix."""
+    from limbmodel.trial import write_displacement, write_multi_actuator, write_three_actuator
+
     writers: dict[str, Callable[[Path], None]] = {"displacement.csv": lambda p: write_displacement(p, result.motion)}
     for k, r in result.three.items():
         writers[f"forces_three_actuator{_scale_tag(k)}.csv"] = lambda p, r=r: write_three_actuator(p, r)
@@ -81,8 +135,10 @@ def prepare_output_dir(out: Path, names: Sequence[str], overwrite: bool) -> None
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / f".limbmodel-write-test-{time.time_ns()}"
-        probe.touch()
-        probe.unlink()
+        try:
+            probe.touch()
+        finally:
+            probe.unlink(missing_ok=True)
     except OSError as e:
         raise OutputError(f"cannot write to output directory '{out}': {e.strerror or e}") from e
     existing = [n for n in names if (out / n).exists()]
@@ -93,17 +149,23 @@ def prepare_output_dir(out: Path, names: Sequence[str], overwrite: bool) -> None
         )
 
 
-def write_results(result: TrialAnalysis, out: Path) -> list[Path]:
-    """Write every result file atomically into ``out``; return their paths."""
+def write_results(result: TrialAnalysis, out: Path, before_each: Callable[[], None] | None = None) -> list[Path]:
+    """Write every result file atomically into ``out``; return their paths.
+
+    ``before_each`` is called before each file (the CLI checks for Ctrl-C there).
+    """
     paths = []
     for name, write in output_writers(result).items():
+        if before_each is not None:
+            before_each()
         write(out / name)
         paths.append(out / name)
     return paths
 
 
-def summarize(result: TrialAnalysis, stream=sys.stderr) -> None:
-    """One line per analysis: frames ok, failed and singular."""
+def summarize(result: TrialAnalysis, stream=None) -> None:
+    """One line per analysis on stderr (or ``stream``): frames ok, failed and singular."""
+    stream = stream if stream is not None else sys.stderr
     m = result.motion
     n = len(m)
     line = f"displacement: {int(m.ok.sum())}/{n} frames ok, max closure residual {m.closure_residual.max():.1e}"
@@ -143,9 +205,9 @@ def get_argument_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``limbmodel`` command."""
     parser = argparse.ArgumentParser(
         prog="limbmodel",
-        description="Displacement and force analyses of the F_R-SUCr-S upper-limb model (Chiou et al., J. CSME 2018).",
-        epilog="Exit codes: 0 all frames solved; 1 some frames failed (written with per-frame status); "
-        "2 bad input (nothing written); 130 interrupted.",
+        description="Displacement and force analyses of the F_R-SUCr-S upper-limb model (Chiou et al., J. CSME 2018). "
+        "SI inside (m, rad, N, N·m); units are part of every file column's name.",
+        epilog=EXIT_CODES_HELP,
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -155,41 +217,47 @@ def get_argument_parser() -> argparse.ArgumentParser:
         p.add_argument("--actuators", type=_actuators, default=DEFAULT_ACTUATORS,
                        help=f"3 actuated coordinates, comma-separated (default {','.join(DEFAULT_ACTUATORS)}); "
                        f"any of {','.join(COORDINATES)}")  # fmt: skip
-        p.add_argument("--s1", type=float, default=SharingWeights.s1, help="F43 scale factor s1 of the QP, m")
+        p.add_argument("--s1", type=float, default=PAPER_S1_M,
+                       help=f"F43 scale factor s1 of the QP, m (default {PAPER_S1_M:g}, the paper's)")  # fmt: skip
         p.add_argument("--weights", type=_weights, default=None, help="QP weights w1,w2,w3,w4,w5 (default 1,1,1,1,1)")
         p.add_argument("--bound", type=_bound, action="append", default=[], metavar="NAME=LOW:HIGH",
                        help="bound a QP variable (SI), e.g. T32x_Nm=-5:5; repeatable. Variables: "
-                       + ",".join(VARIABLES))  # fmt: skip
+                       + ",".join(QP_VARIABLES))  # fmt: skip
         p.add_argument("--singular-cond", type=float, default=DEFAULT_SINGULAR_COND,
                        help="condition number above which a three-actuator frame is singular "
                        f"(default {DEFAULT_SINGULAR_COND:g})")  # fmt: skip
         p.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
-    pa = sub.add_parser("analyze", help="analyze a trial CSV (spec §6 columns, units in the names)")
+    epilog = f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}"
+    pa = sub.add_parser("analyze", help="analyze a trial CSV (spec §6 columns, units in the names)", epilog=epilog)
     pa.add_argument("trial", type=Path, help="trial CSV file")
     pa.add_argument("--load-scale", type=float, default=1.0, help="factor k on the robot load F_d, T_d (default 1)")
     pa.add_argument("--plots", action="store_true", help="also write the PNG figures (off by default)")
     common(pa)
     pd = sub.add_parser(
         "demo", help=f"analyze the bundled paper-like trial at k = {', '.join(map(str, DEMO_LOAD_SCALES))}, "
-        "with figures and report.md"
+        "with figures and report.md", epilog=EXIT_CODES_HELP,
     )  # fmt: skip
     common(pd)
-    pv = sub.add_parser("view", help="animate a trial's solved motion in MeshCat (needs the [viz] extra)")
+    pv = sub.add_parser("view", help="animate a trial's solved motion in MeshCat (needs the [viz] extra)",
+                        epilog=TRIAL_COLUMNS_HELP)  # fmt: skip
     pv.add_argument("trial", type=Path, nargs="?", default=None, help="trial CSV file (default: the demo trial)")
     pv.add_argument("--html", type=Path, default=None, help="write a self-contained HTML animation here and exit")
-    pv.add_argument("--fps", type=float, default=None, help="animation frame rate (default: the trial's)")
+    pv.add_argument("--fps", type=float, default=None,
+                    help="animation frame rate in frames per second, Hz (default: the trial's)")  # fmt: skip
     pv.add_argument("--forces", action="store_true", help="draw the multi-actuator joint-force arrows")
     pv.add_argument("--overwrite", action="store_true", help="replace an existing --html file")
     pv.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return parser
 
 
-def _run(args: argparse.Namespace) -> int:
-    if args.command == "view":
-        from limbmodel.viz import view_command
+def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int:
+    """``analyze`` and ``demo``: read, check, analyze, write; the heavy modules load here."""
+    from limbmodel.analysis import analyze, check_options
+    from limbmodel.sharing import SharingWeights
+    from limbmodel.trial import read_trial
 
-        return view_command(args)
+    interrupt.check()
     if args.command == "demo":
         trial_path, scales = demo_trial_path(), DEMO_LOAD_SCALES
     else:
@@ -197,22 +265,25 @@ def _run(args: argparse.Namespace) -> int:
     w = args.weights or (1.0,) * 5
     weights = SharingWeights(args.s1, *w)
     bounds = dict(args.bound) or None
-    check_options(args.actuators, scales, bounds)
+    check_options(args.actuators, scales, bounds, args.singular_cond)
     trial = read_trial(trial_path)
     figures = args.command == "demo" or args.plots
+    with_report = args.command == "demo"
     names = planned_files(scales)
     if figures:
         from limbmodel.report import planned_report_files
 
-        names += planned_report_files(scales, with_report=args.command == "demo")
+        names += planned_report_files(scales, with_report=with_report)
+    interrupt.check()
     prepare_output_dir(args.out, names, args.overwrite)
-    progress = StderrProgress(quiet=args.quiet)
+    progress = StderrProgress(quiet=args.quiet, interrupt=interrupt)
     result = analyze(trial, args.actuators, scales, weights, bounds, args.singular_cond, progress=progress)
-    paths = write_results(result, args.out)
+    paths = write_results(result, args.out, before_each=interrupt.check)
     if figures:
         from limbmodel.report import write_figures_and_report
 
-        paths += write_figures_and_report(result, args.out, with_report=args.command == "demo")
+        paths += write_figures_and_report(result, args.out, with_report=with_report, before_each=interrupt.check)
+    interrupt.check()
     summarize(result)
     print(f"wrote {len(paths)} files to {args.out}", file=sys.stderr)
     # The demo crosses a three-actuator singularity on purpose: flagged there, not failed.
@@ -225,16 +296,27 @@ def _run(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``limbmodel`` command; returns the exit code."""
-    parser = get_argument_parser()
-    args = parser.parse_args(argv)
+    interrupt = InterruptGuard()
     try:
-        return _run(args)
-    except (LimbModelError, InvalidParameterError) as e:
+        try:
+            args = get_argument_parser().parse_args(argv)
+        except SystemExit as e:  # --help, or a usage error argparse has already printed
+            return e.code if isinstance(e.code, int) else EXIT_BAD_INPUT
+        if args.command == "view":  # the live viewer serves until Ctrl-C, handled inside
+            interrupt.restore()
+            interrupt.check()
+            from limbmodel.viz import view_command
+
+            return view_command(args)
+        return _analyze_command(args, interrupt)
+    except LimbModelError as e:
         print(f"limbmodel: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("\nlimbmodel: interrupted; no file was half-written", file=sys.stderr)
         return EXIT_INTERRUPTED
+    finally:
+        interrupt.restore()
 
 
 if __name__ == "__main__":

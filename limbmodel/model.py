@@ -9,23 +9,12 @@ import numpy as np
 import pinocchio as pin
 
 from limbmodel.errors import UnknownCoordinateError
+from limbmodel.names import COORDINATES as COORDINATES
+from limbmodel.names import DEFAULT_ACTUATORS as DEFAULT_ACTUATORS
+from limbmodel.names import INPUTS as INPUTS
+from limbmodel.names import TRANSLATIONS as TRANSLATIONS
 from limbmodel.params import PAPER, LimbParameters
 from limbmodel.urdf import URDF_NAME, build_urdf
-
-COORDINATES: tuple[str, ...] = (
-    "theta1", "theta2", "theta3", "theta4", "theta5", "theta6", "theta7", "theta8",
-    "theta9", "theta10", "theta11", "theta12", "hD", "r1x", "r1y",
-)  # fmt: skip
-"""The paper's 15 coordinates, in the paper's order. Angles in rad, hD, r1x, r1y in m."""
-
-TRANSLATIONS: frozenset[str] = frozenset({"hD", "r1x", "r1y"})
-"""Coordinates that are lengths (m); all others are angles (rad)."""
-
-INPUTS: tuple[str, str, str] = ("r1x", "r1y", "theta11")
-"""The measured inputs of the displacement analysis (the paper's choice)."""
-
-DEFAULT_ACTUATORS: tuple[str, str, str] = ("theta1", "theta2", "theta3")
-"""The paper's default three actuators: the shoulder."""
 
 NATURAL_POSTURE: dict[str, float] = {
     **{

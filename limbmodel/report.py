@@ -8,7 +8,7 @@ without a valid result (NaN): singular three-actuator frames and failed frames.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,19 +47,29 @@ def planned_report_files(load_scales: Sequence[float], with_report: bool) -> lis
     return [*FIGURE_FILES, *([REPORT_FILE] if with_report else [])]
 
 
-def write_figures_and_report(result: TrialAnalysis, out: str | os.PathLike[str], with_report: bool) -> list[Path]:
+def write_figures_and_report(
+    result: TrialAnalysis,
+    out: str | os.PathLike[str],
+    with_report: bool,
+    before_each: Callable[[], None] | None = None,
+) -> list[Path]:
     """Write every figure as a PNG (and report.md if ``with_report``) into ``out``; return the paths.
 
     Each file is written atomically (temporary file in ``out``, then os.replace).
+    ``before_each`` is called before each file (the CLI checks for Ctrl-C there).
     """
     out = Path(out)
     paths = []
     for name, build in analysis_figures(result).items():
+        if before_each is not None:
+            before_each()
         fig = build()
         save_figure(fig, out / name)
         fig.clear()
         paths.append(out / name)
     if with_report:
+        if before_each is not None:
+            before_each()
         atomic_write_text(out / REPORT_FILE, render_report(result))
         paths.append(out / REPORT_FILE)
     return paths

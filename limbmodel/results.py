@@ -10,11 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-THREE_ACTUATOR_JOINTS: tuple[str, ...] = ("12", "32", "42", "43", "13")
-"""Joints whose wrenches the three-actuator analysis reports, spec §7 order."""
-
-MULTI_ACTUATOR_JOINTS: tuple[str, ...] = ("12", "32", "42", "43")
-"""Joints whose wrenches the multi-actuator analysis reports (F13 = T13 = 0 there)."""
+from limbmodel.names import MULTI_ACTUATOR_JOINTS as MULTI_ACTUATOR_JOINTS
+from limbmodel.names import THREE_ACTUATOR_JOINTS as THREE_ACTUATOR_JOINTS
 
 MOMENT_POINTS: dict[str, str] = {"12": "J_A", "32": "J_B", "42": "J_C", "43": "J_Dr", "13": "J_E"}
 """The point each joint torque is taken about (spec §5)."""

@@ -24,16 +24,10 @@ from limbmodel.errors import InvalidParameterError
 from limbmodel.kinematics import STATUS_OK, Motion
 from limbmodel.linalg import cross
 from limbmodel.model import LimbModel
+from limbmodel.names import PAPER_S1_M
+from limbmodel.names import QP_VARIABLES as VARIABLES
 from limbmodel.results import MULTI_ACTUATOR_JOINTS, JointWrenches, MultiActuatorResult
-from limbmodel.statics import check_load_scale
-
-VARIABLES: tuple[str, ...] = tuple(
-    f"{kind}{joint}{axis}_{'N' if kind == 'F' else 'Nm'}"
-    for joint in MULTI_ACTUATOR_JOINTS
-    for kind in "FT"
-    for axis in "xyz"
-)
-"""The 24 QP variables, in order: F12x_N … T43z_Nm."""
+from limbmodel.statics import STATUS_NON_FINITE, check_load_scale
 
 STATUS_INFEASIBLE = "infeasible"
 STATUS_MAX_ITER = "max_iterations"
@@ -46,7 +40,7 @@ class SharingWeights:
     ``s1`` scales |F43| (m, so that s1·|F43| is comparable to a torque in N·m).
     """
 
-    s1: float = 0.01
+    s1: float = PAPER_S1_M
     w1: float = 1.0
     w2: float = 1.0
     w3: float = 1.0
@@ -273,7 +267,7 @@ def multi_actuator(
     for k in range(n):
         if status[k] == STATUS_OK:
             sol = solver.solve(builder.build(motion.q[k], Fd[k], Td[k]))
-            status[k] = sol.status
+            status[k] = sol.status if np.isfinite(sol.x).all() else STATUS_NON_FINITE
             objective[k], primal[k], dual[k], iterations[k] = (
                 sol.objective, sol.primal_residual, sol.dual_residual, sol.iterations,
             )  # fmt: skip

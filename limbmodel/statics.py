@@ -18,17 +18,14 @@ import pinocchio as pin
 from limbmodel.errors import InvalidParameterError
 from limbmodel.kinematics import STATUS_OK, ClosureEvaluator, Motion, validate_coordinate_set
 from limbmodel.linalg import LU, cross
-from limbmodel.model import DEFAULT_ACTUATORS, LimbModel
+from limbmodel.model import LimbModel
+from limbmodel.names import DEFAULT_ACTUATORS
+from limbmodel.names import DEFAULT_SINGULAR_COND as DEFAULT_SINGULAR_COND
 from limbmodel.results import THREE_ACTUATOR_JOINTS, JointWrenches, ThreeActuatorResult
 
 STATUS_SINGULAR = "singular"
-DEFAULT_SINGULAR_COND = 1e4
-"""Frames whose frictionless-closure matrix has a condition number above this are singular.
-
-The measure is the 1-norm condition number of the transposed 12×12 matrix in SI units; on the demo
-trial it is about 1e3 away from the singularity and 1e5 at its peak (θ11 ≈ −69.2°).
-"""
-
+STATUS_NON_FINITE = "non_finite"
+"""A frame whose numbers overflowed (e.g. an absurd load): its results are not reported."""
 # Joint wrench F_ij, T_ij <- sign * data.f[joint], rotated to frame 0. data.f[j] is the wrench the
 # parent side exerts on joint j's subtree, about joint j's origin (the joint centre).
 WRENCH_JOINTS: dict[str, tuple[str, float]] = {
@@ -140,8 +137,7 @@ class ThreeActuatorSolver:
     ):
         self.limb = limb
         self.actuators = validate_coordinate_set(actuators, "actuators")
-        if not singular_cond > 1:
-            raise InvalidParameterError(f"singular_cond must be > 1, got {singular_cond}")
+        check_singular_cond(singular_cond)
         self.singular_cond = float(singular_cond)
         self.statics = Statics(limb)
         self.act_idx = limb.indices(self.actuators)
@@ -196,6 +192,8 @@ def three_actuator(
             for j, joint in enumerate(THREE_ACTUATOR_JOINTS):
                 wrenches.force_N[joint][k] = frame[j, :3]
                 wrenches.torque_Nm[joint][k] = frame[j, 3:]
+            if np.isfinite(cond[k]) and not (np.isfinite(frame).all() and np.isfinite(efforts[k]).all()):
+                status[k] = STATUS_NON_FINITE
         if progress is not None:
             progress(k + 1, n)
     singular = cond > solver.singular_cond
@@ -214,6 +212,12 @@ def three_actuator(
         load_scale=float(load_scale),
         singular_cond=solver.singular_cond,
     )
+
+
+def check_singular_cond(singular_cond: float) -> None:
+    """Reject a singularity threshold that is not a number > 1 (a condition number is at least 1)."""
+    if not singular_cond > 1:
+        raise InvalidParameterError(f"singular_cond must be a condition number > 1, got {singular_cond}")
 
 
 def check_load_scale(load_scale: float) -> None:

@@ -57,3 +57,18 @@ def test_ruff_lint_and_format_are_clean():
 def test_package_entry_point_runs():
     run = subprocess.run([sys.executable, "-m", "limbmodel", "--help"], capture_output=True, text=True)
     assert run.returncode == 0 and "analyze" in run.stdout and "demo" in run.stdout
+
+
+def test_public_names_resolve_lazily():
+    import limbmodel
+
+    assert sorted(limbmodel.__all__) == sorted(limbmodel._EXPORTS)
+    for name in limbmodel.__all__:
+        assert getattr(limbmodel, name) is not None
+    with pytest.raises(AttributeError):
+        limbmodel.no_such_name  # noqa: B018
+
+
+def test_cli_starts_without_pinocchio():
+    code = "import sys, limbmodel.cli; sys.exit(int('pinocchio' in sys.modules or 'numpy' in sys.modules))"
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
