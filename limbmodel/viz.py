@@ -23,7 +23,6 @@ import sys
 import tempfile
 import threading
 from collections.abc import Callable
-from importlib import resources
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -38,7 +37,6 @@ from limbmodel.model import LimbModel, load
 from limbmodel.results import MultiActuatorResult
 from limbmodel.sharing import multi_actuator
 from limbmodel.trial import Trial, atomic_write_text, read_trial
-from limbmodel.urdf import URDF_NAME
 
 MESHCAT_MISSING = "MeshCat is not installed: pip install 'limbmodel[viz]'"
 
@@ -87,11 +85,6 @@ def import_meshcat() -> ModuleType:
     except ImportError:
         raise ViewerError(MESHCAT_MISSING) from None
     return meshcat
-
-
-def shipped_urdf_path() -> Path:
-    """The URDF shipped in the package, whose primitive visuals are the bones."""
-    return Path(str(resources.files("limbmodel").joinpath("data", URDF_NAME)))
 
 
 class SceneRecorder:
@@ -336,7 +329,8 @@ def build_scene(
     meshcat = import_meshcat()
     from pinocchio.visualize import MeshcatVisualizer
 
-    visual_model = pin.buildGeomFromUrdf(limb.model, str(shipped_urdf_path()), pin.GeometryType.VISUAL)
+    # The bones are the primitive visuals of the URDF the model was built from.
+    visual_model = pin.buildGeomFromUrdfString(limb.model, limb.urdf_text, pin.GeometryType.VISUAL)
     viz = MeshcatVisualizer(limb.model, None, visual_model)
     viz.initViewer(viewer=vis)
     viz.loadViewerModel(rootNodeName=f"{ROOT}/limb")
