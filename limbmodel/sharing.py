@@ -223,18 +223,14 @@ class LoadSharingSolver:
             qp.update(A=problem.A, b=problem.b, **box)
             qp.solve()
         res = qp.results
-        x = res.x.copy()
-        status = self._STATUS.get(res.info.status, str(res.info.status))
-        primal = float(np.abs(problem.A @ x - problem.b).max())
-        if self.has_bounds:
-            primal = max(primal, float(np.max(problem.lower - x)), float(np.max(x - problem.upper)))
+        info = res.info
+        status = self._STATUS.get(info.status, str(info.status))
+        # ProxSuite's residuals are max-abs norms on the unscaled problem: equilibrium and bounds
+        # (primal), stationarity H x + A^T y + z (dual). The tests recheck KKT independently.
+        primal, dual = float(info.pri_res), float(info.dua_res)
         if status == STATUS_MAX_ITER and primal > self.INFEASIBLE_RESIDUAL:
             status = STATUS_INFEASIBLE  # equilibrium and bounds cannot be met together
-        stationarity = problem.H @ x + problem.A.T @ res.y
-        if self.has_bounds:
-            stationarity += res.z
-        dual = float(np.abs(stationarity).max())
-        return SharingSolution(x, 0.5 * float(x @ problem.H @ x), status, primal, dual, int(res.info.iter))
+        return SharingSolution(res.x.copy(), float(info.objValue), status, primal, dual, int(info.iter))
 
 
 def multi_actuator(

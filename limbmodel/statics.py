@@ -57,18 +57,26 @@ class Statics:
         for _ in range(model.njoints):
             self.fext.append(pin.Force.Zero())
         self._zero = np.zeros(model.nv)
-        # Per closure: its data, then joint and placement dual-action (force map c -> joint) of each side.
+        # Per closure: its rows in lambda, its data, then each side's joint and the dual action of its
+        # placement (the force map from the cut frame to the joint; None when it is the identity).
+        # A side on the universe (joint 0) is dropped: rnea ignores forces on it.
+        def dual(placement: pin.SE3) -> np.ndarray | None:
+            return None if placement.isIdentity() else placement.dualAction
+
         self._closure_maps = [
-            (c.data, c.model.joint1_id, c.model.joint1_placement.dualAction, c.model.joint2_id,
-             c.model.joint2_placement.dualAction)
-            for c in limb.closures
+            (slice(6 * k, 6 * k + 6), c.data, c.model.joint1_id, dual(c.model.joint1_placement),
+             c.model.joint2_id, dual(c.model.joint2_placement))
+            for k, c in enumerate(limb.closures)
         ]  # fmt: skip
         loaded = {self.radius_joint}
         loaded |= {j for c in limb.closures for j in (c.model.joint1_id, c.model.joint2_id)}
         self._loaded = sorted(loaded - {0})  # joint 0 is the universe: rnea ignores forces on it
         self._fext_local = np.zeros((model.njoints, 6))  # row 0: the universe, ignored by rnea
         self._wrench_ids = [model.getJointId(WRENCH_JOINTS[k][0]) for k in THREE_ACTUATOR_JOINTS]
-        self._wrench_signs = np.array([[WRENCH_JOINTS[k][1]] for k in THREE_ACTUATOR_JOINTS])
+        self._wrench_signs = np.array([[[WRENCH_JOINTS[k][1]]] for k in THREE_ACTUATOR_JOINTS])
+        n_wrench = len(THREE_ACTUATOR_JOINTS)
+        self._local = np.zeros((n_wrench, 2, 3))  # data.f rows (F, T) of each reported joint
+        self._rotT = np.zeros((n_wrench, 3, 3))  # and the transpose of its rotation to frame 0
         self.gravity = np.zeros(model.nv)
         self.load = np.zeros(model.nv)
         self._load_local = pin.Force.Zero()
@@ -103,20 +111,24 @@ class Statics:
         f = self._fext_local
         f[:] = 0.0
         f[self.radius_joint] = self._load_local.vector
-        for k, (cd, j1, d1, j2, d2) in enumerate(self._closure_maps):
-            lam_k = lam[6 * k : 6 * k + 6]
+        for rows, cd, j1, d1, j2, d2 in self._closure_maps:
+            lam_k = lam[rows]
             # J_c^T lam: frame c2 receives lam carried from c1 to c2, frame c1 receives -lam.
-            f[j2] += d2 @ (cd.c1Mc2.action.T @ lam_k)
-            f[j1] -= d1 @ lam_k
+            f2 = cd.c1Mc2.action.T @ lam_k
+            f[j2] += f2 if d2 is None else d2 @ f2
+            if j1 > 0:
+                f[j1] -= lam_k if d1 is None else d1 @ lam_k
         fext = self.fext
         for i in self._loaded:
             fext[i] = pin.Force(f[i])
         tau = pin.rnea(model, data, q, self._zero, self._zero, fext)
         forces, placements = data.f, data.oMi
+        local, rot_t = self._local, self._rotT
         for k, jid in enumerate(self._wrench_ids):
-            # (F, T) rows of the local wrench, rotated to frame 0: rows @ R^T.
-            out[k] = (forces[jid].vector.reshape(2, 3) @ placements[jid].rotation.T).ravel()
-        out *= self._wrench_signs
+            local[k] = forces[jid].vector.reshape(2, 3)
+            rot_t[k] = placements[jid].rotation.T
+        # (F, T) rows of each local wrench, rotated to frame 0 (rows @ R^T), with the joint's sign.
+        np.multiply(np.matmul(local, rot_t), self._wrench_signs, out=out.reshape(-1, 2, 3))
         return tau
 
 
