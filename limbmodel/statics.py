@@ -57,6 +57,7 @@ class Statics:
         for _ in range(model.njoints):
             self.fext.append(pin.Force.Zero())
         self._zero = np.zeros(model.nv)
+
         # Per closure: its rows in lambda, its data, then each side's joint and the dual action of its
         # placement (the force map from the cut frame to the joint; None when it is the identity).
         # A side on the universe (joint 0) is dropped: rnea ignores forces on it.
