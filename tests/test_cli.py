@@ -359,12 +359,10 @@ BAD_OPTIONS = [
 BAD_INPUTS = BAD_FILES + BAD_OPTIONS
 
 
-def _params(fresh: bool):
-    for case in BAD_INPUTS:
-        yield pytest.param(case, id=case.id)
+BAD_INPUT_PARAMS = [pytest.param(case, id=case.id) for case in BAD_INPUTS]
 
 
-@pytest.mark.parametrize("case", _params(fresh=True))
+@pytest.mark.parametrize("case", BAD_INPUT_PARAMS)
 def test_bad_input_exits_2_and_does_not_create_out(case: Case, tmp_path: Path, capsys) -> None:
     argv = case.make(tmp_path)
     before = sorted(p.name for p in tmp_path.iterdir())
@@ -375,7 +373,7 @@ def test_bad_input_exits_2_and_does_not_create_out(case: Case, tmp_path: Path, c
     assert sorted(p.name for p in tmp_path.iterdir()) == before
 
 
-@pytest.mark.parametrize("case", _params(fresh=False))
+@pytest.mark.parametrize("case", BAD_INPUT_PARAMS)
 def test_bad_input_leaves_existing_out_untouched(case: Case, tmp_path: Path, capsys) -> None:
     argv = case.make(tmp_path)
     out = tmp_path / "out"
