@@ -41,10 +41,10 @@ RADIUS_JOINT = "theta6"
 class Statics:
     """Equilibrium terms of the limb at a closed configuration, reusing one Pinocchio Data.
 
-    Call :meth:`update` with q and the robot load, then read ``gravity`` (nq,
-    generalized gravity), ``load`` (nq, generalized force of the robot's F_d, T_d)
-    and ``constraint_jacobian`` (12, nq). :meth:`joint_wrenches` runs ``rnea`` with
-    given loop-closure wrenches and returns the joint wrenches in frame 0.
+    Call :meth:`update` with q and the robot load, then read ``open_tree_torque``
+    (nq, ``g(q) - J_loadᵀ w_load``, N·m or N) and ``constraint_jacobian`` (12, nq).
+    :meth:`joint_wrenches` runs ``rnea`` with given loop-closure wrenches and returns
+    the joint wrenches in frame 0.
     """
 
     def __init__(self, limb: LimbModel):
@@ -57,6 +57,7 @@ class Statics:
         for _ in range(model.njoints):
             self.fext.append(pin.Force.Zero())
         self._zero = np.zeros(model.nv)
+        self._zero6 = np.zeros(6)
 
         # Per closure: its rows in lambda, its data, then each side's joint and the dual action of its
         # placement (the force map from the cut frame to the joint; None when it is the identity).
@@ -78,9 +79,8 @@ class Statics:
         n_wrench = len(THREE_ACTUATOR_JOINTS)
         self._local = np.zeros((n_wrench, 2, 3))  # data.f rows (F, T) of each reported joint
         self._rotT = np.zeros((n_wrench, 3, 3))  # and the transpose of its rotation to frame 0
-        self.gravity = np.zeros(model.nv)
-        self.load = np.zeros(model.nv)
-        self._load_local = pin.Force.Zero()
+        self.open_tree_torque = np.zeros(model.nv)
+        self._load_local = np.zeros(6)  # the robot's wrench on the radius, frame 7 about J_B
 
     @property
     def constraint_jacobian(self) -> np.ndarray:
@@ -88,19 +88,22 @@ class Statics:
         return self.closure.twist_jacobian
 
     def update(self, q: np.ndarray, Fd_N: np.ndarray, Td7_Nm: np.ndarray) -> None:
-        """Evaluate gravity, the robot load and the closure Jacobian at q.
+        """Evaluate the closure Jacobian and the open tree's static torques at q.
 
         ``Fd_N`` is the robot force on the wrist J_E in frame 0 (N); ``Td7_Nm`` its
-        torque in frame-7 components (N·m).
+        torque in frame-7 components (N·m). ``open_tree_torque`` (nq) is then
+        ``g(q) - J_loadᵀ w_load``: what the joints would carry with both loops cut.
         """
         model, data = self.limb.model, self.limb.data
         self.closure.evaluate(q, with_jacobian=True, exact=False)  # joint Jacobians, relative-twist Jacobian
-        self.gravity[:] = pin.computeGeneralizedGravity(model, data, q)
-        r07 = data.oMi[self.radius_joint].rotation
-        f7 = r07.T @ Fd_N
-        self._load_local = pin.Force(f7, Td7_Nm + cross(self.r7_BE, f7))
-        j7 = pin.getJointJacobian(model, data, self.radius_joint, pin.LOCAL)
-        self.load[:] = j7.T @ self._load_local.vector
+        f7 = data.oMi[self.radius_joint].rotation.T @ Fd_N
+        self._load_local[:3] = f7
+        self._load_local[3:] = Td7_Nm + cross(self.r7_BE, f7)
+        fext = self.fext
+        for i in self._loaded:
+            fext[i].vector = self._zero6
+        fext[self.radius_joint].vector = self._load_local
+        self.open_tree_torque[:] = pin.rnea(model, data, q, self._zero, self._zero, fext)
 
     def joint_wrenches(self, q: np.ndarray, lam: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Run ``rnea`` with the robot load and loop wrenches ``lam`` (12); fill ``out`` (5, 6).
@@ -111,7 +114,7 @@ class Statics:
         model, data = self.limb.model, self.limb.data
         f = self._fext_local
         f[:] = 0.0
-        f[self.radius_joint] = self._load_local.vector
+        f[self.radius_joint] = self._load_local
         for rows, cd, j1, d1, j2, d2 in self._closure_maps:
             lam_k = lam[rows]
             # J_c^T lam: frame c2 receives lam carried from c1 to c2, frame c1 receives -lam.
@@ -121,7 +124,7 @@ class Statics:
                 f[j1] -= lam_k if d1 is None else d1 @ lam_k
         fext = self.fext
         for i in self._loaded:
-            fext[i] = pin.Force(f[i])
+            fext[i].vector = f[i]  # in place: fext[i] is a reference into the vector
         tau = pin.rnea(model, data, q, self._zero, self._zero, fext)
         forces, placements = data.f, data.oMi
         local, rot_t = self._local, self._rotT
@@ -160,7 +163,7 @@ class ThreeActuatorSolver:
         """Solve one frame; fill ``wrenches`` (5, 6). Return (efforts (3,), lambda (12,), cond)."""
         st = self.statics
         st.update(q, Fd_N, Td7_Nm)
-        rhs = st.gravity - st.load
+        rhs = st.open_tree_torque
         jf = st.constraint_jacobian[:, self.free_idx]
         lu = LU(jf, transpose=True)
         cond = lu.cond()
