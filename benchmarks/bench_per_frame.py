@@ -3,10 +3,11 @@
 Run: ``python benchmarks/bench_per_frame.py [--repeat 5] [--json FILE]``.
 
 Each frame's solve is timed on its own (``time.perf_counter_ns``) inside one
-trial-long loop that reuses one Pinocchio Data, preallocated arrays and one
-warm-started ProxSuite QP, exactly as the analyses run. Reported: median and p95
-in µs over all frames and repeats. The baseline, measured in the same run, is one
-``pinocchio.computeJointJacobians`` call on the same model and configurations.
+trial-long pass per stage that reuses one Pinocchio Data, preallocated arrays and
+one warm-started ProxSuite QP, as the analyses run. Reported: median and p95 in µs
+over all frames and repeats. The baseline, measured in the same run, is one
+``pinocchio.computeJointJacobians`` call per frame on the same model and solved
+configurations.
 """
 
 from __future__ import annotations
@@ -34,40 +35,49 @@ def _stats(samples_ns: list[int]) -> dict[str, float]:
 
 
 def run(repeat: int) -> dict[str, dict[str, float]]:
-    """Time every stage frame by frame over the demo trial, ``repeat`` times."""
+    """Time every stage frame by frame over the demo trial, ``repeat`` times.
+
+    Like :func:`limbmodel.analyze`, each stage makes its own pass over the trial; the
+    pipeline's time for a frame is the sum of its three stages.
+    """
     trial = limbmodel.read_trial(demo_trial_path())
     limb = limbmodel.load(r1z_m=trial.r1z_m)
     clock = time.perf_counter_ns
-    samples: dict[str, list[int]] = {k: [] for k in ("baseline_computeJointJacobians", *TARGETS_US)}
     n = len(trial)
     inputs, Fd, Td = trial.inputs, trial.Fd_N, trial.Td7_Nm
+    samples: dict[str, list[int]] = {k: [] for k in ("baseline_computeJointJacobians", *TARGETS_US)}
     for _ in range(repeat):
+        times = np.zeros((3, n), dtype=np.int64)
+        qs = np.zeros((n, limb.nq))
         disp = DisplacementSolver(limb)
-        three = ThreeActuatorSolver(limb)
-        builder = SharingProblemBuilder(limb)
-        qp = LoadSharingSolver()
-        wrenches = np.zeros((5, 6))
-        q_before = None
-        q = limb.natural_posture(*inputs[0])
+        q, q_before = limb.natural_posture(*inputs[0]), None
         for k in range(n):
             t0 = clock()
             guess = q if q_before is None else 2.0 * q - q_before  # secant predictor, as solve_displacement
             sol = disp.solve(guess, inputs[k])
-            t1 = clock()
-            three.solve(sol.q, Fd[k], Td[k], wrenches)
-            t2 = clock()
-            qp.solve(builder.build(sol.q, Fd[k], Td[k]))
-            t3 = clock()
-            pin.computeJointJacobians(limb.model, limb.data, sol.q)
-            t4 = clock()
+            times[0, k] = clock() - t0
             if sol.status != "ok":
                 raise RuntimeError(f"frame {k} did not converge: {sol.status}")
-            q_before, q = (q, sol.q) if k > 0 else (None, sol.q)
-            samples["displacement"].append(t1 - t0)
-            samples["three_actuator"].append(t2 - t1)
-            samples["multi_actuator"].append(t3 - t2)
-            samples["pipeline"].append(t3 - t0)
-            samples["baseline_computeJointJacobians"].append(t4 - t3)
+            q_before, q = (q if k > 0 else None), sol.q
+            qs[k] = sol.q
+        three, wrenches = ThreeActuatorSolver(limb), np.zeros((5, 6))
+        for k in range(n):
+            t0 = clock()
+            three.solve(qs[k], Fd[k], Td[k], wrenches)
+            times[1, k] = clock() - t0
+        builder, qp = SharingProblemBuilder(limb), LoadSharingSolver()
+        for k in range(n):
+            t0 = clock()
+            qp.solve(builder.build(qs[k], Fd[k], Td[k]))
+            times[2, k] = clock() - t0
+        for k in range(n):
+            t0 = clock()
+            pin.computeJointJacobians(limb.model, limb.data, qs[k])
+            samples["baseline_computeJointJacobians"].append(clock() - t0)
+        samples["displacement"] += times[0].tolist()
+        samples["three_actuator"] += times[1].tolist()
+        samples["multi_actuator"] += times[2].tolist()
+        samples["pipeline"] += times.sum(axis=0).tolist()
     return {k: _stats(v) for k, v in samples.items()}
 
 

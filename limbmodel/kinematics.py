@@ -26,10 +26,10 @@ STATUS_UNREACHABLE = "unreachable"
 class ClosureEvaluator:
     """Evaluates the 12 closure equations and their Jacobians, reusing one Pinocchio Data.
 
-    :meth:`evaluate` fills ``residual`` (12,) at q; :meth:`differentiate` then fills
-    ``twist_jacobian`` (12, nq: the relative twist of each cut's frame 2 with respect
-    to frame 1, in frame 1) and, with ``exact``, ``jacobian`` (12, nq: the exact
-    derivative of ``residual``) at the same q.
+    :meth:`evaluate` fills ``residual`` (12,) at q and, with ``with_jacobian``, also
+    ``jacobian`` (12, nq: the exact derivative of ``residual``) and ``twist_jacobian``
+    (12, nq: the relative twist of each cut's frame 2 with respect to frame 1, in
+    frame 1). :meth:`twist_jacobian_at` computes only the latter, as statics needs.
     """
 
     def __init__(self, limb: LimbModel):
@@ -40,33 +40,31 @@ class ClosureEvaluator:
         self.twist_jacobian = np.zeros((12, nq))
         self._rows = [(slice(6 * k, 6 * k + 6), c.model, c.data) for k, c in enumerate(limb.closures)]
 
-    def evaluate(self, q: np.ndarray, with_jacobian: bool = False, exact: bool = True) -> np.ndarray:
-        """Compute the closure residual (m, rad) at q and, optionally, its Jacobians (see :meth:`differentiate`)."""
+    def evaluate(self, q: np.ndarray, with_jacobian: bool = False) -> np.ndarray:
+        """Compute the closure residual (m, rad) at q and, optionally, both Jacobians."""
         model, data = self.limb.model, self.limb.data
         if with_jacobian:
             pin.computeJointJacobians(model, data, q)
         else:
             pin.forwardKinematics(model, data, q)
         for rows, cm, cd in self._rows:
-            cm.calc(model, data, cd)
+            cm.calc(model, data, cd)  # calc() first: the error and c1Mc2 are read from its data
             self.residual[rows] = cd.constraint_position_error
-        if with_jacobian:
-            self._fill_jacobians(exact)
-        return self.residual
-
-    def differentiate(self, q: np.ndarray, exact: bool = True) -> None:
-        """Jacobians at the q of the last :meth:`evaluate` (which must be the same q)."""
-        pin.computeJointJacobians(self.limb.model, self.limb.data, q)
-        self._fill_jacobians(exact)
-
-    def _fill_jacobians(self, exact: bool) -> None:
-        model, data = self.limb.model, self.limb.data
-        for rows, cm, cd in self._rows:
-            jt = cm.jacobian(model, data, cd)
-            self.twist_jacobian[rows] = jt
-            if exact:
+            if with_jacobian:
+                jt = cm.jacobian(model, data, cd)
+                self.twist_jacobian[rows] = jt
                 c1Mc2 = cd.c1Mc2
                 self.jacobian[rows] = pin.Jlog6(c1Mc2) @ (c1Mc2.inverse().action @ jt)
+        return self.residual
+
+    def twist_jacobian_at(self, q: np.ndarray) -> np.ndarray:
+        """Only ``twist_jacobian`` at q (with forward kinematics and joint Jacobians), as statics needs."""
+        model, data = self.limb.model, self.limb.data
+        pin.computeJointJacobians(model, data, q)
+        for rows, cm, cd in self._rows:
+            cm.calc(model, data, cd)
+            self.twist_jacobian[rows] = cm.jacobian(model, data, cd)
+        return self.twist_jacobian
 
 
 def closure_residual(limb: LimbModel, q: np.ndarray) -> np.ndarray:

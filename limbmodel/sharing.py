@@ -22,7 +22,6 @@ from proxsuite import proxqp
 
 from limbmodel.errors import InvalidParameterError
 from limbmodel.kinematics import STATUS_OK, Motion
-from limbmodel.linalg import cross
 from limbmodel.model import LimbModel
 from limbmodel.names import PAPER_S1_M
 from limbmodel.names import QP_VARIABLES as VARIABLES
@@ -78,6 +77,11 @@ def bounds_arrays(bounds: Mapping[str, tuple[float, float]] | None) -> tuple[np.
     return lower, upper
 
 
+def _cross(a: list[float], b: list[float]) -> tuple[float, float, float]:
+    """Cross product of two 3-vectors given as plain floats."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
 @dataclass
 class SharingProblem:
     """One frame's QP: minimise ½ xᵀHx subject to A x = b (and lower ≤ x ≤ upper)."""
@@ -110,11 +114,9 @@ class SharingProblemBuilder:
     )
     # Moment-arm blocks sign·[r]×: r_AB×F32, r_AC×F42 in (4); −(J_Dr−J_C)×F43 in (6); r_BD×F43 in (26).
     _ARM_BLOCKS = ((3, "F32", 1.0), (3, "F42", 1.0), (9, "F43", -1.0), (15, "F43", 1.0))
-    # [r]× as flat entries: (row, col) offsets and which component of r, with its sign.
+    # The off-diagonal entries of [r]×, row by row: (0,1) = -z, (0,2) = y, (1,0) = z, (1,2) = -x, ...
     _SKEW_ROWS = np.array([0, 0, 1, 1, 2, 2])
     _SKEW_COLS = np.array([1, 2, 0, 2, 0, 1])
-    _SKEW_COMPONENT = np.array([2, 1, 2, 0, 1, 0])
-    _SKEW_SIGN = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
 
     def __init__(self, limb: LimbModel, weights: SharingWeights | None = None, bounds=None):
         self.limb = limb
@@ -128,6 +130,7 @@ class SharingProblemBuilder:
         self._com4_local = model.inertias[self._ulna].lever.copy()
         g = p.gravity
         self._weights = np.array([p.m2_kg * g, p.m4_kg * g, p.m3_kg * g])  # humerus, ulna, radius weights, N
+        self._weights_f = self._weights.tolist()
         box = bounds_arrays(bounds)
         self.H = self.weights.hessian()
         self.lower, self.upper = box if box is not None else (None, None)
@@ -140,7 +143,7 @@ class SharingProblemBuilder:
         self._arm_flat = np.concatenate(
             [(row + self._SKEW_ROWS) * 24 + self._COL[var] + self._SKEW_COLS for row, var, _ in self._ARM_BLOCKS]
         )
-        self._arm_sign = np.concatenate([sign * self._SKEW_SIGN for _, _, sign in self._ARM_BLOCKS])
+        self._arm_block_signs = [sign for _, _, sign in self._ARM_BLOCKS]
         self._b = np.zeros(18)
         self._b[0:3] = -self._weights[0]
         self._b[6:9] = -self._weights[1]
@@ -155,14 +158,28 @@ class SharingProblemBuilder:
         r_bd, r_be, r_b3m = self._radius_local @ r07.T  # J_B -> J_Dr, J_B -> J_E, J_B -> COM3 in frame 0
         r_a2m = m_humerus.rotation @ self._com2_local
         r_c4m = m_ulna.rotation @ self._com4_local
-        arms = np.array([p_b - p_a, p_c - p_a, p_b + r_bd - p_c, r_bd])
-        self._A.flat[self._arm_flat] = arms[:, self._SKEW_COMPONENT].ravel() * self._arm_sign
-        w2, w4, w3 = self._weights
+        pa, pb, pc, bd = p_a.tolist(), p_b.tolist(), p_c.tolist(), r_bd.tolist()
+        arms = (  # r_AB, r_AC, J_Dr - J_C, r_BD
+            (pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]),
+            (pc[0] - pa[0], pc[1] - pa[1], pc[2] - pa[2]),
+            (pb[0] + bd[0] - pc[0], pb[1] + bd[1] - pc[1], pb[2] + bd[2] - pc[2]),
+            bd,
+        )
+        values = []
+        for (x, y, z), s in zip(arms, self._arm_block_signs, strict=True):
+            values += (-s * z, s * y, s * z, -s * x, -s * y, s * x)  # s·[r]× row by row, off-diagonal
+        self._A.flat[self._arm_flat] = values
+        # The right-hand side in plain floats: at this size, several times faster than NumPy calls.
+        w2, w4, w3 = self._weights_f
+        fd = Fd_N.tolist()
+        td0 = (r07 @ Td7_Nm).tolist()
+        m2, m4 = _cross(r_a2m.tolist(), w2), _cross(r_c4m.tolist(), w4)
+        me, m3 = _cross(r_be.tolist(), fd), _cross(r_b3m.tolist(), w3)
         b = self._b
-        b[3:6] = -cross(r_a2m, w2)
-        b[9:12] = -cross(r_c4m, w4)
-        b[12:15] = -Fd_N - w3
-        b[15:18] = -(r07 @ Td7_Nm) - cross(r_be, Fd_N) - cross(r_b3m, w3)
+        b[3:6] = (-m2[0], -m2[1], -m2[2])
+        b[9:12] = (-m4[0], -m4[1], -m4[2])
+        b[12:15] = (-fd[0] - w3[0], -fd[1] - w3[1], -fd[2] - w3[2])
+        b[15:18] = (-td0[0] - me[0] - m3[0], -td0[1] - me[1] - m3[1], -td0[2] - me[2] - m3[2])
         return SharingProblem(self.H, self._A.copy(), b.copy(), self.lower, self.upper)
 
 

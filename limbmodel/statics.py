@@ -95,7 +95,7 @@ class Statics:
         ``g(q) - J_loadᵀ w_load``: what the joints would carry with both loops cut.
         """
         model, data = self.limb.model, self.limb.data
-        self.closure.evaluate(q, with_jacobian=True, exact=False)  # joint Jacobians, relative-twist Jacobian
+        self.closure.twist_jacobian_at(q)
         f7 = data.oMi[self.radius_joint].rotation.T @ Fd_N
         self._load_local[:3] = f7
         self._load_local[3:] = Td7_Nm + cross(self.r7_BE, f7)
