@@ -108,10 +108,10 @@ class DisplacementSolver:
     Newton's method with a backtracking line search on the residual norm, and a
     damped least-squares (Levenberg-Marquardt) step where the Newton matrix is
     singular. With r1x and r1y locked, a wrist beyond the reach of humerus plus
-    radius is reported 'unreachable' at once. The LU factors of the Newton matrix are kept from step to step and
-    from frame to frame while they still contract the residual at least
-    ``1 / REUSE_CONTRACTION`` times per step; otherwise the exact Jacobian is
-    recomputed. ``locked`` may be any 3 of :data:`limbmodel.model.COORDINATES`.
+    radius is reported 'unreachable' at once. The LU factors of the Newton matrix
+    are kept from step to step and from frame to frame while they still contract
+    the residual at least ``1 / REUSE_CONTRACTION`` times per step; otherwise the
+    exact Jacobian is recomputed. ``locked`` may be any 3 of :data:`limbmodel.model.COORDINATES`.
     """
 
     REUSE_CONTRACTION = 100.0
@@ -121,7 +121,7 @@ class DisplacementSolver:
         self.locked = validate_coordinate_set(locked, "locked coordinates")
         self.settings = settings or SolverSettings()
         self.locked_idx = limb.indices(self.locked)
-        self.free_idx = np.array([i for i in range(limb.nq) if i not in set(self.locked_idx)], dtype=int)
+        self.free_idx = limb.other_indices(self.locked)
         self.evaluator = ClosureEvaluator(limb)
         # With r1x and r1y locked, a wrist farther from the shoulder than humerus + radius is out of reach.
         p = limb.params

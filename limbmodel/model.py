@@ -91,6 +91,11 @@ class LimbModel:
         """Indices in q of several coordinates, in the given order."""
         return np.array([self.index(n) for n in names], dtype=int)
 
+    def other_indices(self, names) -> np.ndarray:
+        """Indices in q of every coordinate not in ``names``, in q's order."""
+        chosen = set(self.indices(names).tolist())
+        return np.array([i for i in range(self.nq) if i not in chosen], dtype=int)
+
     def set_r1z(self, r1z_m: float) -> None:
         """Set the height of the robot plane, r1z (m), a constant of the F_R joint."""
         placement = self._ground_placement.copy()

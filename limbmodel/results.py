@@ -25,9 +25,10 @@ class JointWrenches:
     torque_Nm: dict[str, np.ndarray]
 
     @classmethod
-    def empty(cls, n: int, joints: tuple[str, ...]) -> JointWrenches:
-        """NaN-filled wrenches for n frames."""
-        return cls({j: np.full((n, 3), np.nan) for j in joints}, {j: np.full((n, 3), np.nan) for j in joints})
+    def from_array(cls, values: np.ndarray, joints: tuple[str, ...]) -> JointWrenches:
+        """Views into ``values`` (N, len(joints), 6): per joint, (F, T) in frame 0."""
+        forces = {j: values[:, i, :3] for i, j in enumerate(joints)}
+        return cls(forces, {j: values[:, i, 3:] for i, j in enumerate(joints)})
 
     @property
     def joints(self) -> tuple[str, ...]:

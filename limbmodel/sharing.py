@@ -290,14 +290,9 @@ def multi_actuator(
     bad = status != STATUS_OK
     x_all[bad] = np.nan
     objective[bad] = np.nan
-    blocks = x_all.reshape(n, len(MULTI_ACTUATOR_JOINTS), 2, 3)
-    wrenches = JointWrenches(
-        {j: blocks[:, i, 0] for i, j in enumerate(MULTI_ACTUATOR_JOINTS)},
-        {j: blocks[:, i, 1] for i, j in enumerate(MULTI_ACTUATOR_JOINTS)},
-    )
     return MultiActuatorResult(
         t_s=motion.t_s.copy(),
-        wrenches=wrenches,
+        wrenches=JointWrenches.from_array(x_all.reshape(n, len(MULTI_ACTUATOR_JOINTS), 6), MULTI_ACTUATOR_JOINTS),
         objective=objective,
         primal_residual=primal,
         dual_residual=dual,

@@ -157,7 +157,7 @@ class ThreeActuatorSolver:
         self.singular_cond = float(singular_cond)
         self.statics = Statics(limb)
         self.act_idx = limb.indices(self.actuators)
-        self.free_idx = np.array([i for i in range(limb.nq) if i not in set(self.act_idx)], dtype=int)
+        self.free_idx = limb.other_indices(self.actuators)
 
     def solve(self, q: np.ndarray, Fd_N: np.ndarray, Td7_Nm: np.ndarray, wrenches: np.ndarray):
         """Solve one frame; fill ``wrenches`` (5, 6). Return (efforts (3,), lambda (12,), cond)."""
@@ -194,32 +194,28 @@ def three_actuator(
     check_load_scale(load_scale)
     solver = ThreeActuatorSolver(limb, actuators, singular_cond)
     n = len(motion)
-    wrenches = JointWrenches.empty(n, THREE_ACTUATOR_JOINTS)
+    values = np.full((n, len(THREE_ACTUATOR_JOINTS), 6), np.nan)  # each frame filled in place
     efforts = np.full((n, 3), np.nan)
     cond = np.full(n, np.nan)
     status = np.array(motion.status, dtype=object)
-    frame = np.zeros((len(THREE_ACTUATOR_JOINTS), 6))
     limb.set_r1z(motion.r1z_m)
     Fd = load_scale * np.asarray(Fd_N, float)
     Td = load_scale * np.asarray(Td7_Nm, float)
     for k in range(n):
         if status[k] == STATUS_OK:
-            efforts[k], _, cond[k] = solver.solve(motion.q[k], Fd[k], Td[k], frame)
-            for j, joint in enumerate(THREE_ACTUATOR_JOINTS):
-                wrenches.force_N[joint][k] = frame[j, :3]
-                wrenches.torque_Nm[joint][k] = frame[j, 3:]
-            if np.isfinite(cond[k]) and not (np.isfinite(frame).all() and np.isfinite(efforts[k]).all()):
+            efforts[k], _, cond[k] = solver.solve(motion.q[k], Fd[k], Td[k], values[k])
+            if np.isfinite(cond[k]) and not (np.isfinite(values[k]).all() and np.isfinite(efforts[k]).all()):
                 status[k] = STATUS_NON_FINITE
         if progress is not None:
             progress(k + 1, n)
     singular = cond > solver.singular_cond
     status[singular] = STATUS_SINGULAR
     bad = status != STATUS_OK
-    wrenches.blank(bad)
+    values[bad] = np.nan
     efforts[bad] = np.nan
     return ThreeActuatorResult(
         t_s=motion.t_s.copy(),
-        wrenches=wrenches,
+        wrenches=JointWrenches.from_array(values, THREE_ACTUATOR_JOINTS),
         actuators=solver.actuators,
         efforts=efforts,
         cond=cond,

@@ -92,7 +92,7 @@ def rotation_angles(limb, q: np.ndarray) -> list[float]:
 
 
 def free_sigma_min(limb, q: np.ndarray, locked) -> float:
-    free = [i for i in range(limb.nq) if i not in set(limb.indices(locked))]
+    free = limb.other_indices(locked)
     return float(np.linalg.svd(closure_jacobian(limb, q)[:, free], compute_uv=False)[-1])
 
 
