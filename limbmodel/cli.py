@@ -112,12 +112,11 @@ def output_writers(result: TrialAnalysis) -> dict[str, Callable[[Path], None]]:
     """File name -> writer for every result file; load scales other than 1 get a ``_k{K}`` suffix."""
     from limbmodel.trial import write_displacement, write_multi_actuator, write_three_actuator
 
-    writers: dict[str, Callable[[Path], None]] = {"displacement.csv": lambda p: write_displacement(p, result.motion)}
-    for k, r in result.three.items():
-        writers[f"forces_three_actuator{_scale_tag(k)}.csv"] = lambda p, r=r: write_three_actuator(p, r)
-    for k, r in result.multi.items():
-        writers[f"forces_multi_actuator{_scale_tag(k)}.csv"] = lambda p, r=r: write_multi_actuator(p, r)
-    return writers
+    writes: list[Callable[[Path], None]] = [lambda p: write_displacement(p, result.motion)]
+    writes += [lambda p, r=r: write_three_actuator(p, r) for r in result.three.values()]
+    writes += [lambda p, r=r: write_multi_actuator(p, r) for r in result.multi.values()]
+    # analyze() runs both force analyses at the same load scales, in the order planned_files names them.
+    return dict(zip(planned_files(list(result.three)), writes, strict=True))
 
 
 def planned_files(load_scales: Sequence[float]) -> list[str]:
