@@ -21,10 +21,10 @@ import numpy as np
 import pinocchio as pin
 
 import limbmodel
-from limbmodel.cli import demo_trial_path
-from limbmodel.kinematics import DisplacementSolver
-from limbmodel.sharing import LoadSharingSolver, SharingProblemBuilder
-from limbmodel.statics import ThreeActuatorSolver
+from limbmodel.io.demo import demo_trial_path
+from limbmodel.physics.kinematics import DisplacementSolver
+from limbmodel.physics.sharing import LoadSharingSolver, SharingProblemBuilder
+from limbmodel.physics.statics import ThreeActuatorSolver
 
 TARGETS_US = {"displacement": 60.0, "three_actuator": 40.0, "multi_actuator": 60.0, "pipeline": 150.0}
 

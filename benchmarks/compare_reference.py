@@ -14,9 +14,9 @@ from importlib import resources
 import numpy as np
 
 import limbmodel
-from limbmodel.cli import demo_trial_path
+from limbmodel.io.demo import demo_trial_path
 from limbmodel.names import COORDINATES, MULTI_ACTUATOR_JOINTS, THREE_ACTUATOR_JOINTS
-from limbmodel.statics import ThreeActuatorSolver
+from limbmodel.physics.statics import ThreeActuatorSolver
 
 
 def _reference(name: str) -> np.ndarray:

@@ -17,34 +17,36 @@ from typing import TYPE_CHECKING
 __version__ = "0.1.0"
 
 _EXPORTS: dict[str, str] = {
-    "TrialAnalysis": "analysis",
-    "analyze": "analysis",
+    "TrialAnalysis": "pipeline",
+    "analyze": "pipeline",
     "InvalidParameterError": "errors",
     "LimbModelError": "errors",
     "OutputError": "errors",
     "TrialFormatError": "errors",
     "UnknownCoordinateError": "errors",
-    "DisplacementSolver": "kinematics",
-    "Motion": "kinematics",
-    "SolverSettings": "kinematics",
-    "closure_jacobian": "kinematics",
-    "closure_residual": "kinematics",
-    "solve_displacement": "kinematics",
-    "LimbModel": "model",
-    "load": "model",
+    "DisplacementSolver": "physics.kinematics",
+    "Motion": "physics.kinematics",
+    "SolverSettings": "physics.kinematics",
+    "solve_displacement": "physics.kinematics",
+    "LimbModel": "model.limb",
+    "load": "model.limb",
     "COORDINATES": "names",
     "DEFAULT_ACTUATORS": "names",
     "INPUTS": "names",
-    "PAPER": "params",
-    "LimbParameters": "params",
-    "JointWrenches": "results",
-    "MultiActuatorResult": "results",
-    "ThreeActuatorResult": "results",
-    "SharingWeights": "sharing",
-    "multi_actuator": "sharing",
-    "three_actuator": "statics",
-    "Trial": "trial",
-    "read_trial": "trial",
+    "PAPER": "model.params",
+    "LimbParameters": "model.params",
+    "JointWrenches": "physics.results",
+    "MultiActuatorResult": "physics.results",
+    "ThreeActuatorResult": "physics.results",
+    "SharingWeights": "physics.sharing",
+    "multi_actuator": "physics.sharing",
+    "three_actuator": "physics.statics",
+    "Status": "status",
+    "Trial": "io.trial",
+    "demo_trial_path": "io.demo",
+    "closure_jacobian": "physics.closure",
+    "closure_residual": "physics.closure",
+    "read_trial": "io.trial",
 }
 
 __all__ = [
@@ -63,6 +65,7 @@ __all__ = [
     "PAPER",
     "SharingWeights",
     "SolverSettings",
+    "Status",
     "ThreeActuatorResult",
     "Trial",
     "TrialAnalysis",
@@ -71,6 +74,7 @@ __all__ = [
     "analyze",
     "closure_jacobian",
     "closure_residual",
+    "demo_trial_path",
     "load",
     "multi_actuator",
     "read_trial",
@@ -93,7 +97,6 @@ def __dir__() -> list[str]:
 
 
 if TYPE_CHECKING:
-    from limbmodel.analysis import TrialAnalysis, analyze
     from limbmodel.errors import (
         InvalidParameterError,
         LimbModelError,
@@ -101,18 +104,13 @@ if TYPE_CHECKING:
         TrialFormatError,
         UnknownCoordinateError,
     )
-    from limbmodel.kinematics import (
-        DisplacementSolver,
-        Motion,
-        SolverSettings,
-        closure_jacobian,
-        closure_residual,
-        solve_displacement,
-    )
-    from limbmodel.model import LimbModel, load
+    from limbmodel.io.trial import Trial, read_trial
+    from limbmodel.model.limb import LimbModel, load
+    from limbmodel.model.params import PAPER, LimbParameters
     from limbmodel.names import COORDINATES, DEFAULT_ACTUATORS, INPUTS
-    from limbmodel.params import PAPER, LimbParameters
-    from limbmodel.results import JointWrenches, MultiActuatorResult, ThreeActuatorResult
-    from limbmodel.sharing import SharingWeights, multi_actuator
-    from limbmodel.statics import three_actuator
-    from limbmodel.trial import Trial, read_trial
+    from limbmodel.physics.closure import closure_jacobian, closure_residual
+    from limbmodel.physics.kinematics import DisplacementSolver, Motion, SolverSettings, solve_displacement
+    from limbmodel.physics.results import JointWrenches, MultiActuatorResult, ThreeActuatorResult
+    from limbmodel.physics.sharing import SharingWeights, multi_actuator
+    from limbmodel.physics.statics import three_actuator
+    from limbmodel.pipeline import TrialAnalysis, analyze

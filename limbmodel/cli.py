@@ -15,16 +15,15 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
-from importlib import resources
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from limbmodel.errors import LimbModelError, OutputError
+from limbmodel.errors import LimbModelError
 from limbmodel.names import COORDINATES, DEFAULT_ACTUATORS, DEFAULT_SINGULAR_COND, PAPER_S1_M, QP_VARIABLES
 
 if TYPE_CHECKING:
-    from limbmodel.analysis import TrialAnalysis
+    from limbmodel.pipeline import TrialAnalysis
 
 EXIT_OK, EXIT_FRAMES_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 TRIAL_COLUMNS_HELP = (
@@ -36,11 +35,6 @@ EXIT_CODES_HELP = (
     "2 bad input (nothing written); 130 interrupted (no half-written file)."
 )
 DEMO_LOAD_SCALES = (1.0, 1.5, 2.0)
-
-
-def demo_trial_path() -> Path:
-    """The bundled paper-like demo trial (spec §6)."""
-    return Path(str(resources.files("limbmodel").joinpath("data", "paper_like_trial.csv")))
 
 
 class InterruptGuard:
@@ -102,64 +96,6 @@ class StderrProgress:
             ms = (now - self._t0) * 1e3
             self.stream.write(f"{'' if self.tty else stage + ':'} {total} frames in {ms:.0f} ms\n")
         self.stream.flush()
-
-
-def _scale_tag(k: float) -> str:
-    return "" if k == 1.0 else f"_k{k:g}"
-
-
-def output_writers(result: TrialAnalysis) -> dict[str, Callable[[Path], None]]:
-    """File name -> writer for every result file; load scales other than 1 get a ``_k{K}`` suffix."""
-    from limbmodel.trial import write_displacement, write_multi_actuator, write_three_actuator
-
-    writes: list[Callable[[Path], None]] = [lambda p: write_displacement(p, result.motion)]
-    writes += [lambda p, r=r: write_three_actuator(p, r) for r in result.three.values()]
-    writes += [lambda p, r=r: write_multi_actuator(p, r) for r in result.multi.values()]
-    # analyze() runs both force analyses at the same load scales, in the order planned_files names them.
-    return dict(zip(planned_files(list(result.three)), writes, strict=True))
-
-
-def planned_files(load_scales: Sequence[float]) -> list[str]:
-    """Names of the result files an analysis at these load scales writes."""
-    names = ["displacement.csv"]
-    names += [f"forces_three_actuator{_scale_tag(k)}.csv" for k in load_scales]
-    names += [f"forces_multi_actuator{_scale_tag(k)}.csv" for k in load_scales]
-    return names
-
-
-def prepare_output_dir(out: Path, names: Sequence[str], overwrite: bool) -> None:
-    """Create ``out`` if needed and check it is writable and holds none of ``names`` (unless overwrite)."""
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"output '{out}' exists and is not a directory")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / f".limbmodel-write-test-{time.time_ns()}"
-        try:
-            probe.touch()
-        finally:
-            probe.unlink(missing_ok=True)
-    except OSError as e:
-        raise OutputError(f"cannot write to output directory '{out}': {e.strerror or e}") from e
-    existing = [n for n in names if (out / n).exists()]
-    if existing and not overwrite:
-        raise OutputError(
-            f"output directory '{out}' already holds {', '.join(existing)}; "
-            "choose another --out or pass --overwrite to replace them"
-        )
-
-
-def write_results(result: TrialAnalysis, out: Path, before_each: Callable[[], None] | None = None) -> list[Path]:
-    """Write every result file atomically into ``out``; return their paths.
-
-    ``before_each`` is called before each file (the CLI checks for Ctrl-C there).
-    """
-    paths = []
-    for name, write in output_writers(result).items():
-        if before_each is not None:
-            before_each()
-        write(out / name)
-        paths.append(out / name)
-    return paths
 
 
 def summarize(result: TrialAnalysis, stream=None) -> None:
@@ -252,9 +188,11 @@ def get_argument_parser() -> argparse.ArgumentParser:
 
 def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int:
     """``analyze`` and ``demo``: read, check, analyze, write; the heavy modules load here."""
-    from limbmodel.analysis import analyze, check_options
-    from limbmodel.sharing import SharingWeights
-    from limbmodel.trial import read_trial
+    from limbmodel.io import files
+    from limbmodel.io.demo import demo_trial_path
+    from limbmodel.io.trial import read_trial
+    from limbmodel.physics.sharing import SharingWeights
+    from limbmodel.pipeline import analyze, check_options
 
     interrupt.check()
     if args.command == "demo":
@@ -268,18 +206,18 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int
     trial = read_trial(trial_path)
     figures = args.command == "demo" or args.plots
     with_report = args.command == "demo"
-    names = planned_files(scales)
+    names = files.planned_files(scales)
     if figures:
-        from limbmodel.report import planned_report_files
+        from limbmodel.report.markdown import planned_report_files
 
         names += planned_report_files(scales, with_report=with_report)
     interrupt.check()
-    prepare_output_dir(args.out, names, args.overwrite)
+    files.prepare_output_dir(args.out, names, args.overwrite)
     progress = StderrProgress(quiet=args.quiet, interrupt=interrupt)
     result = analyze(trial, args.actuators, scales, weights, bounds, args.singular_cond, progress=progress)
-    paths = write_results(result, args.out, before_each=interrupt.check)
+    paths = files.write_results(result, args.out, before_each=interrupt.check)
     if figures:
-        from limbmodel.report import write_figures_and_report
+        from limbmodel.report.markdown import write_figures_and_report
 
         paths += write_figures_and_report(result, args.out, with_report=with_report, before_each=interrupt.check)
     interrupt.check()
@@ -304,9 +242,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "view":  # the live viewer serves until Ctrl-C, handled inside
             interrupt.restore()
             interrupt.check()
-            from limbmodel.viz import view_command
+            from limbmodel.viz.meshcat_view import view_trial
 
-            return view_command(args)
+            progress = StderrProgress(quiet=args.quiet)
+            failed = view_trial(args.trial, args.html, args.fps, args.forces, args.overwrite, args.quiet, progress)
+            return EXIT_FRAMES_FAILED if failed and args.html is not None else EXIT_OK
         return _analyze_command(args, interrupt)
     except LimbModelError as e:
         print(f"limbmodel: error: {e}", file=sys.stderr)

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import limbmodel
-from limbmodel.kinematics import solve_displacement
-from limbmodel.model import load
+from limbmodel.model.limb import load
+from limbmodel.physics.kinematics import solve_displacement
 
 DATA = Path(limbmodel.__file__).parent / "data"
 DEMO_TRIAL = DATA / "paper_like_trial.csv"

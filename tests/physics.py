@@ -3,7 +3,7 @@
 Shared by ``test_statics.py`` and ``test_sharing.py`` so the equations are written once.
 Only Pinocchio's joint placements (rotations R_0_3, R_0_7, R_0_15 and joint axes) are read
 from the model; the moment arms, mass centres and equilibrium equations are built here
-from :mod:`limbmodel.params`. Every vector is in frame 0, SI units.
+from :mod:`limbmodel.model.params`. Every vector is in frame 0, SI units.
 
 Sign convention for generalized forces: for coordinate q_i of a joint between a parent
 body P and a child body C (parent = closer to the ground in the URDF tree), the
@@ -22,8 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from limbmodel.kinematics import STATUS_OK, DisplacementSolver, Motion, SolverSettings
-from limbmodel.model import COORDINATES, INPUTS, LimbModel
+from limbmodel.model.limb import LimbModel
+from limbmodel.names import COORDINATES, INPUTS
+from limbmodel.physics.kinematics import DisplacementSolver, Motion, SolverSettings
+from limbmodel.status import Status
 
 # Coordinate -> (joint of the paper whose wrench it carries, sign of the parent->child wrench).
 # F_ij is what link i exerts on link j. S chain: ground (1) -> humerus (2); elbow spherical:
@@ -245,6 +247,6 @@ def perturbed_configuration(
     solver = DisplacementSolver(limb, locked, SolverSettings(tolerance=tolerance))
     idx = limb.indices(locked)
     sol = solver.solve(q0, q0[idx] + np.asarray(offsets, float))
-    if sol.status != STATUS_OK or abs(sol.q[limb.index("hD")]) > 5e-3:
+    if sol.status != Status.OK or abs(sol.q[limb.index("hD")]) > 5e-3:
         return None
     return sol.q

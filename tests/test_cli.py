@@ -15,7 +15,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import errno
-import importlib.util
 import math
 import os
 import re
@@ -34,9 +33,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import limbmodel
+import limbmodel.io.atomic as atomic_module
+import limbmodel.io.files as files_module
+import limbmodel.io.writers as writers_module
 from limbmodel import cli
-from limbmodel import trial as trial_module
-from limbmodel.analysis import analyze, check_options
 from limbmodel.cli import main
 from limbmodel.errors import (
     InvalidParameterError,
@@ -45,17 +46,14 @@ from limbmodel.errors import (
     TrialFormatError,
     UnknownCoordinateError,
 )
-from limbmodel.model import COORDINATES
-from limbmodel.sharing import VARIABLES, SharingWeights
-from limbmodel.trial import read_trial
+from limbmodel.io.trial import read_trial
+from limbmodel.names import COORDINATES
+from limbmodel.physics.sharing import VARIABLES, SharingWeights
+from limbmodel.pipeline import analyze, check_options
 
-DEMO = Path(trial_module.__file__).parent / "data" / "paper_like_trial.csv"
+DEMO = Path(limbmodel.__file__).parent / "data" / "paper_like_trial.csv"
 DEMO_ROWS = 889
 RESULT_FILES = ("displacement.csv", "forces_three_actuator.csv", "forces_multi_actuator.csv")
-HAVE_REPORT = importlib.util.find_spec("limbmodel.report") is not None
-HAVE_VIZ = importlib.util.find_spec("limbmodel.viz") is not None
-REPORT_MISSING = "limbmodel.report does not exist yet: demo and --plots die with a ModuleNotFoundError traceback"
-VIZ_MISSING = "limbmodel.viz does not exist yet: view dies with a ModuleNotFoundError traceback"
 
 with DEMO.open(encoding="utf-8", newline="") as _f:
     _DEMO_TABLE = list(csv.reader(_f))
@@ -449,7 +447,7 @@ def test_write_failure_mid_run_is_reported_cleanly(tmp_path: Path, capsys, monke
                 raise OSError(errno.ENOSPC, "No space left on device")
         return real_open(path, flags, *a, **k)
 
-    monkeypatch.setattr(trial_module.os, "open", full_disk)
+    monkeypatch.setattr(atomic_module.os, "open", full_disk)
     res = run(["analyze", trial, "--out", out, "--quiet"], capsys)
     monkeypatch.undo()
     assert res.code == 2
@@ -661,14 +659,14 @@ def _fsync_interrupting_on(call: int, monkeypatch) -> None:
             raise KeyboardInterrupt
         return real(fd)
 
-    monkeypatch.setattr(trial_module.os, "fsync", fsync)
+    monkeypatch.setattr(atomic_module.os, "fsync", fsync)
 
 
 def test_interrupt_in_a_writer_returns_130(tmp_path: Path, capsys, monkeypatch) -> None:
     def boom(path, result):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(trial_module, "write_multi_actuator", boom)
+    monkeypatch.setattr(writers_module, "write_multi_actuator", boom)
     out = tmp_path / "out"
     res = run(["analyze", write_trial(tmp_path / "good.csv", rows()), "--out", out, "--quiet"], capsys)
     assert res.code == 130
@@ -788,7 +786,6 @@ def test_sigint_leaves_no_half_written_file(trigger, tmp_path: Path) -> None:
     _check_interrupted_dir(out)
 
 
-@pytest.mark.skipif(not HAVE_REPORT, reason=REPORT_MISSING)
 @pytest.mark.parametrize(
     "trigger", [0.8, 1.5, "multi-actuator k=2:", 3.0], ids=["0.8s", "1.5s", "writing-csvs", "3.0s-figures"]
 )
@@ -801,12 +798,12 @@ def test_sigint_during_demo(trigger, tmp_path: Path) -> None:
     else:
         assert code in (0, 130), err
         assert_no_traceback(_without_swallowed_interrupts(err))
-    _check_interrupted_dir(out, names_ok=cli.planned_files(cli.DEMO_LOAD_SCALES))
+    _check_interrupted_dir(out, names_ok=files_module.planned_files(cli.DEMO_LOAD_SCALES))
 
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 def test_sigint_inside_a_finalizer_is_not_lost(tmp_path: Path, capsys, monkeypatch) -> None:
-    real = cli.write_results
+    real = files_module.write_results
 
     class SigintInFinalizer:
         def __del__(self):
@@ -818,7 +815,7 @@ def test_sigint_inside_a_finalizer_is_not_lost(tmp_path: Path, capsys, monkeypat
         SigintInFinalizer()  # dropped at once: __del__ runs now
         return real(result, out, **kw)
 
-    monkeypatch.setattr(cli, "write_results", write_results)
+    monkeypatch.setattr(files_module, "write_results", write_results)
     res = run(["analyze", write_trial(tmp_path / "good.csv", rows()), "--out", tmp_path / "o", "--quiet"], capsys)
     assert res.code == 130, res.err
 
@@ -907,7 +904,6 @@ def test_python_dash_m_exit_2(tmp_path: Path) -> None:
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.xfail(not HAVE_VIZ, strict=True, reason=VIZ_MISSING)
 def test_view_html_no_traceback(tmp_path: Path) -> None:
     trial = write_trial(tmp_path / "good.csv", rows(10))
     p = subprocess.run(

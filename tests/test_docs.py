@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from limbmodel.cli import demo_trial_path
+from limbmodel.io.demo import demo_trial_path
 
 ROOT = Path(__file__).resolve().parent.parent
 README = (ROOT / "README.md").read_text()

@@ -12,25 +12,18 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from limbmodel.errors import InvalidParameterError, UnknownCoordinateError
-from limbmodel.kinematics import (
-    STATUS_NO_CONVERGENCE,
-    STATUS_OK,
-    STATUS_UNREACHABLE,
-    ClosureEvaluator,
-    DisplacementSolver,
-    SolverSettings,
-    closure_jacobian,
-    closure_residual,
-    solve_displacement,
-)
-from limbmodel.model import COORDINATES, DEFAULT_ACTUATORS, INPUTS, LOOP_CUTS, TRANSLATIONS, load
-from limbmodel.params import PAPER
+from limbmodel.model.limb import LOOP_CUTS, load
+from limbmodel.model.params import PAPER
+from limbmodel.names import COORDINATES, DEFAULT_ACTUATORS, INPUTS, TRANSLATIONS
+from limbmodel.physics.closure import ClosureEvaluator, closure_jacobian, closure_residual
+from limbmodel.physics.kinematics import DisplacementSolver, SolverSettings, solve_displacement
+from limbmodel.status import Status
 
 N_DEMO = 889
 TOL = 1e-10  # the solver's default closure tolerance (max-abs, m / rad)
 TIGHT = SolverSettings(tolerance=1e-12)  # for configurations generated "forward" by the model
 ANGLES = tuple(f"theta{i}" for i in range(1, 13))
-FAILED = {STATUS_UNREACHABLE, STATUS_NO_CONVERGENCE}
+FAILED = {Status.UNREACHABLE, Status.NO_CONVERGENCE}
 
 seeds = st.integers(0, 2**32 - 1)
 frames = st.integers(0, N_DEMO - 1)
@@ -114,7 +107,7 @@ def test_demo_matches_reference_displacement(demo_motion, reference):
 
 
 def test_demo_frames_all_ok_and_closed(limb, demo_trial, demo_motion):
-    assert demo_motion.status.tolist() == [STATUS_OK] * N_DEMO
+    assert demo_motion.status.tolist() == [Status.OK] * N_DEMO
     assert np.all(demo_motion.ok)
     assert demo_motion.locked == INPUTS and demo_motion.r1z_m == 0.0
     assert np.all(np.isfinite(demo_motion.q))
@@ -254,7 +247,7 @@ def test_round_trip_from_inputs_recovers_forward_configuration(limb, demo_motion
     offsets = np.deg2rad(amplitude_deg) * rng.uniform(-1, 1, 3)
     generated = forward.solve(q_demo, q_demo[forward.locked_idx] + offsets)
     # near a fold a perturbed shoulder may have no closed configuration at all
-    assume(generated.status == STATUS_OK)
+    assume(generated.status == Status.OK)
     q_true = generated.q
     assert np.max(np.abs(closure_residual(limb, q_true))) <= 1e-12
     np.testing.assert_array_equal(q_true[forward.locked_idx], q_demo[forward.locked_idx] + offsets)
@@ -263,7 +256,7 @@ def test_round_trip_from_inputs_recovers_forward_configuration(limb, demo_motion
 
     # solve back from the inputs alone, starting from the neighbouring demo frame
     sol = DisplacementSolver(limb).solve(q_demo, inputs)
-    assert sol.status == STATUS_OK
+    assert sol.status == Status.OK
     assert sol.residual <= TOL
     assert np.max(np.abs(closure_residual(limb, sol.q))) <= TOL
     for name in COORDINATES:
@@ -285,7 +278,7 @@ def test_any_three_locked_coordinates_solve(limb, demo_motion, locked, k, seed):
     solver = DisplacementSolver(limb, locked=locked, settings=TIGHT)
     assert solver.locked == tuple(locked)
     reference = solver.solve(q_demo, q_demo[solver.locked_idx])  # polish the demo frame to 1e-12
-    assert reference.status == STATUS_OK
+    assert reference.status == Status.OK
     rng = np.random.default_rng(seed)
     guess = reference.q.copy()
     # start up to 1 deg / 1 mm off, less where the closure is worse conditioned (Newton's basin shrinks with
@@ -293,7 +286,7 @@ def test_any_three_locked_coordinates_solve(limb, demo_motion, locked, k, seed):
     amplitude = min(1.0, sigma / 0.01)
     guess[solver.free_idx] += amplitude * (unit_scale(limb) * rng.uniform(-1, 1, limb.nq))[solver.free_idx]
     sol = solver.solve(guess, reference.q[solver.locked_idx])
-    assert sol.status == STATUS_OK
+    assert sol.status == Status.OK
     assert sol.residual <= 1e-12
     np.testing.assert_array_equal(sol.q[solver.locked_idx], reference.q[solver.locked_idx])
     err = np.max(np.abs(sol.q - reference.q))
@@ -329,7 +322,7 @@ def test_unreachable_frames_are_flagged_and_the_run_recovers(limb, demo_trial):
     assert np.all(motion.closure_residual[bad_frames & np.isfinite(inputs).all(1)] > TOL)
     assert not np.any(motion.closure_residual[bad_frames] <= TOL)  # NaN input: NaN residual, never "closed"
     # every other frame is solved, to the same configuration as the clean run
-    assert motion.status[~bad_frames].tolist() == [STATUS_OK] * int((~bad_frames).sum())
+    assert motion.status[~bad_frames].tolist() == [Status.OK] * int((~bad_frames).sum())
     assert np.max(motion.closure_residual[~bad_frames]) <= TOL
     np.testing.assert_allclose(motion.q[~bad_frames], good.q[~bad_frames], rtol=0, atol=1e-8)
 
@@ -439,7 +432,7 @@ def test_r1z_round_trip(limb, raised_limb, demo_motion, k, seed):
     perturbed = ("theta1", "theta7", "theta9")
     forward = DisplacementSolver(raised_limb, locked=perturbed, settings=TIGHT)
     generated = forward.solve(q_demo, q_demo[forward.locked_idx] + np.deg2rad(2.0) * rng.uniform(-1, 1, 3))
-    assert generated.status == STATUS_OK
+    assert generated.status == Status.OK
     q_true = generated.q
     inputs = q_true[raised_limb.indices(INPUTS)]
     # the wrist J_E is on the raised plane: (r1x, r1y, r1z)
@@ -454,7 +447,7 @@ def test_r1z_round_trip(limb, raised_limb, demo_motion, k, seed):
         assert err <= 1e-8, f"{name} off by {err:.3g}"
     # the same inputs at r1z = 0 give a different (shifted) configuration
     flat = DisplacementSolver(limb).solve(q_demo, inputs)
-    assert flat.status == STATUS_OK
+    assert flat.status == Status.OK
     assert np.max(np.abs(flat.q - q_true)) > 1e-3
     assert limb.r1z_m == 0.0
 

@@ -11,11 +11,16 @@ import numpy as np
 import pytest
 from matplotlib.patches import Rectangle
 
-import limbmodel.trial as trial_module
-from limbmodel import Trial, analyze, read_trial
-from limbmodel.cli import DEMO_LOAD_SCALES, demo_trial_path, main, planned_files
+import limbmodel.io.atomic as atomic_module
+from limbmodel.cli import DEMO_LOAD_SCALES, main
 from limbmodel.errors import OutputError
-from limbmodel.plots import (
+from limbmodel.io.demo import demo_trial_path
+from limbmodel.io.files import planned_files
+from limbmodel.io.trial import Trial, read_trial
+from limbmodel.physics.results import JointWrenches, ThreeActuatorResult
+from limbmodel.pipeline import analyze
+from limbmodel.report.markdown import REPORT_FILE, peak_magnitude, planned_report_files, write_figures_and_report
+from limbmodel.report.plots import (
     FIGURE_FILES,
     SINGULAR_LABEL,
     analysis_figures,
@@ -26,8 +31,6 @@ from limbmodel.plots import (
     run_time_span,
     save_figure,
 )
-from limbmodel.report import REPORT_FILE, peak_magnitude, planned_report_files, write_figures_and_report
-from limbmodel.results import JointWrenches, ThreeActuatorResult
 
 ROWS = slice(480, 521)  # t = 4.80..5.20 s: holds the first singular run (frames 491..497, t = 4.91..4.97 s)
 SINGULAR_FRAMES = np.arange(491, 498) - ROWS.start
@@ -269,7 +272,7 @@ def test_save_figure_is_atomic(result, tmp_path, monkeypatch):
     save_figure(fig, target)
     assert target.read_bytes()[:8] == PNG_MAGIC and os.listdir(tmp_path) == ["fig.png"]
     target.write_bytes(b"old")
-    monkeypatch.setattr(trial_module.os, "replace", lambda src, dst: (_ for _ in ()).throw(PermissionError(13, "no")))
+    monkeypatch.setattr(atomic_module.os, "replace", lambda src, dst: (_ for _ in ()).throw(PermissionError(13, "no")))
     with pytest.raises(OutputError, match="fig.png"):
         save_figure(fig, target)
     assert target.read_bytes() == b"old" and os.listdir(tmp_path) == ["fig.png"]

@@ -17,9 +17,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from limbmodel.errors import InvalidParameterError
-from limbmodel.results import MULTI_ACTUATOR_JOINTS
-from limbmodel.sharing import VARIABLES, SharingProblemBuilder, SharingWeights, multi_actuator
-from limbmodel.statics import Statics
+from limbmodel.names import MULTI_ACTUATOR_JOINTS
+from limbmodel.physics.sharing import VARIABLES, SharingProblemBuilder, SharingWeights, multi_actuator
+from limbmodel.physics.statics import Statics
 
 N_DEMO = 889
 TOL = ph.TOL

@@ -20,10 +20,11 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from limbmodel.errors import InvalidParameterError, UnknownCoordinateError
-from limbmodel.kinematics import DisplacementSolver, SolverSettings, closure_jacobian
-from limbmodel.model import COORDINATES, DEFAULT_ACTUATORS
-from limbmodel.results import THREE_ACTUATOR_JOINTS
-from limbmodel.statics import DEFAULT_SINGULAR_COND, STATUS_SINGULAR, ThreeActuatorSolver, three_actuator
+from limbmodel.names import COORDINATES, DEFAULT_ACTUATORS, DEFAULT_SINGULAR_COND, THREE_ACTUATOR_JOINTS
+from limbmodel.physics.closure import closure_jacobian
+from limbmodel.physics.kinematics import DisplacementSolver, SolverSettings
+from limbmodel.physics.statics import ThreeActuatorSolver, three_actuator
+from limbmodel.status import Status
 
 N_DEMO = 889
 TOL = ph.TOL  # N, N·m
@@ -122,7 +123,7 @@ def test_singularity_is_flagged_at_theta11_minus_69(default_result, demo_motion)
             f"(threshold {r.singular_cond:.0e}), |F32z| {np.abs(r.wrenches.force_N['32'][window, 2])}"
         )
     flagged = r.singular
-    assert np.all(r.status[flagged] == STATUS_SINGULAR)
+    assert np.all(r.status[flagged] == Status.SINGULAR)
     assert np.all(r.cond[flagged] > r.singular_cond)
     assert np.all(np.abs(np.rad2deg(demo_motion["theta11"][flagged]) - SINGULAR_THETA11_DEG) < 2.0)
     assert np.all(np.isnan(stacked(r)[flagged])) and np.all(np.isnan(r.efforts[flagged]))
@@ -141,7 +142,7 @@ def test_singular_flagging_mechanics(limb, demo_motion, demo_trial, default_resu
     flagged = r.cond > threshold
     assert flagged.sum() >= 2
     np.testing.assert_array_equal(r.singular, flagged)
-    np.testing.assert_array_equal(r.status == STATUS_SINGULAR, flagged)
+    np.testing.assert_array_equal(r.status == Status.SINGULAR, flagged)
     assert np.all(np.isnan(stacked(r)[flagged])) and np.all(np.isnan(r.efforts[flagged]))
     assert np.all(np.isfinite(stacked(r)[~flagged])) and np.all(np.isfinite(r.efforts[~flagged]))
     ts = r.t_s[flagged]
@@ -235,7 +236,7 @@ def test_frictionless_random_actuator_sets(limb, demo_motion, subset, k, load):
     if cond > DEFAULT_SINGULAR_COND:
         # Such a frame is flagged and blanked by the analysis, without raising.
         r = three_actuator(limb, ph.sub_motion(demo_motion, [k]), Fd[None], Td7[None], actuators=subset)
-        assert r.singular[0] and r.status[0] == STATUS_SINGULAR
+        assert r.singular[0] and r.status[0] == Status.SINGULAR
         assert np.all(np.isnan(stacked(r))) and np.all(np.isnan(r.efforts))
         return
     closure = demo_motion.closure_residual[k]
@@ -392,7 +393,7 @@ def test_structurally_singular_actuator_set(limb, demo_motion, demo_trial):
         assert sv[-1] < 1e-12 * sv[0], sv
     r = three_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, actuators=actuators)
     assert np.all(r.singular)
-    assert np.all(r.status == STATUS_SINGULAR)
+    assert np.all(r.status == Status.SINGULAR)
     assert np.all(r.cond > DEFAULT_SINGULAR_COND)
     assert np.all(np.isnan(stacked(r))) and np.all(np.isnan(r.efforts))
     assert r.actuators == actuators

@@ -12,21 +12,17 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from limbmodel import trial as trial_module
+import limbmodel
+import limbmodel.io.atomic as atomic_module
 from limbmodel.errors import LimbModelError, OutputError, TrialFormatError
-from limbmodel.kinematics import Motion
-from limbmodel.model import COORDINATES
-from limbmodel.results import JointWrenches, MultiActuatorResult, ThreeActuatorResult
-from limbmodel.trial import (
-    Trial,
-    atomic_write_text,
-    read_trial,
-    write_displacement,
-    write_multi_actuator,
-    write_three_actuator,
-)
+from limbmodel.io.atomic import atomic_write_text
+from limbmodel.io.trial import Trial, read_trial
+from limbmodel.io.writers import write_displacement, write_multi_actuator, write_three_actuator
+from limbmodel.names import COORDINATES
+from limbmodel.physics.kinematics import Motion
+from limbmodel.physics.results import JointWrenches, MultiActuatorResult, ThreeActuatorResult
 
-DATA = Path(trial_module.__file__).parent / "data"
+DATA = Path(limbmodel.__file__).parent / "data"
 DEMO = DATA / "paper_like_trial.csv"
 REFERENCE = DATA / "paper_like_reference"
 HEADER = "t_s,r1x_mm,r1y_mm,r1z_mm,theta11_deg,Fdx_N,Fdy_N,Fdz_N,Tdx_Nm,Tdy_Nm,Tdz_Nm"
@@ -374,7 +370,7 @@ def test_atomic_write_interrupted_midway_keeps_old_file(tmp_path, monkeypatch, e
     def boom(*args):
         raise exc("interrupted")
 
-    monkeypatch.setattr(trial_module.os, "fsync", boom)  # after the data went to the temp file
+    monkeypatch.setattr(atomic_module.os, "fsync", boom)  # after the data went to the temp file
     with pytest.raises(exc):
         atomic_write_text(target, "new\n" * 1000)
     assert target.read_text() == "old\n"
@@ -388,7 +384,7 @@ def test_atomic_write_failing_replace_is_output_error(tmp_path, monkeypatch):
     def refuse(src, dst):
         raise PermissionError(13, "Permission denied")
 
-    monkeypatch.setattr(trial_module.os, "replace", refuse)
+    monkeypatch.setattr(atomic_module.os, "replace", refuse)
     with pytest.raises(OutputError, match="out.csv.*Permission denied"):
         atomic_write_text(target, "new\n")
     assert target.read_text() == "old\n"
@@ -398,7 +394,7 @@ def test_atomic_write_failing_replace_is_output_error(tmp_path, monkeypatch):
 def test_writer_interrupted_keeps_old_file(tmp_path, monkeypatch):
     target = tmp_path / "displacement.csv"
     target.write_text("old\n")
-    monkeypatch.setattr(trial_module.os, "replace", lambda src, dst: (_ for _ in ()).throw(KeyboardInterrupt()))
+    monkeypatch.setattr(atomic_module.os, "replace", lambda src, dst: (_ for _ in ()).throw(KeyboardInterrupt()))
     with pytest.raises(KeyboardInterrupt):
         write_displacement(target, fake_motion())
     assert target.read_text() == "old\n"
@@ -437,7 +433,7 @@ def test_write_permission_error_is_output_error(tmp_path, monkeypatch):
     def deny(*args):
         raise PermissionError(13, "Permission denied")
 
-    monkeypatch.setattr(trial_module.os, "open", deny)
+    monkeypatch.setattr(atomic_module.os, "open", deny)
     with pytest.raises(OutputError, match=r"displacement\.csv': Permission denied"):
         write_displacement(tmp_path / "displacement.csv", fake_motion())
     assert os.listdir(tmp_path) == []

@@ -1,7 +1,7 @@
 """The shipped URDF: up to date, read alike by Pinocchio, yourdfpy and MuJoCo, and true to MODEL_SPEC §1-3.
 
 The spec's numbers are typed in here again (mm, converted to m) so that these tests do not
-trust :mod:`limbmodel.params`. Every placement is compared to 1e-9 m and 1e-9 rad.
+trust :mod:`limbmodel.model.params`. Every placement is compared to 1e-9 m and 1e-9 rad.
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ import pinocchio as pin
 import pytest
 import yourdfpy
 
-from limbmodel.params import PAPER
-from limbmodel.urdf import build_urdf, shipped_urdf_paths
+from limbmodel.model.params import PAPER
+from limbmodel.model.urdf import build_urdf, shipped_urdf_paths
 
 TOL = 1e-9  # m and rad
 N_SAMPLES = 20
@@ -175,7 +175,7 @@ def test_both_shipped_copies_exist_in_the_expected_places():
 
 @pytest.mark.parametrize("path", shipped_urdf_paths(), ids=lambda p: p.parent.name)
 def test_shipped_urdf_is_build_urdf_of_paper(path: Path):
-    assert path.read_text() == build_urdf(PAPER), f"{path} is stale: run `python -m limbmodel.urdf`"
+    assert path.read_text() == build_urdf(PAPER), f"{path} is stale: run `python -m limbmodel.model.urdf`"
 
 
 # ---------------------------------------------------------------- 2. the three tools load it

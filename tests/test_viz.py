@@ -24,9 +24,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from limbmodel import viz
-from limbmodel.cli import demo_trial_path, main
-from limbmodel.trial import read_trial
+from limbmodel.cli import main
+from limbmodel.io.demo import demo_trial_path
+from limbmodel.io.trial import read_trial
+from limbmodel.viz import meshcat_view as viz
 
 meshcat = pytest.importorskip("meshcat", reason="MeshCat is the optional [viz] extra")
 umsgpack = pytest.importorskip("umsgpack", reason="u-msgpack-python comes with MeshCat")

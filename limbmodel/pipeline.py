@@ -5,19 +5,15 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
-from limbmodel.kinematics import STATUS_OK, Motion, SolverSettings, solve_displacement, validate_coordinate_set
-from limbmodel.model import DEFAULT_ACTUATORS, LimbModel, load
-from limbmodel.params import PAPER, LimbParameters
-from limbmodel.results import MultiActuatorResult, ThreeActuatorResult
-from limbmodel.sharing import SharingWeights, bounds_arrays, multi_actuator
-from limbmodel.statics import (
-    DEFAULT_SINGULAR_COND,
-    STATUS_SINGULAR,
-    check_load_scale,
-    check_singular_cond,
-    three_actuator,
-)
-from limbmodel.trial import Trial
+from limbmodel.io.trial import Trial
+from limbmodel.model.limb import LimbModel, load
+from limbmodel.model.params import PAPER, LimbParameters
+from limbmodel.names import DEFAULT_ACTUATORS, DEFAULT_SINGULAR_COND
+from limbmodel.physics.kinematics import Motion, SolverSettings, solve_displacement, validate_coordinate_set
+from limbmodel.physics.results import MultiActuatorResult, ThreeActuatorResult
+from limbmodel.physics.sharing import SharingWeights, bounds_arrays, multi_actuator
+from limbmodel.physics.statics import check_load_scale, check_singular_cond, three_actuator
+from limbmodel.status import Status
 
 Progress = Callable[[str, int, int], None]
 """progress(stage, done, total), called once per frame of each stage."""
@@ -36,12 +32,12 @@ class TrialAnalysis:
         """Number of frames with no valid result in some analysis ('singular' counted as failed or not)."""
         bad = ~self.motion.ok
         for r in self.three.values():
-            s = r.status != STATUS_OK
+            s = r.status != Status.OK
             if not singular_is_failure:
-                s &= r.status != STATUS_SINGULAR
+                s &= r.status != Status.SINGULAR
             bad |= s
         for r in self.multi.values():
-            bad |= r.status != STATUS_OK
+            bad |= r.status != Status.OK
         return int(bad.sum())
 
 

@@ -22,11 +22,12 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from limbmodel.kinematics import STATUS_OK, Motion
-from limbmodel.model import TRANSLATIONS
-from limbmodel.results import MultiActuatorResult, ThreeActuatorResult
-from limbmodel.statics import STATUS_SINGULAR
-from limbmodel.trial import Trial, atomic_write_bytes
+from limbmodel.io.atomic import atomic_write_bytes
+from limbmodel.io.trial import Trial
+from limbmodel.names import TRANSLATIONS
+from limbmodel.physics.kinematics import Motion
+from limbmodel.physics.results import MultiActuatorResult, ThreeActuatorResult
+from limbmodel.status import Status
 
 DPI = 150
 FONT_SIZE = 10
@@ -125,10 +126,10 @@ def run_time_span(t_s: np.ndarray, start: int, stop: int) -> tuple[float, float]
 def frame_masks(obj: Motion | Result) -> tuple[np.ndarray, np.ndarray]:
     """(singular, failed) frame masks of a result: failed means not ok and not singular."""
     status = np.asarray(obj.status).astype(str)
-    singular = status == STATUS_SINGULAR
+    singular = status == Status.SINGULAR
     if isinstance(obj, ThreeActuatorResult):
         singular = singular | np.asarray(obj.singular, dtype=bool)
-    failed = (status != STATUS_OK) & ~singular
+    failed = (status != Status.OK) & ~singular
     return singular, failed
 
 
@@ -440,7 +441,7 @@ def _limit_with_marks(
 
 
 def analysis_figures(result) -> dict[str, Callable[[], Figure]]:
-    """File name -> figure builder for every figure of a :class:`~limbmodel.analysis.TrialAnalysis`.
+    """File name -> figure builder for every figure of a :class:`~limbmodel.pipeline.TrialAnalysis`.
 
     The names are :data:`FIGURE_FILES`. The single-k figures (15, 16, 19, 20 and the comparison)
     use k = 1 if it was analysed, else the smallest k; the load-scale figures (17, 18, 21, 22) show

@@ -9,12 +9,12 @@ import numpy as np
 import pinocchio as pin
 
 from limbmodel.errors import UnknownCoordinateError
+from limbmodel.model.params import PAPER, LimbParameters
+from limbmodel.model.urdf import URDF_NAME, build_urdf
 from limbmodel.names import COORDINATES as COORDINATES
 from limbmodel.names import DEFAULT_ACTUATORS as DEFAULT_ACTUATORS
 from limbmodel.names import INPUTS as INPUTS
 from limbmodel.names import TRANSLATIONS as TRANSLATIONS
-from limbmodel.params import PAPER, LimbParameters
-from limbmodel.urdf import URDF_NAME, build_urdf
 
 NATURAL_POSTURE: dict[str, float] = {
     **{
@@ -130,7 +130,7 @@ def load(params: LimbParameters = PAPER, r1z_m: float = 0.0) -> LimbModel:
 
     ``params`` holds the geometry (m) and masses (kg): the paper's limb is read from
     the shipped URDF, other parameters are turned into URDF by
-    :func:`limbmodel.urdf.build_urdf`. ``r1z_m`` is the height of the robot plane (m).
+    :func:`limbmodel.model.urdf.build_urdf`. ``r1z_m`` is the height of the robot plane (m).
     """
     text = shipped_urdf_text() if params is PAPER else build_urdf(params)
     return LimbModel(params, urdf_text=text, r1z_m=r1z_m)

@@ -1,4 +1,6 @@
-"""Trial input file (spec §6) and result output files (spec §7).
+"""Read a trial input file (docs/conventions.md, "Trial files") into SI arrays.
+
+This module imports NumPy but not Pinocchio, so checking a trial is quick.
 
 Units live in the column names and are converted to SI here, at the file boundary only.
 
@@ -10,28 +12,17 @@ a record whose quoted field spans several lines is named by the line it starts o
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import math
 import os
-import secrets
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from limbmodel.errors import OutputError, TrialFormatError
-from limbmodel.kinematics import Motion
-from limbmodel.model import COORDINATES, TRANSLATIONS
-from limbmodel.results import (
-    MULTI_ACTUATOR_JOINTS,
-    THREE_ACTUATOR_JOINTS,
-    JointWrenches,
-    MultiActuatorResult,
-    ThreeActuatorResult,
-)
+from limbmodel.errors import TrialFormatError
 
 R1Z_TOLERANCE_M = 1e-9
 """How far r1z (a constant of the F_R joint) may vary over a trial, m."""
@@ -221,103 +212,3 @@ def _check_row(
     if abs(r1z - first[3]) > R1Z_TOLERANCE_M:
         message = f"r1z must be constant over the trial: {r1z!r} m differs from the first row's {first[3]!r} m"
         raise TrialFormatError(path, message, line, names[3])
-
-
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write ``data`` to ``path`` all at once: a temporary file in the same directory, then os.replace.
-
-    On any exception (KeyboardInterrupt included) the temporary file is removed and an existing
-    ``path`` is left as it was. OS errors are raised as :class:`~limbmodel.errors.OutputError`.
-    """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
-    try:
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-    except OSError as e:
-        raise OutputError(f"cannot write '{path}': {e.strerror or e}") from e
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException as e:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        if isinstance(e, OSError):
-            raise OutputError(f"cannot write '{path}': {e.strerror or e}") from e
-        raise
-
-
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` as UTF-8 (newlines as given) with :func:`atomic_write_bytes`."""
-    atomic_write_bytes(path, text.encode("utf-8"))
-
-
-Column = tuple[str, np.ndarray, str]
-"""One output column: (name, 1-D values, %-format such as '%.9f' or '%s')."""
-
-
-def _write_columns(path: str | os.PathLike[str], columns: Sequence[Column]) -> None:
-    """Write the columns as one CSV (header first) with :func:`atomic_write_text`."""
-    cells = [[fmt % v for v in np.asarray(values).tolist()] for _, values, fmt in columns]
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow([name for name, _, _ in columns])
-    writer.writerows(zip(*cells, strict=True))
-    atomic_write_text(path, buf.getvalue())
-
-
-def _wrench_columns(wrenches: JointWrenches, joints: Sequence[str]) -> list[Column]:
-    """F{ij}x_N .. T{ij}z_Nm for each joint, frame 0."""
-    cols: list[Column] = []
-    for j in joints:
-        for kind, unit, values in (("F", "N", wrenches.force_N[j]), ("T", "Nm", wrenches.torque_Nm[j])):
-            cols += [(f"{kind}{j}{a}_{unit}", values[:, k], "%.9f") for k, a in enumerate("xyz")]
-    return cols
-
-
-DISPLACEMENT_COORDINATES: tuple[str, ...] = tuple(c for c in COORDINATES if c not in ("r1x", "r1y"))
-"""Coordinates in displacement.csv: theta1..theta12 and hD (r1x, r1y are the trial's inputs)."""
-
-
-def write_displacement(path: str | os.PathLike[str], motion: Motion) -> None:
-    """Write displacement.csv: t_s, theta1_deg..theta12_deg, hD_mm, closure_residual, status, iterations."""
-    cols: list[Column] = [("t_s", motion.t_s, "%.9f")]
-    for c in DISPLACEMENT_COORDINATES:
-        if c in TRANSLATIONS:
-            cols.append((f"{c}_mm", motion[c] * 1e3, "%.9f"))
-        else:
-            cols.append((f"{c}_deg", np.rad2deg(motion[c]), "%.9f"))
-    cols += [
-        ("closure_residual", motion.closure_residual, "%.3e"),
-        ("status", motion.status, "%s"),
-        ("iterations", motion.iterations, "%.0f"),
-    ]
-    _write_columns(path, cols)
-
-
-def write_three_actuator(path: str | os.PathLike[str], result: ThreeActuatorResult) -> None:
-    """Write forces_three_actuator.csv: t_s, wrenches (N, N·m), tau per actuator, cond, singular, status."""
-    cols = [("t_s", result.t_s, "%.9f"), *_wrench_columns(result.wrenches, THREE_ACTUATOR_JOINTS)]
-    for k, c in enumerate(result.actuators):
-        cols.append((f"tau_{c}_{'N' if c in TRANSLATIONS else 'Nm'}", result.efforts[:, k], "%.9f"))
-    cols += [
-        ("cond", result.cond, "%.3e"),
-        ("singular", np.where(np.asarray(result.singular, dtype=bool), "true", "false"), "%s"),
-        ("status", result.status, "%s"),
-    ]
-    _write_columns(path, cols)
-
-
-def write_multi_actuator(path: str | os.PathLike[str], result: MultiActuatorResult) -> None:
-    """Write forces_multi_actuator.csv: t_s, wrenches (N, N·m), objective, status, QP residuals, iterations."""
-    cols = [("t_s", result.t_s, "%.9f"), *_wrench_columns(result.wrenches, MULTI_ACTUATOR_JOINTS)]
-    cols += [
-        ("objective", result.objective, "%.9e"),
-        ("status", result.status, "%s"),
-        ("primal_residual", result.primal_residual, "%.3e"),
-        ("dual_residual", result.dual_residual, "%.3e"),
-        ("iterations", result.iterations, "%.0f"),
-    ]
-    _write_columns(path, cols)

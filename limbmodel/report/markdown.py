@@ -14,8 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from limbmodel.analysis import TrialAnalysis
-from limbmodel.plots import (
+from limbmodel.io.atomic import atomic_write_text
+from limbmodel.names import THREE_ACTUATOR_JOINTS
+from limbmodel.physics.results import MOMENT_POINTS, ThreeActuatorResult
+from limbmodel.pipeline import TrialAnalysis
+from limbmodel.report.plots import (
     FIGURE_FILES,
     JOINT_WORDS,
     ZERO_TOLERANCE,
@@ -25,8 +28,6 @@ from limbmodel.plots import (
     reference_scale,
     save_figure,
 )
-from limbmodel.results import MOMENT_POINTS, THREE_ACTUATOR_JOINTS, ThreeActuatorResult
-from limbmodel.trial import atomic_write_text
 
 REPORT_FILE = "report.md"
 CITATION = (

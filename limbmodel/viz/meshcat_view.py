@@ -14,7 +14,6 @@ runs a MeshCat server process bound to 127.0.0.1 only (ZMQ and web), see :class:
 
 from __future__ import annotations
 
-import argparse
 import base64
 import contextlib
 import io
@@ -30,13 +29,15 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from limbmodel.cli import EXIT_FRAMES_FAILED, EXIT_OK, StderrProgress, demo_trial_path
 from limbmodel.errors import InvalidParameterError, LimbModelError, OutputError
-from limbmodel.kinematics import STATUS_OK, Motion, solve_displacement
-from limbmodel.model import LimbModel, load
-from limbmodel.results import MultiActuatorResult
-from limbmodel.sharing import multi_actuator
-from limbmodel.trial import Trial, atomic_write_text, read_trial
+from limbmodel.io.atomic import atomic_write_text
+from limbmodel.io.demo import demo_trial_path
+from limbmodel.io.trial import Trial, read_trial
+from limbmodel.model.limb import LimbModel, load
+from limbmodel.physics.kinematics import Motion, solve_displacement
+from limbmodel.physics.results import MultiActuatorResult
+from limbmodel.physics.sharing import multi_actuator
+from limbmodel.status import Status
 
 MESHCAT_MISSING = "MeshCat is not installed: pip install 'limbmodel[viz]'"
 
@@ -394,7 +395,7 @@ def _frames_without_result(motion: Motion, forces: MultiActuatorResult | None) -
         )
     bad = skipped.copy()
     if forces is not None:
-        no_force = (forces.status != STATUS_OK) & motion.ok
+        no_force = (forces.status != Status.OK) & motion.ok
         if no_force.any():
             print(
                 f"view: {int(no_force.sum())} solved frames have no multi-actuator forces; no arrows there",
@@ -424,35 +425,42 @@ def _check_html_target(path: Path, overwrite: bool) -> None:
         raise OutputError(f"cannot write '{path}': directory '{path.parent}' does not exist")
 
 
-def view_command(args: argparse.Namespace) -> int:
-    """``limbmodel view``: animate a trial's solved motion, live in MeshCat or exported to ``--html``.
+def view_trial(
+    trial_path: Path | None = None,
+    html: Path | None = None,
+    fps: float | None = None,
+    forces: bool = False,
+    overwrite: bool = False,
+    quiet: bool = False,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> int:
+    """Animate a trial's solved motion, live in MeshCat or exported to a self-contained ``html`` file.
 
-    ``args`` holds ``trial`` (Path or None for the demo trial), ``html`` (Path or None),
-    ``fps`` (frames/s or None), ``forces``, ``overwrite`` and ``quiet``. The HTML export
-    returns 0, or 1 if some frames did not solve (written with held poses). The live viewer
-    prints its URL on stdout, serves until Ctrl-C and then returns 0.
+    ``trial_path`` defaults to the demo trial; ``fps`` (frames/s) to the trial's sample rate;
+    ``forces`` adds the multi-actuator joint-force arrows. Returns the number of frames shown
+    without a result (held pose or no arrows). The live viewer prints its URL on stdout and
+    serves until Ctrl-C.
     """
     meshcat = import_meshcat()
-    if args.html is not None:
-        _check_html_target(args.html, args.overwrite)
-    trial = read_trial(args.trial if args.trial is not None else demo_trial_path())
-    fps = animation_fps(trial, args.fps)
-    progress = StderrProgress(sys.stderr, quiet=args.quiet)
-    limb, motion, forces = solve_trial(trial, args.forces, progress)
-    failed = _frames_without_result(motion, forces)
-    if forces is not None and not args.quiet:
+    if html is not None:
+        _check_html_target(html, overwrite)
+    trial = read_trial(trial_path if trial_path is not None else demo_trial_path())
+    fps = animation_fps(trial, fps)
+    limb, motion, force_result = solve_trial(trial, forces, progress)
+    failed = _frames_without_result(motion, force_result)
+    if force_result is not None and not quiet:
         print(f"view: force arrows are {FORCE_SCALE_M_PER_N * 1e3:g} mm per N", file=sys.stderr)
-    if args.html is not None:
+    if html is not None:
         vis = meshcat.Visualizer(window=SceneRecorder())
-        build_scene(vis, limb, trial, motion, forces, fps, progress)
-        atomic_write_text(args.html, vis.static_html())
-        if not args.quiet:
-            print(f"wrote {args.html}", file=sys.stderr)
-        return EXIT_FRAMES_FAILED if failed else EXIT_OK
+        build_scene(vis, limb, trial, motion, force_result, fps, progress)
+        atomic_write_text(html, vis.static_html())
+        if not quiet:
+            print(f"wrote {html}", file=sys.stderr)
+        return failed
     with MeshcatServer() as server:
-        build_scene(server.visualizer, limb, trial, motion, forces, fps, progress)
+        build_scene(server.visualizer, limb, trial, motion, force_result, fps, progress)
         print(server.web_url, flush=True)
-        if not args.quiet:
+        if not quiet:
             print("view: serving the animation; press Ctrl-C to stop", file=sys.stderr)
         serve_until_interrupted(server)
-    return EXIT_OK
+    return 0

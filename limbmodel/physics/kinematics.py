@@ -1,10 +1,4 @@
-"""Loop-closure residual, its exact Jacobian, and the displacement analysis.
-
-The closure residual stacks FrameAnchor's ``log6(c1Mc2)`` of loop 1 (robot plane)
-and loop 2 (radioulnar joint): 12 numbers, m for the linear parts and rad for the
-angular ones. FrameAnchor's ``jacobian()`` is the relative-twist Jacobian; the
-derivative of the residual is ``Jlog6(c1Mc2) · Ad(c2Mc1) · J_twist``, computed here.
-"""
+"""The displacement analysis: the 12 closure equations solved frame by frame for the free coordinates."""
 
 from __future__ import annotations
 
@@ -12,71 +6,13 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-import pinocchio as pin
 
 from limbmodel.errors import InvalidParameterError, UnknownCoordinateError
-from limbmodel.linalg import LU
-from limbmodel.model import COORDINATES, INPUTS, LimbModel
-
-STATUS_OK = "ok"
-STATUS_NO_CONVERGENCE = "no_convergence"
-STATUS_UNREACHABLE = "unreachable"
-
-
-class ClosureEvaluator:
-    """Evaluates the 12 closure equations and their Jacobians, reusing one Pinocchio Data.
-
-    :meth:`evaluate` fills ``residual`` (12,) at q and, with ``with_jacobian``, also
-    ``jacobian`` (12, nq: the exact derivative of ``residual``) and ``twist_jacobian``
-    (12, nq: the relative twist of each cut's frame 2 with respect to frame 1, in
-    frame 1). :meth:`twist_jacobian_at` computes only the latter, as statics needs.
-    """
-
-    def __init__(self, limb: LimbModel):
-        self.limb = limb
-        nq = limb.nq
-        self.residual = np.zeros(12)
-        self.jacobian = np.zeros((12, nq))
-        self.twist_jacobian = np.zeros((12, nq))
-        self._rows = [(slice(6 * k, 6 * k + 6), c.model, c.data) for k, c in enumerate(limb.closures)]
-
-    def evaluate(self, q: np.ndarray, with_jacobian: bool = False) -> np.ndarray:
-        """Compute the closure residual (m, rad) at q and, optionally, both Jacobians."""
-        model, data = self.limb.model, self.limb.data
-        if with_jacobian:
-            pin.computeJointJacobians(model, data, q)
-        else:
-            pin.forwardKinematics(model, data, q)
-        for rows, cm, cd in self._rows:
-            cm.calc(model, data, cd)  # calc() first: the error and c1Mc2 are read from its data
-            self.residual[rows] = cd.constraint_position_error
-            if with_jacobian:
-                jt = cm.jacobian(model, data, cd)
-                self.twist_jacobian[rows] = jt
-                c1Mc2 = cd.c1Mc2
-                self.jacobian[rows] = pin.Jlog6(c1Mc2) @ (c1Mc2.inverse().action @ jt)
-        return self.residual
-
-    def twist_jacobian_at(self, q: np.ndarray) -> np.ndarray:
-        """Only ``twist_jacobian`` at q (with forward kinematics and joint Jacobians), as statics needs."""
-        model, data = self.limb.model, self.limb.data
-        pin.computeJointJacobians(model, data, q)
-        for rows, cm, cd in self._rows:
-            cm.calc(model, data, cd)
-            self.twist_jacobian[rows] = cm.jacobian(model, data, cd)
-        return self.twist_jacobian
-
-
-def closure_residual(limb: LimbModel, q: np.ndarray) -> np.ndarray:
-    """The 12 loop-closure residuals at q: loop 1 then loop 2, each (linear m, angular rad)."""
-    return ClosureEvaluator(limb).evaluate(q).copy()
-
-
-def closure_jacobian(limb: LimbModel, q: np.ndarray) -> np.ndarray:
-    """Exact Jacobian (12, nq) of :func:`closure_residual` at q, m/rad per unit of each coordinate."""
-    ev = ClosureEvaluator(limb)
-    ev.evaluate(q, with_jacobian=True)
-    return ev.jacobian.copy()
+from limbmodel.model.limb import LimbModel
+from limbmodel.names import COORDINATES, INPUTS
+from limbmodel.physics.closure import ClosureEvaluator
+from limbmodel.physics.linalg import LU
+from limbmodel.status import Status
 
 
 @dataclass(frozen=True)
@@ -111,7 +47,7 @@ class DisplacementSolver:
     radius is reported 'unreachable' at once. The LU factors of the Newton matrix
     are kept from step to step and from frame to frame while they still contract
     the residual at least ``1 / REUSE_CONTRACTION`` times per step; otherwise the
-    exact Jacobian is recomputed. ``locked`` may be any 3 of :data:`limbmodel.model.COORDINATES`.
+    exact Jacobian is recomputed. ``locked`` may be any 3 of :data:`limbmodel.model.limb.COORDINATES`.
     """
 
     REUSE_CONTRACTION = 100.0
@@ -160,15 +96,15 @@ class DisplacementSolver:
         if self._wrist_xy is not None:
             x, y = (locked_values[i] for i in self._wrist_xy)
             if x * x + y * y + self.limb.r1z_m**2 > self._reach_m**2:
-                return FrameSolution(q, float(np.abs(r).max()), 0, STATUS_UNREACHABLE)
+                return FrameSolution(q, float(np.abs(r).max()), 0, Status.UNREACHABLE)
         norm2 = float(r @ r)
         for it in range(s.max_iterations + 1):
             err = float(np.abs(r).max())
             if not np.isfinite(err):
                 self._lu = None
-                return FrameSolution(q, err, it, STATUS_NO_CONVERGENCE)
+                return FrameSolution(q, err, it, Status.NO_CONVERGENCE)
             if err <= s.tolerance:
-                return FrameSolution(q, err, it, STATUS_OK)
+                return FrameSolution(q, err, it, Status.OK)
             if it == s.max_iterations:
                 break
             accepted = False
@@ -188,10 +124,10 @@ class DisplacementSolver:
                 q_try, r_try, n_try = self._try(q, self._damped_step(self._jf, r))
                 if not n_try < norm2:
                     self._lu = None
-                    return FrameSolution(q, err, it, STATUS_UNREACHABLE)
+                    return FrameSolution(q, err, it, Status.UNREACHABLE)
             q, r, norm2 = q_try, r_try.copy(), n_try
         self._lu = None
-        return FrameSolution(q, float(np.abs(r).max()), s.max_iterations, STATUS_NO_CONVERGENCE)
+        return FrameSolution(q, float(np.abs(r).max()), s.max_iterations, Status.NO_CONVERGENCE)
 
     @staticmethod
     def _damped_step(jf: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -239,7 +175,7 @@ class Motion:
     @property
     def ok(self) -> np.ndarray:
         """Boolean mask of the frames that converged."""
-        return self.status == STATUS_OK
+        return self.status == Status.OK
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -283,10 +219,10 @@ def solve_displacement(
     for k in range(n):
         guess = last if before_last is None else 2.0 * last - before_last
         sol = solver.solve(guess, values[k])
-        if sol.status != STATUS_OK and before_last is not None:
+        if sol.status != Status.OK and before_last is not None:
             sol = solver.solve(last, values[k])
         res[k], status[k], iters[k] = sol.residual, sol.status, sol.iterations
-        if sol.status == STATUS_OK:
+        if sol.status == Status.OK:
             q_out[k] = sol.q
             before_last = last if previous_ok else None
             last, previous_ok = sol.q, True

@@ -21,15 +21,13 @@ import pinocchio as pin
 from proxsuite import proxqp
 
 from limbmodel.errors import InvalidParameterError
-from limbmodel.kinematics import STATUS_OK, Motion
-from limbmodel.model import LimbModel
-from limbmodel.names import PAPER_S1_M
+from limbmodel.model.limb import LimbModel
+from limbmodel.names import MULTI_ACTUATOR_JOINTS, PAPER_S1_M
 from limbmodel.names import QP_VARIABLES as VARIABLES
-from limbmodel.results import MULTI_ACTUATOR_JOINTS, JointWrenches, MultiActuatorResult
-from limbmodel.statics import STATUS_NON_FINITE, check_load_scale
-
-STATUS_INFEASIBLE = "infeasible"
-STATUS_MAX_ITER = "max_iterations"
+from limbmodel.physics.kinematics import Motion
+from limbmodel.physics.results import JointWrenches, MultiActuatorResult
+from limbmodel.physics.statics import check_load_scale
+from limbmodel.status import Status
 
 
 @dataclass(frozen=True)
@@ -203,11 +201,11 @@ class LoadSharingSolver:
     """
 
     _STATUS = {
-        proxqp.QPSolverOutput.PROXQP_SOLVED: STATUS_OK,
-        proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE: STATUS_INFEASIBLE,
-        proxqp.QPSolverOutput.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE: STATUS_INFEASIBLE,
+        proxqp.QPSolverOutput.PROXQP_SOLVED: Status.OK,
+        proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE: Status.INFEASIBLE,
+        proxqp.QPSolverOutput.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE: Status.INFEASIBLE,
         proxqp.QPSolverOutput.PROXQP_DUAL_INFEASIBLE: "dual_infeasible",
-        proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED: STATUS_MAX_ITER,
+        proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED: Status.MAX_ITERATIONS,
     }
 
     INFEASIBLE_RESIDUAL = 1e-6
@@ -245,8 +243,8 @@ class LoadSharingSolver:
         # ProxSuite's residuals are max-abs norms on the unscaled problem: equilibrium and bounds
         # (primal), stationarity H x + A^T y + z (dual). The tests recheck KKT independently.
         primal, dual = float(info.pri_res), float(info.dua_res)
-        if status == STATUS_MAX_ITER and primal > self.INFEASIBLE_RESIDUAL:
-            status = STATUS_INFEASIBLE  # equilibrium and bounds cannot be met together
+        if status == Status.MAX_ITERATIONS and primal > self.INFEASIBLE_RESIDUAL:
+            status = Status.INFEASIBLE  # equilibrium and bounds cannot be met together
         return SharingSolution(res.x.copy(), float(info.objValue), status, primal, dual, int(info.iter))
 
 
@@ -278,16 +276,16 @@ def multi_actuator(
     Fd = load_scale * np.asarray(Fd_N, float)
     Td = load_scale * np.asarray(Td7_Nm, float)
     for k in range(n):
-        if status[k] == STATUS_OK:
+        if status[k] == Status.OK:
             sol = solver.solve(builder.build(motion.q[k], Fd[k], Td[k]))
-            status[k] = sol.status if np.isfinite(sol.x).all() else STATUS_NON_FINITE
+            status[k] = sol.status if np.isfinite(sol.x).all() else Status.NON_FINITE
             objective[k], primal[k], dual[k], iterations[k] = (
                 sol.objective, sol.primal_residual, sol.dual_residual, sol.iterations,
             )  # fmt: skip
             x_all[k] = sol.x
         if progress is not None:
             progress(k + 1, n)
-    bad = status != STATUS_OK
+    bad = status != Status.OK
     x_all[bad] = np.nan
     objective[bad] = np.nan
     return MultiActuatorResult(

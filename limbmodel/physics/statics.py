@@ -16,16 +16,15 @@ import numpy as np
 import pinocchio as pin
 
 from limbmodel.errors import InvalidParameterError
-from limbmodel.kinematics import STATUS_OK, ClosureEvaluator, Motion, validate_coordinate_set
-from limbmodel.linalg import LU, cross
-from limbmodel.model import LimbModel
-from limbmodel.names import DEFAULT_ACTUATORS
+from limbmodel.model.limb import LimbModel
+from limbmodel.names import DEFAULT_ACTUATORS, THREE_ACTUATOR_JOINTS
 from limbmodel.names import DEFAULT_SINGULAR_COND as DEFAULT_SINGULAR_COND
-from limbmodel.results import THREE_ACTUATOR_JOINTS, JointWrenches, ThreeActuatorResult
+from limbmodel.physics.closure import ClosureEvaluator
+from limbmodel.physics.kinematics import Motion, validate_coordinate_set
+from limbmodel.physics.linalg import LU, cross
+from limbmodel.physics.results import JointWrenches, ThreeActuatorResult
+from limbmodel.status import Status
 
-STATUS_SINGULAR = "singular"
-STATUS_NON_FINITE = "non_finite"
-"""A frame whose numbers overflowed (e.g. an absurd load): its results are not reported."""
 # Joint wrench F_ij, T_ij <- sign * data.f[joint], rotated to frame 0. data.f[j] is the wrench the
 # parent side exerts on joint j's subtree, about joint j's origin (the joint centre).
 WRENCH_JOINTS: dict[str, tuple[str, float]] = {
@@ -109,7 +108,7 @@ class Statics:
         """Run ``rnea`` with the robot load and loop wrenches ``lam`` (12); fill ``out`` (5, 6).
 
         Returns the joint efforts tau (nq). ``out[k]`` is (F, T) of
-        :data:`limbmodel.results.THREE_ACTUATOR_JOINTS`[k] in frame 0, N and N·m.
+        :data:`limbmodel.physics.results.THREE_ACTUATOR_JOINTS`[k] in frame 0, N and N·m.
         """
         model, data = self.limb.model, self.limb.data
         f = self._fext_local
@@ -139,7 +138,7 @@ class Statics:
 class ThreeActuatorSolver:
     """Three-actuator force analysis: 3 actuated coordinates, the other 12 frictionless.
 
-    ``actuators`` may be any 3 of :data:`limbmodel.model.COORDINATES`. A frame is
+    ``actuators`` may be any 3 of :data:`limbmodel.model.limb.COORDINATES`. A frame is
     singular where the actuated set cannot hold the mechanism: the 12×12 matrix of
     the closure Jacobian's frictionless columns has condition number above
     ``singular_cond``.
@@ -202,15 +201,15 @@ def three_actuator(
     Fd = load_scale * np.asarray(Fd_N, float)
     Td = load_scale * np.asarray(Td7_Nm, float)
     for k in range(n):
-        if status[k] == STATUS_OK:
+        if status[k] == Status.OK:
             efforts[k], _, cond[k] = solver.solve(motion.q[k], Fd[k], Td[k], values[k])
             if np.isfinite(cond[k]) and not (np.isfinite(values[k]).all() and np.isfinite(efforts[k]).all()):
-                status[k] = STATUS_NON_FINITE
+                status[k] = Status.NON_FINITE
         if progress is not None:
             progress(k + 1, n)
     singular = cond > solver.singular_cond
-    status[singular] = STATUS_SINGULAR
-    bad = status != STATUS_OK
+    status[singular] = Status.SINGULAR
+    bad = status != Status.OK
     values[bad] = np.nan
     efforts[bad] = np.nan
     return ThreeActuatorResult(

@@ -1,0 +1,43 @@
+"""One vocabulary for the per-frame status of every analysis.
+
+Plain Python (no NumPy, no Pinocchio). Each status is a ``str``, so arrays of
+statuses compare with ``==`` and print in result files as their value (``'ok'``).
+``docs/conventions.md`` explains each one.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+
+
+class Status(str, Enum):
+    """Per-frame status of a displacement, force or rates analysis; its value is what files show."""
+
+    OK = "ok"
+    UNREACHABLE = "unreachable"
+    NO_CONVERGENCE = "no_convergence"
+    BRANCH_JUMP = "branch_jump"
+    SINGULAR = "singular"
+    INFEASIBLE = "infeasible"
+    MAX_ITERATIONS = "max_iterations"
+    NON_FINITE = "non_finite"
+
+    def __str__(self) -> str:
+        return self.value
+
+    @property
+    def meaning(self) -> str:
+        """One-line explanation of the status, as in docs/conventions.md."""
+        return STATUS_MEANINGS[self]
+
+
+STATUS_MEANINGS: dict[Status, str] = {
+    Status.OK: "the frame was solved; its numbers are valid",
+    Status.UNREACHABLE: "the wrist is farther from the shoulder than humerus + radius can reach",
+    Status.NO_CONVERGENCE: "Newton did not close the loops to the tolerance (the residual reached is reported)",
+    Status.BRANCH_JUMP: "the posture changed out of proportion to the input change (another assembly branch)",
+    Status.SINGULAR: "three-actuator: the chosen actuators cannot hold the mechanism in this posture",
+    Status.INFEASIBLE: "multi-actuator: equilibrium and the bounds cannot be met together",
+    Status.MAX_ITERATIONS: "multi-actuator: ProxSuite stopped at its iteration cap before its tolerance",
+    Status.NON_FINITE: "the numbers overflowed or were not finite (an absurd load)",
+}
