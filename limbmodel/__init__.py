@@ -44,6 +44,10 @@ _EXPORTS: dict[str, str] = {
     "Status": "status",
     "Trial": "io.trial",
     "demo_trial_path": "io.demo",
+    "DampingCoefficients": "physics.damping",
+    "damping_torque": "physics.damping",
+    "Rates": "physics.rates",
+    "solve_rates": "physics.rates",
     "closure_jacobian": "physics.closure",
     "closure_residual": "physics.closure",
     "read_trial": "io.trial",
@@ -52,6 +56,7 @@ _EXPORTS: dict[str, str] = {
 __all__ = [
     "COORDINATES",
     "DEFAULT_ACTUATORS",
+    "DampingCoefficients",
     "DisplacementSolver",
     "INPUTS",
     "InvalidParameterError",
@@ -63,6 +68,7 @@ __all__ = [
     "MultiActuatorResult",
     "OutputError",
     "PAPER",
+    "Rates",
     "SharingWeights",
     "SolverSettings",
     "Status",
@@ -74,11 +80,13 @@ __all__ = [
     "analyze",
     "closure_jacobian",
     "closure_residual",
+    "damping_torque",
     "demo_trial_path",
     "load",
     "multi_actuator",
     "read_trial",
     "solve_displacement",
+    "solve_rates",
     "three_actuator",
 ]
 
@@ -109,7 +117,9 @@ if TYPE_CHECKING:
     from limbmodel.model.params import PAPER, LimbParameters
     from limbmodel.names import COORDINATES, DEFAULT_ACTUATORS, INPUTS
     from limbmodel.physics.closure import closure_jacobian, closure_residual
+    from limbmodel.physics.damping import DampingCoefficients, damping_torque
     from limbmodel.physics.kinematics import DisplacementSolver, Motion, SolverSettings, solve_displacement
+    from limbmodel.physics.rates import Rates, solve_rates
     from limbmodel.physics.results import JointWrenches, MultiActuatorResult, ThreeActuatorResult
     from limbmodel.physics.sharing import SharingWeights, multi_actuator
     from limbmodel.physics.statics import three_actuator

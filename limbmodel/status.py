@@ -21,6 +21,7 @@ class Status(str, Enum):
     INFEASIBLE = "infeasible"
     MAX_ITERATIONS = "max_iterations"
     NON_FINITE = "non_finite"
+    SHORT_RUN = "short_run"
 
     def __str__(self) -> str:
         return self.value
@@ -40,4 +41,5 @@ STATUS_MEANINGS: dict[Status, str] = {
     Status.INFEASIBLE: "multi-actuator: equilibrium and the bounds cannot be met together",
     Status.MAX_ITERATIONS: "multi-actuator: ProxSuite stopped at its iteration cap before its tolerance",
     Status.NON_FINITE: "the numbers overflowed or were not finite (an absurd load)",
+    Status.SHORT_RUN: "rates: too few consecutive solved frames around this one to differentiate (4; 10 filtered)",
 }

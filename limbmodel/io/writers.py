@@ -15,6 +15,7 @@ from limbmodel.names import COORDINATES, MULTI_ACTUATOR_JOINTS, THREE_ACTUATOR_J
 
 if TYPE_CHECKING:  # type names only: writing results does not import Pinocchio
     from limbmodel.physics.kinematics import Motion
+    from limbmodel.physics.rates import Rates
     from limbmodel.physics.results import JointWrenches, MultiActuatorResult, ThreeActuatorResult
 
 Column = tuple[str, np.ndarray, str]
@@ -84,3 +85,29 @@ def write_multi_actuator(path: str | os.PathLike[str], result: MultiActuatorResu
         ("iterations", result.iterations, "%.0f"),
     ]
     _write_columns(path, cols)
+
+
+def _rates_columns(rates: Rates, order: int, per: str, residual: str) -> list[Column]:
+    """t_s, each coordinate's derivative of ``order`` 1 or 2 in COORDINATES order (deg or mm ``per``), residual,
+    status."""
+    cols: list[Column] = [("t_s", rates.t_s, "%.9f")]
+    for c in COORDINATES:
+        column = rates[c][order - 1]
+        if c in TRANSLATIONS:
+            cols.append((f"{c}_mm_{per}", column * 1e3, "%.9f"))
+        else:
+            cols.append((f"{c}_deg_{per}", np.rad2deg(column), "%.9f"))
+    cols += [(residual, getattr(rates, residual), "%.3e"), ("status", rates.status, "%s")]
+    return cols
+
+
+def write_velocities(path: str | os.PathLike[str], rates: Rates) -> None:
+    """Write velocities.csv: t_s, theta1_deg_s..theta12_deg_s, hD_mm_s, r1x_mm_s, r1y_mm_s, velocity_residual,
+    status."""
+    _write_columns(path, _rates_columns(rates, 1, "s", "velocity_residual"))
+
+
+def write_accelerations(path: str | os.PathLike[str], rates: Rates) -> None:
+    """Write accelerations.csv: t_s, theta1_deg_s2..theta12_deg_s2, hD_mm_s2, r1x_mm_s2, r1y_mm_s2,
+    acceleration_residual, status."""
+    _write_columns(path, _rates_columns(rates, 2, "s2", "acceleration_residual"))
