@@ -98,16 +98,19 @@ def sampling_frequency(t_s: np.ndarray) -> float:
 
 
 def validate_cutoff(lowpass_hz: float, fs_hz: float) -> float:
-    """``lowpass_hz`` as a float if 0 < lowpass_hz < fs/2 (Nyquist), else InvalidParameterError."""
+    """``lowpass_hz`` as a float if 0 < lowpass_hz < fs/2 (Nyquist), else InvalidParameterError.
+
+    fs is known to :data:`UNIFORM_SAMPLING_RTOL`, so a cut-off that close to Nyquist is refused too.
+    """
     nyquist = 0.5 * fs_hz
     try:
         cutoff = float(lowpass_hz)
     except (TypeError, ValueError):
-        raise InvalidParameterError(f"lowpass_hz must be a number of Hz, got {lowpass_hz!r}") from None
-    if not (0.0 < cutoff < nyquist):
+        cutoff = float("nan")
+    if not (0.0 < cutoff < nyquist * (1.0 - UNIFORM_SAMPLING_RTOL)):
         raise InvalidParameterError(
-            f"lowpass_hz must be > 0 and below the Nyquist frequency: 0 < lowpass_hz < {nyquist:g} Hz "
-            f"for this trial sampled at {fs_hz:g} Hz; got {lowpass_hz!r}"
+            f"lowpass_hz must be a number of Hz > 0 and below the Nyquist frequency: 0 < lowpass_hz < "
+            f"{nyquist:g} Hz for this trial sampled at {fs_hz:g} Hz; got {lowpass_hz!r}"
         )
     return cutoff
 
