@@ -7,7 +7,9 @@ trial-long pass per stage that reuses one Pinocchio Data, preallocated arrays an
 one warm-started ProxSuite QP, as the analyses run. Reported: median and p95 in µs
 over all frames and repeats. The baseline, measured in the same run, is one
 ``pinocchio.computeJointJacobians`` call per frame on the same model and solved
-configurations.
+configurations. The ``rates`` stage (closed-loop q̇ and q̈, optional in the analysis and
+not part of ``pipeline``) times each frame's velocity and acceleration solve, plus an
+equal share of the trial-wide spline fit of the inputs.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import pinocchio as pin
 import limbmodel
 from limbmodel.io.demo import demo_trial_path
 from limbmodel.physics.kinematics import DisplacementSolver
+from limbmodel.physics.rates import RatesSolver, input_rates
 from limbmodel.physics.sharing import LoadSharingSolver, SharingProblemBuilder
 from limbmodel.physics.statics import ThreeActuatorSolver
 
@@ -45,7 +48,7 @@ def run(repeat: int) -> dict[str, dict[str, float]]:
     clock = time.perf_counter_ns
     n = len(trial)
     inputs, Fd, Td = trial.inputs, trial.Fd_N, trial.Td7_Nm
-    samples: dict[str, list[int]] = {k: [] for k in ("baseline_computeJointJacobians", *TARGETS_US)}
+    samples: dict[str, list[int]] = {k: [] for k in ("baseline_computeJointJacobians", *TARGETS_US, "rates")}
     for _ in range(repeat):
         times = np.zeros((3, n), dtype=np.int64)
         qs = np.zeros((n, limb.nq))
@@ -70,6 +73,14 @@ def run(repeat: int) -> dict[str, dict[str, float]]:
             t0 = clock()
             qp.solve(builder.build(qs[k], Fd[k], Td[k]))
             times[2, k] = clock() - t0
+        t0 = clock()
+        xd, xdd = input_rates(trial.t_s, inputs)  # one spline for the trial, shared among its frames
+        spline_share = (clock() - t0) // n
+        rates = RatesSolver(limb, disp.locked)
+        for k in range(n):
+            t0 = clock()
+            rates.solve(qs[k], xd[k], xdd[k])
+            samples["rates"].append(clock() - t0 + spline_share)
         for k in range(n):
             t0 = clock()
             pin.computeJointJacobians(limb.model, limb.data, qs[k])
