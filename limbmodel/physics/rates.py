@@ -51,8 +51,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
-from scipy.interpolate import CubicSpline
-from scipy.signal import butter, filtfilt
 
 from limbmodel.errors import InvalidParameterError, UnknownCoordinateError
 from limbmodel.model.limb import LimbModel
@@ -130,6 +128,8 @@ def lowpass_gain(f_hz: np.ndarray, lowpass_hz: float, fs_hz: float) -> np.ndarra
 
 def _lowpass_design(lowpass_hz: float, fs_hz: float) -> tuple[np.ndarray, np.ndarray, int]:
     """Butterworth coefficients (b, a) of one pass and the padding (samples) for a cut-off."""
+    from scipy.signal import butter  # scipy.signal and scipy.interpolate load on first use: they are slow
+
     b, a = butter(BUTTERWORTH_PASS_ORDER, lowpass_design_hz(lowpass_hz, fs_hz), fs=fs_hz)
     slowest_pole = float(np.abs(np.roots(a)).max())
     return b, a, int(np.ceil(np.log(TRANSIENT_DECAY) / np.log(slowest_pole)))
@@ -154,6 +154,8 @@ def lowpass(t_s: np.ndarray, x: np.ndarray, lowpass_hz: float) -> np.ndarray:
             f"the low-pass filter at {lowpass_hz:g} Hz needs at least {padding + 1} consecutive samples at "
             f"{fs:g} Hz (it pads {padding} on each end); got {x.shape[0]}"
         )
+    from scipy.signal import filtfilt
+
     return filtfilt(b, a, x, axis=0, padtype="odd", padlen=padding)
 
 
@@ -177,6 +179,8 @@ def input_rates(t_s: np.ndarray, x: np.ndarray, lowpass_hz: float | None = None)
         raise InvalidParameterError("input values must be finite")
     if lowpass_hz is not None:
         x = lowpass(t, x, lowpass_hz)
+    from scipy.interpolate import CubicSpline
+
     spline = CubicSpline(t, x, axis=0, bc_type="not-a-knot")
     return spline(t, 1), spline(t, 2)
 
