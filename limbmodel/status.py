@@ -41,5 +41,5 @@ STATUS_MEANINGS: dict[Status, str] = {
     Status.INFEASIBLE: "multi-actuator: equilibrium and the bounds cannot be met together",
     Status.MAX_ITERATIONS: "multi-actuator: ProxSuite stopped at its iteration cap before its tolerance",
     Status.NON_FINITE: "the numbers overflowed or were not finite (an absurd load)",
-    Status.SHORT_RUN: "rates: too few consecutive solved frames around this one to differentiate (4; 10 filtered)",
+    Status.SHORT_RUN: "rates: too few consecutive solved frames here to differentiate (4, more with a low-pass)",
 }

@@ -19,6 +19,7 @@ from limbmodel.physics.damping import DampingCoefficients, damping_torque
 from limbmodel.physics.kinematics import DisplacementSolver, SolverSettings, solve_displacement
 from limbmodel.physics.rates import (
     MIN_SPLINE_FRAMES,
+    RatesSolver,
     input_rates,
     lowpass,
     lowpass_gain,
@@ -353,3 +354,40 @@ def test_damping_torque_opposes_velocity_in_pinocchio_order(limb, rates):
 def test_bad_damping_is_refused_clearly(text, error, message):
     with pytest.raises(error, match=message):
         DampingCoefficients.parse(text)
+
+
+def test_a_non_finite_frame_is_never_ok(limb, demo_motion, monkeypatch):
+    """A frame whose rates come out non-finite (e.g. an exactly singular J_free) is 'non_finite' and NaN."""
+    solve = RatesSolver.solve
+    calls = iter(range(len(demo_motion)))
+
+    def solve_with_one_singular_frame(self, q, locked_velocity, locked_acceleration):
+        result = solve(self, q, locked_velocity, locked_acceleration)
+        if next(calls) == 100:
+            result.acceleration[3] = np.inf
+        return result
+
+    monkeypatch.setattr(RatesSolver, "solve", solve_with_one_singular_frame)
+    out = solve_rates(limb, demo_motion)
+    assert out.status[100] == Status.NON_FINITE and (out.status != Status.OK).sum() == 1
+    assert np.isnan(out.velocity[100]).all() and np.isnan(out.acceleration[100]).all()
+    assert np.isnan(out.acceleration_residual[100])
+
+
+@pytest.mark.parametrize(
+    ("t", "x", "message"),
+    [
+        (np.arange(10.0), np.zeros((9, 3)), "one row per sample time"),
+        (np.arange(3.0), np.zeros((3, 3)), "at least 4"),
+        (np.array([0.0, 1.0, 1.0, 2.0, 3.0]), np.zeros((5, 3)), "increase strictly"),
+        (np.arange(5.0), np.full((5, 3), np.nan), "finite"),
+    ],
+)
+def test_bad_input_rate_arguments_are_refused(t, x, message):
+    with pytest.raises(InvalidParameterError, match=message):
+        input_rates(t, x)
+
+
+def test_motion_of_another_robot_plane_is_refused(limb, demo_motion):
+    with pytest.raises(InvalidParameterError, match="r1z"):
+        solve_rates(limb, dataclasses.replace(demo_motion, r1z_m=0.05))
