@@ -10,6 +10,8 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from limbmodel.errors import InvalidParameterError, UnknownCoordinateError
 from limbmodel.io.writers import write_accelerations, write_velocities
@@ -24,6 +26,7 @@ from limbmodel.physics.rates import (
     lowpass,
     lowpass_gain,
     lowpass_padding,
+    ok_runs,
     solve_rates,
 )
 from limbmodel.status import Status
@@ -391,3 +394,26 @@ def test_bad_input_rate_arguments_are_refused(t, x, message):
 def test_motion_of_another_robot_plane_is_refused(limb, demo_motion):
     with pytest.raises(InvalidParameterError, match="r1z"):
         solve_rates(limb, dataclasses.replace(demo_motion, r1z_m=0.05))
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(failed=st.sets(st.integers(0, 119), max_size=12))
+def test_any_pattern_of_failed_frames_gives_consistent_statuses(limb, demo_motion, failed):
+    n = 120
+    q, status = demo_motion.q[:n].copy(), demo_motion.status[:n].astype(object)
+    bad = sorted(failed)
+    q[bad] = np.nan
+    status[bad] = Status.NO_CONVERGENCE
+    motion = dataclasses.replace(
+        demo_motion, t_s=demo_motion.t_s[:n], q=q, status=status.astype(str), closure_residual=np.zeros(n)
+    )
+    out = solve_rates(limb, motion)
+    good = np.ones(n, bool)
+    good[bad] = False
+    for start, stop in ok_runs(good):
+        expected = Status.OK if stop - start >= MIN_SPLINE_FRAMES else Status.SHORT_RUN
+        assert out.status[start:stop].tolist() == [expected] * (stop - start)
+    assert out.status[bad].tolist() == [Status.NO_CONVERGENCE] * len(bad)
+    assert np.isnan(out.velocity[~out.ok]).all() and np.isnan(out.acceleration[~out.ok]).all()
+    assert np.isfinite(out.velocity[out.ok]).all() and np.isfinite(out.acceleration[out.ok]).all()
+    assert np.all(out.velocity_residual[out.ok] <= TOL) and np.all(out.acceleration_residual[out.ok] <= TOL)
