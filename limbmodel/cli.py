@@ -1,4 +1,4 @@
-"""Command-line interface: ``limbmodel analyze``, ``limbmodel demo``, ``limbmodel view``.
+"""Command-line interface: ``limbmodel analyze``, ``demo``, ``view``, ``export-opensim``.
 
 Exit codes: 0 every frame solved, 1 some frames failed (results written with a
 per-frame status), 2 bad input (nothing written), 130 interrupted (nothing half-written).
@@ -183,6 +183,16 @@ def get_argument_parser() -> argparse.ArgumentParser:
     pv.add_argument("--forces", action="store_true", help="draw the multi-actuator joint-force arrows")
     pv.add_argument("--overwrite", action="store_true", help="replace an existing --html file")
     pv.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    po = sub.add_parser(
+        "export-opensim", help="write the limb as an OpenSim 4.x model (model.osim) and a trial's motion (motion.mot)",
+        description="Write DIR/model.osim: the limb as an OpenSim 4.x model, with the package's coordinate names "
+        "and signs, the two loops closed by WeldConstraints. With a trial, solve its displacement and write "
+        "DIR/motion.mot (time, then the 15 coordinates; angles in degrees, hD, r1x, r1y in m); frames that do not "
+        "solve are left out. OpenSim is not needed to export.", epilog=f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}",
+    )  # fmt: skip
+    po.add_argument("trial", type=Path, nargs="?", default=None, help="trial CSV file (optional)")
+    po.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created if missing)")
+    po.add_argument("--overwrite", action="store_true", help="replace model.osim / motion.mot already in DIR")
     return parser
 
 
@@ -231,6 +241,28 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int
     return EXIT_OK
 
 
+def _export_opensim_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int:
+    """``export-opensim``: the model, and with a trial its solved motion (frames that fail are left out)."""
+    import warnings
+
+    from limbmodel.interop.opensim import export_opensim
+    from limbmodel.io.trial import read_trial
+
+    interrupt.check()
+    trial = read_trial(args.trial) if args.trial is not None else None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the omitted frames are reported below
+        result = export_opensim(args.out, trial, overwrite=args.overwrite)
+    interrupt.check()
+    print(f"wrote {result.model_path}", file=sys.stderr)
+    if result.motion_path is not None:
+        print(f"wrote {result.motion_path} ({result.frames_written} frames)", file=sys.stderr)
+    if result.frames_omitted:
+        print(f"{result.frames_omitted} frames did not solve and are not in the motion", file=sys.stderr)
+        return EXIT_FRAMES_FAILED
+    return EXIT_OK
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``limbmodel`` command; returns the exit code."""
     interrupt = InterruptGuard()
@@ -247,6 +279,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             progress = StderrProgress(quiet=args.quiet)
             failed = view_trial(args.trial, args.html, args.fps, args.forces, args.overwrite, args.quiet, progress)
             return EXIT_FRAMES_FAILED if failed and args.html is not None else EXIT_OK
+        if args.command == "export-opensim":
+            return _export_opensim_command(args, interrupt)
         return _analyze_command(args, interrupt)
     except LimbModelError as e:
         print(f"limbmodel: error: {e}", file=sys.stderr)

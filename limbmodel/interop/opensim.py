@@ -1,0 +1,365 @@
+"""Export the limb to OpenSim 4.x: a model file (``.osim``) and a motion file (``.mot``).
+
+Both are written as text with the standard library: OpenSim is not needed to export.
+
+The model mirrors :func:`limbmodel.model.urdf.build_urdf`. Its 15 coordinates carry the
+package's names and signs (``theta1`` … ``theta12`` in rad, ``hD``, ``r1x``, ``r1y`` in m).
+Each anatomical joint is one ``CustomJoint`` where its coordinates compose in one
+mobilizer; the Cr and F_R joints, whose slide follows a rotation, take two each:
+
+==================  =====================  ===================================================
+joint               parent → child         coordinates
+==================  =====================  ===================================================
+``shoulder``        ground → humerus       θ1 about Z, θ2 about X, θ3 about Z
+``humeroradial``    humerus → radius       θ4 about X, θ5 about Y, θ6 about Z (at J_B, R_3_4)
+``humeroulnar``     humerus → ulna         θ7 about X, θ8 about Y (at J_C, R_3_13)
+``radioulnar``      ulna → radioulnar_link θ9 about Z, θ10 about Y (at J_Du)
+``radioulnar_slide`` radioulnar_link →     hD along −Y (Ry(θ10) and a slide along Y commute,
+                    loop2_ulna             so this is frame 19)
+``wrist``           radius → wrist_plane   θ11 about Z, θ12 about Y (at J_E); the body is
+                                           turned by Rx(−90°): Rz(θ11) Ry(θ12) Rx(−90°) =
+                                           Rz(θ11) Rx(−90°) Rz(θ12), frame 10's orientation
+``robot_plane``     wrist_plane →          r1x along −X10, r1y along −Y10
+                    loop1_robot
+==================  =====================  ===================================================
+
+OpenSim applies a CustomJoint's rotations as a body-fixed sequence and its translations
+along the parent-side axes; the test suite checks every body's pose against Pinocchio's.
+The two loops are closed by ``WeldConstraint``\\ s between the package's cut frames:
+``loop1_robot`` ≡ ``loop1_ground`` (the ground raised by r1z) and ``loop2_ulna`` ≡
+``loop2_radius``. The bones carry the masses, centres of mass and inertias of the
+Pinocchio model. The four links between them have no mass in the package; Simbody will
+not build a tree whose terminal bodies are massless, so they carry
+:data:`LINK_MASS_KG` and :data:`LINK_INERTIA_KG_M2`, the bounds the URDF already gives
+MuJoCo.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+import xml.etree.ElementTree as ET
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from limbmodel.errors import InvalidParameterError
+from limbmodel.io.atomic import atomic_write_text
+from limbmodel.model.params import PAPER, LimbParameters
+from limbmodel.names import COORDINATES, TRANSLATIONS
+
+if TYPE_CHECKING:
+    from limbmodel.io.trial import Trial
+    from limbmodel.model.limb import LimbModel
+    from limbmodel.physics.kinematics import Motion
+
+MODEL_FILE = "model.osim"
+MOTION_FILE = "motion.mot"
+OSIM_DOCUMENT_VERSION = "40600"
+
+LINK_MASS_KG = 1e-6
+"""Mass of the massless links between the bones (Simbody needs a terminal body to have mass), kg."""
+LINK_INERTIA_KG_M2 = 1e-10
+"""Principal moments of inertia of those links, kg·m²."""
+
+ANGLE_RANGE_RAD = 2.0 * math.pi
+"""Each angle's range is ±this; ranges are not clamped."""
+TRANSLATION_RANGE_M = {"hD": 0.05, "r1x": 2.0, "r1y": 2.0}
+"""Each length's range is ± this, m (as in the URDF); not clamped."""
+
+BONES = ("humerus", "radius", "ulna")
+"""Bodies that carry a bone's mass (the names of the URDF links)."""
+
+_EX, _EY, _EZ = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
+_RX_MINUS_90_DEG = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+
+@dataclass(frozen=True)
+class _Axis:
+    """One of a CustomJoint's six transform axes: a coordinate (or none: held at 0) along ``axis``."""
+
+    axis: tuple[float, float, float]
+    coordinate: str | None = None
+
+
+@dataclass(frozen=True)
+class _JointSpec:
+    name: str
+    parent: str
+    child: str
+    rotations: tuple[_Axis, _Axis, _Axis]
+    translations: tuple[_Axis, _Axis, _Axis]
+    parent_offset: np.ndarray  # position of the joint frame in the parent body, m
+    parent_rotation: np.ndarray  # orientation of the joint frame in the parent body
+    child_rotation: np.ndarray  # orientation of the joint's moving frame in the child body
+
+
+@dataclass(frozen=True)
+class OpenSimExport:
+    """What :func:`export_opensim` wrote: the files and the frames left out of the motion."""
+
+    model_path: Path
+    motion_path: Path | None
+    frames_written: int
+    frames_omitted: int
+
+
+def _num(x: float) -> str:
+    x = float(x)
+    return "0" if x == 0.0 else repr(x)
+
+
+def _vec(v: Sequence[float]) -> str:
+    return " ".join(_num(x) for x in v)
+
+
+def body_fixed_xyz(rot: np.ndarray) -> np.ndarray:
+    """Angles (a, b, c) with rot = Rx(a) Ry(b) Rz(c), rad: OpenSim's frame orientation."""
+    r = np.asarray(rot, dtype=float)
+    b = math.asin(max(-1.0, min(1.0, r[0, 2])))
+    a = math.atan2(-r[1, 2], r[2, 2])
+    c = math.atan2(-r[0, 1], r[0, 0])
+    return np.array([a, b, c])
+
+
+def _sub(parent: ET.Element, tag: str, text: str | None = None, **attrib: str) -> ET.Element:
+    e = ET.SubElement(parent, tag, attrib)
+    if text is not None:
+        e.text = text
+    return e
+
+
+def _offset_frame(parent: ET.Element, name: str, socket_parent: str, translation, rotation) -> None:
+    f = _sub(parent, "PhysicalOffsetFrame", name=name)
+    _sub(f, "socket_parent", socket_parent)
+    _sub(f, "translation", _vec(translation))
+    _sub(f, "orientation", _vec(body_fixed_xyz(rotation)))
+
+
+def _frame_path(body: str) -> str:
+    return "/ground" if body == "ground" else f"/bodyset/{body}"
+
+
+def _coordinate(parent: ET.Element, name: str, default: float) -> None:
+    c = _sub(parent, "Coordinate", name=name)
+    _sub(c, "default_value", _num(default))
+    _sub(c, "default_speed_value", "0")
+    lim = TRANSLATION_RANGE_M[name] if name in TRANSLATIONS else ANGLE_RANGE_RAD
+    _sub(c, "range", _vec((-lim, lim)))
+    _sub(c, "clamped", "false")
+    _sub(c, "locked", "false")
+    _sub(c, "prescribed", "false")
+
+
+def _transform_axis(parent: ET.Element, name: str, ax: _Axis) -> None:
+    t = _sub(parent, "TransformAxis", name=name)
+    _sub(t, "coordinates", ax.coordinate or "")
+    _sub(t, "axis", _vec(ax.axis))
+    if ax.coordinate is None:
+        f = _sub(t, "Constant", name="function")
+        _sub(f, "value", "0")
+    else:
+        f = _sub(t, "LinearFunction", name="function")
+        _sub(f, "coefficients", "1 0")
+
+
+def _joint(parent: ET.Element, spec: _JointSpec, defaults: dict[str, float]) -> None:
+    j = _sub(parent, "CustomJoint", name=spec.name)
+    _sub(j, "socket_parent_frame", f"{spec.parent}_offset")
+    _sub(j, "socket_child_frame", f"{spec.child}_offset")
+    coords = _sub(j, "coordinates")
+    for ax in (*spec.rotations, *spec.translations):
+        if ax.coordinate is not None:
+            _coordinate(coords, ax.coordinate, defaults[ax.coordinate])
+    frames = _sub(j, "frames")
+    _offset_frame(frames, f"{spec.parent}_offset", _frame_path(spec.parent), spec.parent_offset, spec.parent_rotation)
+    _offset_frame(frames, f"{spec.child}_offset", _frame_path(spec.child), np.zeros(3), spec.child_rotation)
+    st = _sub(j, "SpatialTransform")
+    for i, ax in enumerate(spec.rotations, start=1):
+        _transform_axis(st, f"rotation{i}", ax)
+    for i, ax in enumerate(spec.translations, start=1):
+        _transform_axis(st, f"translation{i}", ax)
+
+
+def _joint_specs(p: LimbParameters) -> list[_JointSpec]:
+    eye, zero = np.eye(3), np.zeros(3)
+    none = (_Axis(_EX), _Axis(_EY), _Axis(_EZ))
+
+    def rot(*axes: tuple[tuple[float, float, float], str | None]) -> tuple[_Axis, _Axis, _Axis]:
+        return tuple(_Axis(a, c) for a, c in axes)  # type: ignore[return-value]
+
+    neg_x, neg_y = (-1.0, 0.0, 0.0), (0.0, -1.0, 0.0)
+    return [
+        _JointSpec("shoulder", "ground", "shoulder_link",
+                   rot((_EZ, "theta1"), (_EX, "theta2"), (_EY, None)), none, zero, eye, eye),
+        _JointSpec("shoulder_rotation", "shoulder_link", "humerus",
+                   rot((_EZ, "theta3"), (_EX, None), (_EY, None)), none, zero, eye, eye),
+        _JointSpec("humeroradial", "humerus", "radius",
+                   rot((_EX, "theta4"), (_EY, "theta5"), (_EZ, "theta6")), none, p.r3_AB, p.elbow_rotation, eye),
+        _JointSpec("humeroulnar", "humerus", "ulna",
+                   rot((_EX, "theta7"), (_EY, "theta8"), (_EZ, None)), none, p.r3_AC, p.elbow_rotation, eye),
+        _JointSpec("radioulnar", "ulna", "radioulnar_link",
+                   rot((_EZ, "theta9"), (_EY, "theta10"), (_EX, None)), none, p.r15_CD, eye, eye),
+        _JointSpec("radioulnar_slide", "radioulnar_link", "loop2_ulna",
+                   none, rot((neg_y, "hD"), (_EX, None), (_EZ, None)), zero, eye, eye),
+        _JointSpec("wrist", "radius", "wrist_plane",
+                   rot((_EZ, "theta11"), (_EY, "theta12"), (_EX, None)), none, p.r7_BE, eye, _RX_MINUS_90_DEG.T),
+        _JointSpec("robot_plane", "wrist_plane", "loop1_robot",
+                   none, rot((neg_x, "r1x"), (neg_y, "r1y"), (_EZ, None)), zero, eye, eye),
+    ]  # fmt: skip
+
+
+def _bone_inertias(limb: LimbModel) -> dict[str, tuple[float, np.ndarray, np.ndarray]]:
+    """Mass (kg), centre of mass (m) and inertia about it (kg·m²) of each bone, in its body frame."""
+    out = {}
+    for bone in BONES:
+        frame = limb.model.frames[limb.model.getFrameId(bone)]
+        inertia = frame.placement.actInv(limb.model.inertias[frame.parentJoint])
+        out[bone] = (float(inertia.mass), np.array(inertia.lever), np.array(inertia.inertia))
+    return out
+
+
+def _body(parent: ET.Element, name: str, mass: float, com: np.ndarray, inertia: np.ndarray) -> None:
+    b = _sub(parent, "Body", name=name)
+    _sub(b, "mass", _num(mass))
+    _sub(b, "mass_center", _vec(com))
+    i = inertia
+    _sub(b, "inertia", _vec((i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2])))
+
+
+def _weld(parent: ET.Element, name: str, frame1: str, body1: str, offset1: np.ndarray, body2: str) -> None:
+    """A loop closure: frame ``frame1`` (``offset1`` in ``body1``, parallel to it) welded to ``body2``'s frame."""
+    w = _sub(parent, "WeldConstraint", name=name)
+    _sub(w, "isEnforced", "true")
+    _sub(w, "socket_frame1", frame1)
+    _sub(w, "socket_frame2", _frame_path(body2))
+    _offset_frame(_sub(w, "frames"), frame1, _frame_path(body1), offset1, np.eye(3))
+
+
+def closed_default_posture(limb: LimbModel) -> dict[str, float] | None:
+    """A closed posture near the spec's natural one, rad and m (None if it does not solve).
+
+    The inputs are the natural posture's own: θ11, and r1x, r1y of its wrist J_E.
+    """
+    from limbmodel.model.limb import NATURAL_POSTURE
+    from limbmodel.physics.kinematics import solve_displacement
+
+    theta11 = NATURAL_POSTURE["theta11"]
+    wrist = limb.frame_placement(limb.natural_posture(0.0, 0.0, theta11), "wrist_z_link").translation
+    motion = solve_displacement(limb, np.array([[wrist[0], wrist[1], theta11]]))
+    if not motion.ok[0]:
+        return None
+    return {c: float(motion[c][0]) for c in COORDINATES}
+
+
+def build_osim(
+    params: LimbParameters = PAPER,
+    limb: LimbModel | None = None,
+    default_posture: dict[str, float] | None = None,
+) -> str:
+    """The OpenSim 4.x model of the limb, as XML text.
+
+    Geometry and masses come from ``limb`` (by default ``limbmodel.load(params)``); the limb's
+    r1z (m) raises the ground side of loop 1. ``default_posture`` gives the coordinates' default
+    values (rad, m); by default :func:`closed_default_posture`, else the natural posture.
+    """
+    from limbmodel.model.limb import NATURAL_POSTURE, load
+
+    limb = limb or load(params)
+    p = limb.params
+    if default_posture is None:
+        default_posture = closed_default_posture(limb) or {}
+    unknown = set(default_posture) - set(COORDINATES)
+    if unknown:
+        raise InvalidParameterError(f"unknown coordinates {sorted(unknown)}; valid: {', '.join(COORDINATES)}")
+    defaults = {name: 0.0 for name in COORDINATES} | NATURAL_POSTURE | default_posture
+
+    doc = ET.Element("OpenSimDocument", Version=OSIM_DOCUMENT_VERSION)
+    model = _sub(doc, "Model", name="fr_sucr_s")
+    _sub(
+        model, "credits", "limbmodel (F_R-SUCr-S upper limb, Chiou et al., J. CSME 39(3), 2018); generated, do not edit"
+    )
+    _sub(model, "publications", "Chiou, Liou, Ju, Lin, J. Chin. Soc. Mech. Eng. 39(3), 2018")
+    _sub(model, "length_units", "meters")
+    _sub(model, "force_units", "N")
+    _sub(model, "gravity", _vec(p.gravity))
+    _sub(model, "Ground", name="ground")
+    bodies = _sub(_sub(model, "BodySet", name="bodyset"), "objects")
+    for bone, (mass, com, inertia) in _bone_inertias(limb).items():
+        _body(bodies, bone, mass, com, inertia)
+    for link in ("shoulder_link", "radioulnar_link", "loop2_ulna", "wrist_plane", "loop1_robot"):
+        _body(bodies, link, LINK_MASS_KG, np.zeros(3), LINK_INERTIA_KG_M2 * np.eye(3))
+    joints = _sub(_sub(model, "JointSet", name="jointset"), "objects")
+    for spec in _joint_specs(p):
+        _joint(joints, spec, defaults)
+    constraints = _sub(_sub(model, "ConstraintSet", name="constraintset"), "objects")
+    _weld(constraints, "loop1", "loop1_ground", "ground", np.array([0.0, 0.0, limb.r1z_m]), "loop1_robot")
+    _weld(constraints, "loop2", "loop2_radius", "radius", p.r7_BD, "loop2_ulna")
+    ET.indent(doc, space="  ")
+    return '<?xml version="1.0" encoding="UTF-8" ?>\n' + ET.tostring(doc, encoding="unicode") + "\n"
+
+
+def motion_table(motion: Motion, name: str = "motion") -> tuple[str, int]:
+    """The solved frames of ``motion`` as an OpenSim storage (``.mot``) text, and how many were left out.
+
+    Columns: ``time`` (s), then the 15 coordinates: angles in degrees (``inDegrees=yes``),
+    hD, r1x, r1y in m. Frames whose status is not ``ok`` have no posture and are left out.
+    """
+    keep = np.flatnonzero(motion.ok)
+    cols = np.column_stack(
+        [motion.t_s[keep]]
+        + [motion[c][keep] if c in TRANSLATIONS else np.rad2deg(motion[c][keep]) for c in COORDINATES]
+    )
+    header = [name, "version=1", f"nRows={len(keep)}", f"nColumns={1 + len(COORDINATES)}", "inDegrees=yes", "endheader"]
+    lines = header + ["\t".join(("time", *COORDINATES))]
+    lines += ["\t".join(f"{x:.17g}" for x in row) for row in cols]
+    return "\n".join(lines) + "\n", len(motion) - len(keep)
+
+
+def export_opensim(
+    out: str | Path,
+    trial: Trial | None = None,
+    params: LimbParameters = PAPER,
+    limb: LimbModel | None = None,
+    overwrite: bool = False,
+) -> OpenSimExport:
+    """Write ``out/model.osim`` and, with a trial, ``out/motion.mot`` (its solved displacement).
+
+    ``limb`` defaults to ``limbmodel.load(params)``; with a trial its r1z is set to the trial's.
+    The model's default posture is the trial's first solved frame (else the natural posture).
+    Frames that do not solve are left out of the motion, with a warning naming how many.
+    Raises :class:`~limbmodel.errors.OutputError` if a file exists and ``overwrite`` is false.
+    """
+    from limbmodel.io.files import prepare_output_dir
+    from limbmodel.model.limb import load
+    from limbmodel.physics.kinematics import solve_displacement
+
+    out = Path(out)
+    names = [MODEL_FILE] + ([MOTION_FILE] if trial is not None else [])
+    prepare_output_dir(out, names, overwrite)
+    limb = limb or load(params)
+    posture = None
+    motion_text, omitted = None, 0
+    if trial is not None:
+        limb.set_r1z(trial.r1z_m)
+        motion = solve_displacement(limb, trial.inputs, trial.t_s)
+        motion_text, omitted = motion_table(motion)
+        if motion.ok.any():
+            first = motion.q[np.flatnonzero(motion.ok)[0]]
+            posture = {c: float(first[limb.index(c)]) for c in COORDINATES}
+        if omitted:
+            warnings.warn(
+                f"{omitted} of {len(motion)} frames did not solve and are left out of {MOTION_FILE}",
+                stacklevel=2,
+            )
+    model_path = out / MODEL_FILE
+    atomic_write_text(model_path, build_osim(limb=limb, default_posture=posture))
+    motion_path = None
+    if motion_text is not None:
+        motion_path = out / MOTION_FILE
+        atomic_write_text(motion_path, motion_text)
+    written = 0 if trial is None else len(trial) - omitted
+    return OpenSimExport(model_path, motion_path, written, omitted)
