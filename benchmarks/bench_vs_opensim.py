@@ -87,6 +87,7 @@ def time_opensim(osim, model_path: Path, inputs: np.ndarray, first: dict[str, fl
 def run(repeat: int) -> dict:
     import opensim as osim
 
+    osim.Logger.removeFileSink()  # no opensim.log in the working directory
     osim.Logger.setLevelString("warn")
     trial = limbmodel.read_trial(limbmodel.demo_trial_path())
     limb = limbmodel.load(r1z_m=trial.r1z_m)

@@ -42,6 +42,7 @@ BODY_FRAMES = {
 @pytest.fixture(scope="module")
 def osim():
     osim = pytest.importorskip("opensim", reason="OpenSim is not installed: pip install opensim (the test extra)")
+    osim.Logger.removeFileSink()  # OpenSim would write opensim.log into the working directory
     osim.Logger.setLevelString("warn")
     return osim
 
@@ -150,7 +151,8 @@ def test_subject_masses_centres_and_inertias_reach_opensim(osim, tmp_path):
     assert model.getTotalMass(state) == pytest.approx(sum(expected.values()) + links * LINK_MASS_KG, rel=1e-14)
 
 
-def test_default_posture_is_closed(osim, tmp_path):
+def test_default_posture_is_closed_and_dynamics_is_defined(osim, tmp_path):
+    """The coordinates' defaults close both loops; the links' small masses make forward dynamics finite."""
     path = tmp_path / MODEL_FILE
     path.write_text(build_osim())
     model = osim.Model(str(path))
@@ -158,6 +160,9 @@ def test_default_posture_is_closed(osim, tmp_path):
     model.realizePosition(state)
     assert _qerr(state) < LOOP_TOL
     assert _cut_error(osim, model, state) < LOOP_TOL
+    model.realizeAcceleration(state)
+    udot = [state.getUDot().get(i) for i in range(state.getNU())]
+    assert len(udot) == 15 and np.all(np.isfinite(udot))
 
 
 def test_exported_motion_closes_both_loops_in_opensim(osim, exported, unseen_motion):

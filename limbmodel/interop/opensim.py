@@ -4,34 +4,29 @@ Both are written as text with the standard library: OpenSim is not needed to exp
 
 The model mirrors :func:`limbmodel.model.urdf.build_urdf`. Its 15 coordinates carry the
 package's names and signs (``theta1`` … ``theta12`` in rad, ``hD``, ``r1x``, ``r1y`` in m).
-Each anatomical joint is one ``CustomJoint`` where its coordinates compose in one
-mobilizer; the Cr and F_R joints, whose slide follows a rotation, take two each:
+Every joint is a ``CustomJoint``. OpenSim applies its rotations as a body-fixed sequence
+and its translations along the parent-side axes, and refuses collinear rotation axes in one
+joint; so an anatomical joint takes one CustomJoint where that composes, two otherwise:
 
-==================  =====================  ===================================================
-joint               parent → child         coordinates
-==================  =====================  ===================================================
-``shoulder``        ground → humerus       θ1 about Z, θ2 about X, θ3 about Z
-``humeroradial``    humerus → radius       θ4 about X, θ5 about Y, θ6 about Z (at J_B, R_3_4)
-``humeroulnar``     humerus → ulna         θ7 about X, θ8 about Y (at J_C, R_3_13)
-``radioulnar``      ulna → radioulnar_link θ9 about Z, θ10 about Y (at J_Du)
-``radioulnar_slide`` radioulnar_link →     hD along −Y (Ry(θ10) and a slide along Y commute,
-                    loop2_ulna             so this is frame 19)
-``wrist``           radius → wrist_plane   θ11 about Z, θ12 about Y (at J_E); the body is
-                                           turned by Rx(−90°): Rz(θ11) Ry(θ12) Rx(−90°) =
-                                           Rz(θ11) Rx(−90°) Rz(θ12), frame 10's orientation
-``robot_plane``     wrist_plane →          r1x along −X10, r1y along −Y10
-                    loop1_robot
-==================  =====================  ===================================================
+- ``shoulder`` ground → shoulder_link: θ1 about Z, θ2 about X; ``shoulder_rotation``
+  shoulder_link → humerus: θ3 about Z (Z, X, Z in one joint would be collinear).
+- ``humeroradial`` humerus → radius: θ4 about X, θ5 about Y, θ6 about Z, at J_B turned by R_3_4.
+- ``humeroulnar`` humerus → ulna: θ7 about X, θ8 about Y, at J_C turned by R_3_13.
+- ``radioulnar`` ulna → radioulnar_link: θ9 about Z, θ10 about Y, at J_Du; ``radioulnar_slide``
+  radioulnar_link → loop2_ulna: hD along −Y (Ry(θ10) commutes with a slide along Y, so the
+  result is frame 19).
+- ``wrist`` radius → wrist_plane: θ11 about Z, θ12 about Y, at J_E, the body turned by
+  Rx(−90°), since Rz(θ11) Ry(θ12) Rx(−90°) = Rz(θ11) Rx(−90°) Rz(θ12): frame 10;
+  ``robot_plane`` wrist_plane → loop1_robot: r1x along −X10, r1y along −Y10.
 
-OpenSim applies a CustomJoint's rotations as a body-fixed sequence and its translations
-along the parent-side axes; the test suite checks every body's pose against Pinocchio's.
-The two loops are closed by ``WeldConstraint``\\ s between the package's cut frames:
-``loop1_robot`` ≡ ``loop1_ground`` (the ground raised by r1z) and ``loop2_ulna`` ≡
-``loop2_radius``. The bones carry the masses, centres of mass and inertias of the
-Pinocchio model. The four links between them have no mass in the package; Simbody will
-not build a tree whose terminal bodies are massless, so they carry
-:data:`LINK_MASS_KG` and :data:`LINK_INERTIA_KG_M2`, the bounds the URDF already gives
-MuJoCo.
+The two loops are closed by ``WeldConstraint`` elements between the package's cut frames
+(:data:`limbmodel.model.limb.LOOP_CUTS`): ``loop1_ground`` (the ground raised by r1z) ≡
+``loop1_robot`` and ``loop2_radius`` ≡ ``loop2_ulna``. The bones carry the masses, centres
+of mass and inertias of the Pinocchio model. The five links between them are massless in the
+package; with zero mass Simbody's forward dynamics of this tree returns NaN (massless
+bodies on their own mobilities leave the mass matrix singular), so they carry :data:`LINK_MASS_KG` and
+:data:`LINK_INERTIA_KG_M2`, the bounds the URDF already gives MuJoCo. Kinematics (and so
+assembly and inverse kinematics) do not depend on them.
 """
 
 from __future__ import annotations
@@ -58,10 +53,11 @@ if TYPE_CHECKING:
 
 MODEL_FILE = "model.osim"
 MOTION_FILE = "motion.mot"
-OSIM_DOCUMENT_VERSION = "40600"
+OSIM_DOCUMENT_VERSION = "40000"
+"""The file follows OpenSim 4.0's format (sockets and offset frames); 4.0 and later read it."""
 
 LINK_MASS_KG = 1e-6
-"""Mass of the massless links between the bones (Simbody needs a terminal body to have mass), kg."""
+"""Mass given to the package's massless links, so that Simbody's forward dynamics is defined, kg."""
 LINK_INERTIA_KG_M2 = 1e-10
 """Principal moments of inertia of those links, kg·m²."""
 
@@ -73,6 +69,10 @@ TRANSLATION_RANGE_M = {"hD": 0.05, "r1x": 2.0, "r1y": 2.0}
 BONES = ("humerus", "radius", "ulna")
 """Bodies that carry a bone's mass (the names of the URDF links)."""
 
+_PUBLICATION = (
+    "Chiou, S.-T., Liou, H.-C., Ju, M.-S., Lin, C.-C. K. (2018). Displacement and force analyses of an upper limb "
+    "driving a rehabilitation robot using F_R-SUCr-U model. J. Chinese Society of Mechanical Engineers 39(3)."
+)
 _EX, _EY, _EZ = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
 _RX_MINUS_90_DEG = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
@@ -279,10 +279,8 @@ def build_osim(
 
     doc = ET.Element("OpenSimDocument", Version=OSIM_DOCUMENT_VERSION)
     model = _sub(doc, "Model", name="fr_sucr_s")
-    _sub(
-        model, "credits", "limbmodel (F_R-SUCr-S upper limb, Chiou et al., J. CSME 39(3), 2018); generated, do not edit"
-    )
-    _sub(model, "publications", "Chiou, Liou, Ju, Lin, J. Chin. Soc. Mech. Eng. 39(3), 2018")
+    _sub(model, "credits", "Generated by limbmodel.interop.build_osim; do not edit by hand")
+    _sub(model, "publications", _PUBLICATION)
     _sub(model, "length_units", "meters")
     _sub(model, "force_units", "N")
     _sub(model, "gravity", _vec(p.gravity))
