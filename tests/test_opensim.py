@@ -41,7 +41,9 @@ BODY_FRAMES = {
 
 @pytest.fixture(scope="module")
 def osim():
-    osim = pytest.importorskip("opensim", reason="OpenSim is not installed: pip install opensim (the test extra)")
+    osim = pytest.importorskip(
+        "opensim", reason="OpenSim is not importable: pip install opensim (the test extra)", exc_type=ImportError
+    )
     osim.Logger.removeFileSink()  # OpenSim would write opensim.log into the working directory
     osim.Logger.setLevelString("warn")
     return osim
