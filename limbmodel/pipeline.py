@@ -67,10 +67,12 @@ def analyze(
     limb: LimbModel | None = None,
     progress: Progress | None = None,
 ) -> TrialAnalysis:
-    """Run the displacement analysis, then the three- and multi-actuator analyses at each load scale."""
+    """Run the displacement analysis, then the three- and multi-actuator analyses at each load scale.
+
+    A given ``limb`` is not changed: the analyses run on a copy at the trial's r1z.
+    """
     actuators = check_options(actuators, load_scales, bounds, singular_cond)
-    limb = limb or load(params)
-    limb.set_r1z(trial.r1z_m)
+    limb = (limb or load(params)).at_r1z(trial.r1z_m)
 
     def stage(name: str):
         return None if progress is None else (lambda k, n: progress(name, k, n))

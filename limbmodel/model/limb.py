@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from importlib import resources
 
@@ -102,6 +103,25 @@ class LimbModel:
         placement.translation = placement.translation + np.array([0.0, 0.0, float(r1z_m)])
         self.closures[0].model.joint1_placement = placement
         self.r1z_m = float(r1z_m)
+
+    def at_r1z(self, r1z_m: float) -> LimbModel:
+        """An independent copy of this model with the robot plane at height ``r1z_m`` (m); ``self`` is unchanged.
+
+        The copy shares the Pinocchio model (never modified after construction) and has its own
+        ``data`` and loop closures, so an analysis can set r1z and use it without touching the caller's.
+        """
+        other = copy.copy(self)
+        other.data = self.model.createData()
+        other.closures = []
+        for c in self.closures:
+            m = c.model
+            cm = pin.FrameAnchorConstraintModel(
+                self.model, m.joint1_id, m.joint1_placement, m.joint2_id, m.joint2_placement
+            )
+            cm.name = c.name
+            other.closures.append(LoopClosure(c.name, cm, cm.createData(), c.frame1, c.frame2))
+        other.set_r1z(r1z_m)
+        return other
 
     def configuration(self, **coordinates: float) -> np.ndarray:
         """Pinocchio q from paper coordinates (rad, m); unspecified ones are 0."""
