@@ -159,8 +159,9 @@ def get_argument_parser() -> argparse.ArgumentParser:
                        help="bound a QP variable (SI), e.g. T32x_Nm=-5:5; repeatable. Variables: "
                        + ",".join(QP_VARIABLES))  # fmt: skip
         p.add_argument("--singular-cond", type=float, default=DEFAULT_SINGULAR_COND,
-                       help="condition number above which a three-actuator frame is singular "
-                       f"(default {DEFAULT_SINGULAR_COND:g})")  # fmt: skip
+                       help="threshold on the three-actuator singularity measure `cond`: the dimensionless "
+                       "condition number of the 12x12 frictionless-closure matrix, lengths in humerus lengths; "
+                       f"frames above it are singular (default {DEFAULT_SINGULAR_COND:g})")  # fmt: skip
         p.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
     epilog = f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}"

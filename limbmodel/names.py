@@ -35,12 +35,14 @@ QP_VARIABLES: tuple[str, ...] = tuple(
 )
 """The 24 variables of the load-sharing QP, in order: F12x_N … T43z_Nm."""
 
-DEFAULT_SINGULAR_COND = 1e4
-"""Three-actuator frames whose frictionless-closure matrix has a condition number above this are singular.
+DEFAULT_SINGULAR_COND = 4.6e3
+"""Three-actuator frames whose dimensionless singularity measure ``cond`` exceeds this are singular.
 
-The measure is the 1-norm condition number of the transposed 12×12 matrix in SI units;
-on the demo trial it is about 1e3 away from the singularity and 1e5 at its peak
-(θ11 ≈ −69.2°).
+``cond`` is the 1-norm condition number of the transposed 12×12 frictionless-closure matrix
+with lengths measured in humerus lengths (translational constraint rows divided by, prismatic
+coordinates multiplied by |³r_AB|), so it does not depend on the length unit. On the demo trial
+(default actuators θ1, θ2, θ3) its median is about 370 and it peaks at 4.7e4 at θ11 ≈ −69.2°;
+4.6e3 flags the 14 frames t = 4.91–4.97 s and 8.35–8.41 s where the forces blow up.
 """
 
 PAPER_S1_M = 0.01

@@ -17,6 +17,7 @@ from limbmodel.errors import OutputError
 from limbmodel.io.demo import demo_trial_path
 from limbmodel.io.files import planned_files
 from limbmodel.io.trial import Trial, read_trial
+from limbmodel.names import DEFAULT_SINGULAR_COND
 from limbmodel.physics.results import JointWrenches, ThreeActuatorResult
 from limbmodel.pipeline import analyze
 from limbmodel.report.markdown import REPORT_FILE, peak_magnitude, planned_report_files, write_figures_and_report
@@ -130,7 +131,7 @@ def test_report_names_the_singular_frames(result, written):
     assert f"{t[first]:.2f}–{t[last]:.2f}" == "4.91–4.97"
     assert f"| {len(SINGULAR_FRAMES)} | 4.91–4.97 | {th[first]:.2f} to {th[last]:.2f} |" in text
     assert f"**{len(SINGULAR_FRAMES)}** of {len(t)}" in text
-    assert "θ1, θ2, θ3" in text and "**10000**" in text  # actuator set and the cond threshold
+    assert "θ1, θ2, θ3" in text and f"**{DEFAULT_SINGULAR_COND:g}**" in text  # actuator set and the cond threshold
     assert f"{len(t)} frames" in text
     assert f"max closure residual: {np.nanmax(result.motion.closure_residual):.2e}" in text
     for k, m in result.multi.items():

@@ -10,7 +10,10 @@ V = -sum_i m_i g·c_i - F_d·J_E - T_d0·phi is the potential of gravity and of 
 
 from __future__ import annotations
 
+import csv
+import dataclasses
 import itertools
+import warnings
 
 import numpy as np
 import physics as ph
@@ -18,12 +21,18 @@ import pinocchio as pin
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from scipy.linalg import null_space
 
+from limbmodel import cli
 from limbmodel.errors import InvalidParameterError, UnknownCoordinateError
-from limbmodel.names import COORDINATES, DEFAULT_ACTUATORS, DEFAULT_SINGULAR_COND, THREE_ACTUATOR_JOINTS
-from limbmodel.physics.closure import closure_jacobian
+from limbmodel.io.demo import demo_trial_path
+from limbmodel.io.trial import Trial, read_trial
+from limbmodel.model.limb import LimbModel, load
+from limbmodel.names import COORDINATES, DEFAULT_ACTUATORS, DEFAULT_SINGULAR_COND, THREE_ACTUATOR_JOINTS, TRANSLATIONS
+from limbmodel.physics.closure import closure_jacobian, closure_residual
 from limbmodel.physics.kinematics import DisplacementSolver, SolverSettings
-from limbmodel.physics.statics import ThreeActuatorSolver, three_actuator
+from limbmodel.physics.statics import WORKING_PRECISION_COND, ThreeActuatorSolver, three_actuator
+from limbmodel.pipeline import analyze
 from limbmodel.status import Status
 
 N_DEMO = 889
@@ -63,7 +72,7 @@ def solve_frame(limb, q, Fd, Td7, actuators=DEFAULT_ACTUATORS):
     """(efforts, wrenches dict, cond, solver, lam) from ThreeActuatorSolver at one configuration."""
     solver = ThreeActuatorSolver(limb, actuators)
     out = np.zeros((len(THREE_ACTUATOR_JOINTS), 6))
-    eff, lam, cond = solver.solve(q, np.asarray(Fd, float), np.asarray(Td7, float), out)
+    eff, lam, cond, _ = solver.solve(q, np.asarray(Fd, float), np.asarray(Td7, float), out)
     return eff, ph.wrenches_from_frame(out, THREE_ACTUATOR_JOINTS), cond, solver, lam
 
 
@@ -101,7 +110,7 @@ def test_golden_three_actuator_ok_frames(default_result, reference):
 def test_golden_ill_conditioned_frames_solved_directly(limb, demo_motion, demo_trial, default_result, reference):
     """Frames flagged singular (NaN by design), and every frame near the singularity, solved one by one."""
     ref = reference["forces_three_actuator"]
-    near = np.flatnonzero(default_result.singular | (default_result.cond > 1e4))
+    near = np.flatnonzero(default_result.singular | (default_result.cond > 0.5 * DEFAULT_SINGULAR_COND))
     assert len(near) >= 4, "expected ill-conditioned frames near t = 4.94 s and 8.38 s"
     solver = ThreeActuatorSolver(limb)
     out = np.zeros((5, 6))
@@ -321,7 +330,7 @@ def test_virtual_work_random_actuator_sets(limb, demo_motion, subset, k, load):
     q = demo_motion.q[k]
     Fd, Td7 = load
     eff, _, cond, _, _ = solve_frame(limb, q, Fd, Td7, subset)
-    assume(cond < 1e4)  # away from the singularities of this actuator set
+    assume(cond < DEFAULT_SINGULAR_COND)  # away from the singularities of this actuator set
     fd = virtual_work_efforts(limb, q, Fd, Td7, subset)
     assume(fd is not None)
     estimate, spread = fd
@@ -348,7 +357,7 @@ def test_forces_affine_not_proportional_in_load_scale(limb, demo_motion, demo_tr
         for k in (0.0, 1.0, 1.5, 2.0)
     }
     x = {k: stacked(r) for k, r in res.items()}
-    good = np.all([r.status == "ok" for r in res.values()], axis=0) & (res[1.0].cond < 1e4)
+    good = np.all([r.status == "ok" for r in res.values()], axis=0) & (res[1.0].cond < DEFAULT_SINGULAR_COND)
     assert good.sum() > 0.9 * N_DEMO
     scale = 1.0 + np.abs(x[2.0][good])
     # Affine: x(1.5) is the mean of x(1) and x(2); x(2) - 2 x(1) is minus the gravity-only forces x(0).
@@ -397,3 +406,256 @@ def test_structurally_singular_actuator_set(limb, demo_motion, demo_trial):
     assert np.all(r.cond > DEFAULT_SINGULAR_COND)
     assert np.all(np.isnan(stacked(r))) and np.all(np.isnan(r.efforts))
     assert r.actuators == actuators
+
+
+# --- the singularity measure: dimensionless, and never 'ok' on non-finite numbers -------------
+
+DEMO_SINGULAR_TIMES_S = np.round(np.r_[np.arange(4.91, 4.975, 0.01), np.arange(8.35, 8.415, 0.01)], 2)
+MM = 1e3  # millimetres per metre
+
+
+def test_default_threshold_flags_the_demo_singularity_and_nothing_else(default_result, reference):
+    """At DEFAULT_SINGULAR_COND exactly the 14 frames t = 4.91-4.97 s, 8.35-8.41 s are flagged (spec §5)."""
+    r = default_result
+    np.testing.assert_array_equal(np.round(r.t_s[r.singular], 2), DEMO_SINGULAR_TIMES_S)
+    ref = np.column_stack([reference["forces_three_actuator"][c] for c in COLUMNS])
+    assert np.abs(ref[r.singular]).max() == pytest.approx(7253, abs=1)  # the reference's blown-up wrenches
+    ordinary = ~r.singular
+    assert np.median(r.cond[ordinary]) < 0.1 * DEFAULT_SINGULAR_COND  # ordinary frames are far from it
+    # cond_si is the unscaled SI condition number: larger than cond here, and still flagging nothing by itself.
+    assert np.all(r.cond_si > r.cond) and np.all(np.isfinite(r.cond_si))
+
+
+def _millimetre_params(params):
+    """The same limb with every length in mm (mass in kg, time in s): r* vectors x1000, gravity in mm/s²."""
+    scaled = {f.name: getattr(params, f.name) * MM for f in dataclasses.fields(params) if f.name.startswith("r")}
+    assert len(scaled) == 8, sorted(scaled)
+    return dataclasses.replace(params, **scaled, gravity_m_s2=params.gravity_m_s2 * MM)
+
+
+def test_singular_flags_do_not_depend_on_the_length_unit(limb, demo_motion, demo_trial, default_result):
+    """The whole analysis in mm (kg, s): identical flags and dimensionless cond; wrenches in kg·mm/s², kg·mm²/s²."""
+    limb_mm = LimbModel(_millimetre_params(limb.params))
+    q_mm = demo_motion.q.copy()
+    translations = limb.indices(sorted(TRANSLATIONS))
+    q_mm[:, translations] *= MM
+    motion_mm = dataclasses.replace(demo_motion, q=q_mm, r1z_m=demo_motion.r1z_m * MM)
+    force, torque = MM, MM * MM  # 1 N = 1e3 kg·mm/s², 1 N·m = 1e6 kg·mm²/s²
+    r = three_actuator(limb_mm, motion_mm, demo_trial.Fd_N * force, demo_trial.Td7_Nm * torque)
+    np.testing.assert_array_equal(r.singular, default_result.singular)
+    np.testing.assert_array_equal(r.status, default_result.status)
+    np.testing.assert_allclose(r.cond, default_result.cond, rtol=1e-9)
+    assert np.all(r.cond_si > 100 * default_result.cond_si)  # the raw measure does depend on the unit
+    ok = default_result.status == Status.OK
+    for j in THREE_ACTUATOR_JOINTS:
+        for mine, si, unit in ((r.wrenches.force_N, default_result.wrenches.force_N, force),
+                               (r.wrenches.torque_Nm, default_result.wrenches.torque_Nm, torque)):  # fmt: skip
+            scale = np.abs(si[j][ok]).max() + 1.0
+            assert np.abs(mine[j][ok] / unit - si[j][ok]).max() <= 1e-9 * scale, j
+    np.testing.assert_allclose(r.efforts[ok] / torque, default_result.efforts[ok], rtol=1e-9, atol=1e-9)
+
+
+def _assert_never_ok_on_non_finite(r):
+    ok = r.status == Status.OK
+    assert (
+        np.all(np.isfinite(stacked(r)[ok])) and np.all(np.isfinite(r.efforts[ok])) and np.all(np.isfinite(r.cond[ok]))
+    )
+    bad = ~ok
+    assert np.all(np.isnan(stacked(r)[bad])) and np.all(np.isnan(r.efforts[bad]))
+
+
+def test_infinite_threshold_never_reports_nan_as_ok(limb, demo_motion, demo_trial):
+    """Issue H: theta1, theta6, theta9 with singular_cond = inf gave 420 'ok' rows of NaN."""
+    r = three_actuator(
+        limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, ("theta1", "theta6", "theta9"), singular_cond=np.inf
+    )
+    _assert_never_ok_on_non_finite(r)
+    exact = np.isinf(r.cond)
+    assert exact.sum() >= 400  # the exactly singular frames of this set
+    assert np.all(r.status[exact] == Status.SINGULAR) and np.all(r.singular[exact])
+    # The other frames are singular to working precision (cond >= 1/eps): flagged too, not finite garbage.
+    assert np.all(r.cond[~exact] >= WORKING_PRECISION_COND) and np.all(r.singular)
+    # An ordinary actuator set with singular_cond = inf: every frame solved, the demo's peak included.
+    r = three_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, singular_cond=np.inf)
+    _assert_never_ok_on_non_finite(r)
+    assert np.all(r.status == Status.OK) and not r.singular.any()
+
+
+@pytest.mark.parametrize("singular_cond", [DEFAULT_SINGULAR_COND, np.inf])
+def test_overflowing_load_is_non_finite_whatever_the_threshold(limb, demo_motion, demo_trial, singular_cond):
+    rows = [0, 1, 2]
+    Fd = demo_trial.Fd_N[rows].copy()
+    Fd[1] = 1e308  # F_d × moment arm overflows to inf, inf - inf = nan
+    motion = ph.sub_motion(demo_motion, rows)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the overflow itself
+        r = three_actuator(limb, motion, Fd, demo_trial.Td7_Nm[rows], singular_cond=singular_cond)
+    assert list(r.status) == [Status.OK, Status.NON_FINITE, Status.OK]
+    assert not r.singular.any() and np.isfinite(r.cond[1])
+    _assert_never_ok_on_non_finite(r)
+
+
+def test_cli_infinite_threshold_never_writes_ok_nan_rows(tmp_path):
+    lines = demo_trial_path().read_text().splitlines()
+    trial = tmp_path / "trial.csv"
+    trial.write_text("\n".join(lines[:21]) + "\n")  # 20 frames
+    out = tmp_path / "out"
+    argv = ["analyze", str(trial), "--out", str(out), "--quiet", "--actuators", "theta1,theta6,theta9"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        code = cli.main([*argv, "--singular-cond", "inf"])
+    assert code == 1  # frames without a valid result
+    with (out / "forces_three_actuator.csv").open() as f:
+        body = list(csv.DictReader(f))
+    assert len(body) == 20
+    assert {r["status"] for r in body} == {"singular"} and {r["singular"] for r in body} == {"true"}
+    assert all(r[c] == "nan" for r in body for c in COLUMNS)
+    assert all(float(r["cond"]) >= WORKING_PRECISION_COND for r in body)
+
+
+# --- no analysis changes the caller's model -----------------------------------------------------
+
+
+def _model_state(limb):
+    """r1z and every closure placement of a model, as plain arrays."""
+    placements = [
+        p.homogeneous.copy() for c in limb.closures for p in (c.model.joint1_placement, c.model.joint2_placement)
+    ]
+    return limb.r1z_m, placements
+
+
+def _assert_same_state(limb, state):
+    r1z, placements = _model_state(limb)
+    assert r1z == state[0]
+    for mine, before in zip(placements, state[1], strict=True):
+        np.testing.assert_array_equal(mine, before)
+
+
+def test_at_r1z_returns_an_independent_copy(limb, demo_motion):
+    fresh = load()
+    before = _model_state(fresh)
+    moved = fresh.at_r1z(0.01)
+    _assert_same_state(fresh, before)
+    assert moved.r1z_m == 0.01 and moved.model is fresh.model
+    assert moved.data is not fresh.data
+    assert all(
+        a.model is not b.model and a.data is not b.data for a, b in zip(moved.closures, fresh.closures, strict=True)
+    )
+    q = demo_motion.q[100]  # closed at r1z = 0: loop 1 is now open by 1 cm along Z0, loop 2 still closed
+    r0, r1 = closure_residual(fresh, q), closure_residual(moved, q)
+    assert np.abs(r0).max() < 1e-9
+    np.testing.assert_allclose(np.abs(r1[:3]), [0.0, 0.0, 0.01], atol=1e-9)
+    np.testing.assert_allclose(r1[3:], r0[3:], atol=1e-12)
+
+
+def test_three_actuator_does_not_change_the_callers_model(demo_motion, demo_trial):
+    fresh = load()
+    before = _model_state(fresh)
+    rows = [0, 400]
+    moved = dataclasses.replace(ph.sub_motion(demo_motion, rows), r1z_m=0.003)
+    three_actuator(fresh, moved, demo_trial.Fd_N[rows], demo_trial.Td7_Nm[rows])
+    _assert_same_state(fresh, before)
+
+
+def test_analyze_does_not_change_a_given_model():
+    demo = read_trial(demo_trial_path())
+    n, r1z_m = 15, 0.002
+    r1 = demo.r1_m[:n].copy()
+    r1[:, 2] = r1z_m
+    trial = Trial(None, demo.t_s[:n], r1, demo.theta11_rad[:n], demo.Fd_N[:n], demo.Td7_Nm[:n])
+    fresh = load()
+    before = _model_state(fresh)
+    out = analyze(trial, limb=fresh)
+    _assert_same_state(fresh, before)
+    assert out.motion.r1z_m == r1z_m and out.motion.ok.all()  # the analysis ran at the trial's r1z
+    assert np.all(out.three[1.0].status == Status.OK)
+
+
+# --- dynamics hook (issue E): rnea with v and a --------------------------------------------------
+
+
+def test_zero_rates_give_the_static_results_exactly(limb, demo_motion, demo_trial, default_result):
+    zeros = np.zeros((N_DEMO, limb.model.nv))
+    explicit = three_actuator(
+        limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, velocities=None, accelerations=None
+    )
+    moving = three_actuator(
+        limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, velocities=zeros, accelerations=zeros
+    )
+    for r in (explicit, moving):
+        np.testing.assert_array_equal(stacked(r), stacked(default_result))
+        np.testing.assert_array_equal(r.efforts, default_result.efforts)
+        np.testing.assert_array_equal(r.cond, default_result.cond)
+        np.testing.assert_array_equal(r.cond_si, default_result.cond_si)
+        np.testing.assert_array_equal(r.status, default_result.status)
+
+
+@pytest.mark.parametrize("kwargs", [{"velocities": np.zeros((3, 14))}, {"accelerations": np.zeros((2, 15))}])
+def test_bad_rates_shape_raises(limb, demo_motion, demo_trial, kwargs):
+    rows = [0, 1, 2]
+    with pytest.raises(InvalidParameterError, match="nv"):
+        three_actuator(limb, ph.sub_motion(demo_motion, rows), demo_trial.Fd_N[rows], demo_trial.Td7_Nm[rows], **kwargs)
+
+
+BONES = {"humerus": ("theta3", "A"), "radius": ("theta6", "B"), "ulna": ("theta8", "C")}
+"""Each bone: the joint whose body carries its inertia, and the point its moment residual is about."""
+
+
+def inertial_wrenches(limb, q, v, a) -> dict[str, np.ndarray]:
+    """Each bone's rate of momentum, frame 0: m a_com and, about the residual's point P,
+    I_c α + ω × I_c ω + (c - P) × m a_com (N, N·m). From Pinocchio's body velocity and
+    spatial acceleration (frame of the joint, about its origin) and the model's inertias."""
+    model, data = limb.model, limb.data
+    pin.forwardKinematics(model, data, q, v, a)
+    G = ph.geometry(limb, q)
+    out = {}
+    for bone, (joint, point) in BONES.items():
+        jid = model.getJointId(joint)
+        inertia, R = model.inertias[jid], data.oMi[jid].rotation
+        m, c, Ic = inertia.mass, inertia.lever, inertia.inertia  # about the mass centre, joint frame
+        w, v_o = data.v[jid].angular, data.v[jid].linear
+        alpha, a_o = data.a[jid].angular, data.a[jid].linear + np.cross(w, v_o)  # classical origin acceleration
+        a_c = a_o + np.cross(alpha, c) + np.cross(w, np.cross(w, c))
+        com = data.oMi[jid].translation + R @ c
+        force = m * R @ a_c
+        moment = R @ (Ic @ alpha + np.cross(w, Ic @ w)) + np.cross(com - getattr(G, point), force)
+        out[f"{bone}_F"], out[f"{bone}_T"] = force, moment
+    return out
+
+
+def test_inertia_sits_on_the_three_bones(limb):
+    model = limb.model
+    bones = {model.getJointId(j) for j, _ in BONES.values()}
+    masses = {jid: model.inertias[jid].mass for jid in range(model.njoints)}
+    assert sum(m for jid, m in masses.items() if jid not in bones) == 0.0
+    p = limb.params
+    assert [masses[model.getJointId(j)] for j, _ in BONES.values()] == pytest.approx([p.m2_kg, p.m3_kg, p.m4_kg])
+
+
+@settings(deadline=None, max_examples=15)
+@given(k=frames, d=offsets, load=loads, seed=st.integers(0, 2**32 - 1))
+def test_newton_euler_random_closed_configurations(limb, demo_motion, k, d, load, seed):
+    """With v and a, each bone's wrenches sum to its rate of momentum (spec §8), to 1e-9."""
+    q = ph.perturbed_configuration(limb, demo_motion.q[k], d)
+    assume(q is not None)
+    Fd, Td7 = load
+    rng = np.random.default_rng(seed)
+    # A velocity the closed loops allow (in the closure Jacobian's null space); any acceleration.
+    v = null_space(closure_jacobian(limb, q)) @ rng.normal(0.0, 2.0, 3)
+    a = rng.normal(0.0, 10.0, limb.model.nv)
+    solver = ThreeActuatorSolver(limb)
+    out = np.zeros((5, 6))
+    eff, lam, cond, _ = solver.solve(q, Fd, Td7, out, v, a)
+    assume(cond < DEFAULT_SINGULAR_COND)
+    w = ph.wrenches_from_frame(out)
+    mag = np.abs(out).max()
+    expected = inertial_wrenches(limb, q, v, a)
+    assert max(np.abs(x).max() for x in expected.values()) > 0.1  # the inertial terms are not negligible
+    residuals = ph.equilibrium_residuals(limb, q, w, Fd, Td7)  # sum of wrenches on each bone, gravity included
+    for key, res in residuals.items():
+        assert np.abs(res - expected[key]).max() <= ph.tolerance(mag), (key, res, expected[key])
+    # The free coordinates stay frictionless, and differ from the static solution.
+    check_frictionless(limb, q, w, DEFAULT_ACTUATORS, eff)
+    static = np.zeros((5, 6))
+    solver.solve(q, Fd, Td7, static)
+    assert np.abs(static - out).max() > 1e-3

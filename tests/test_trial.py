@@ -514,6 +514,7 @@ def test_write_three_actuator_round_trip(tmp_path):
         actuators=("theta1", "hD", "r1y"),
         efforts=rng.normal(0, 3, (N, 3)),
         cond=np.array([12.5, 3.1e4, np.nan, 2.0e9]),
+        cond_si=np.array([40.0, 7.5e4, np.nan, np.inf]),
         singular=np.array([False, False, False, True]),
         status=np.array(["ok", "ok", "no_convergence", "singular"]),
         load_scale=1.0,
@@ -522,7 +523,7 @@ def test_write_three_actuator_round_trip(tmp_path):
     path = tmp_path / "forces_three_actuator.csv"
     write_three_actuator(path, result)
     header, rows = read_back(path)
-    tail = ["tau_theta1_Nm", "tau_hD_N", "tau_r1y_N", "cond", "singular", "status"]
+    tail = ["tau_theta1_Nm", "tau_hD_N", "tau_r1y_N", "cond", "singular", "status", "cond_si"]
     assert header == ["t_s", *wrench_names(joints), *tail]
     assert header[:31] == reference_header("forces_three_actuator.csv")
     for j in joints:
@@ -533,6 +534,7 @@ def test_write_three_actuator_round_trip(tmp_path):
         np.testing.assert_allclose(column(rows, name), result.efforts[:, k], atol=1e-9)
     np.testing.assert_allclose(column(rows, "cond"), result.cond, rtol=1e-3)
     assert [r["cond"] for r in rows] == ["1.250e+01", "3.100e+04", "nan", "2.000e+09"]
+    assert [r["cond_si"] for r in rows] == ["4.000e+01", "7.500e+04", "nan", "inf"]
     assert [r["singular"] for r in rows] == ["false", "false", "false", "true"]
     assert [r["status"] for r in rows] == ["ok", "ok", "no_convergence", "singular"]
     assert rows[2]["F43x_N"] == "nan"

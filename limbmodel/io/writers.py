@@ -61,7 +61,10 @@ def write_displacement(path: str | os.PathLike[str], motion: Motion) -> None:
 
 
 def write_three_actuator(path: str | os.PathLike[str], result: ThreeActuatorResult) -> None:
-    """Write forces_three_actuator.csv: t_s, wrenches (N, N·m), tau per actuator, cond, singular, status."""
+    """Write forces_three_actuator.csv: t_s, wrenches (N, N·m), tau per actuator, cond, singular, status, cond_si.
+
+    ``cond`` is the dimensionless singularity measure, ``cond_si`` the raw SI condition number (a diagnostic).
+    """
     cols = [("t_s", result.t_s, "%.9f"), *_wrench_columns(result.wrenches, THREE_ACTUATOR_JOINTS)]
     for k, c in enumerate(result.actuators):
         cols.append((f"tau_{c}_{'N' if c in TRANSLATIONS else 'Nm'}", result.efforts[:, k], "%.9f"))
@@ -69,6 +72,7 @@ def write_three_actuator(path: str | os.PathLike[str], result: ThreeActuatorResu
         ("cond", result.cond, "%.3e"),
         ("singular", np.where(np.asarray(result.singular, dtype=bool), "true", "false"), "%s"),
         ("status", result.status, "%s"),
+        ("cond_si", result.cond_si, "%.3e"),  # after the spec's columns: an extra diagnostic
     ]
     _write_columns(path, cols)
 

@@ -47,11 +47,14 @@ class ThreeActuatorResult:
 
     ``efforts`` is (N, 3): the generalized force each actuator applies along its
     coordinate's positive direction, on the distal body (N·m for angles, N for hD,
-    r1x, r1y); e.g. for θ1 it is T12·Z0. ``cond`` is the 1-norm condition number of the
-    transposed 12×12 frictionless-closure matrix (SI units);
-    ``singular`` flags frames where the actuator set cannot hold the mechanism
-    (cond above ``singular_cond``). ``status`` is 'ok',
-    'singular', or the displacement status of a frame that did not converge.
+    r1x, r1y); e.g. for θ1 it is T12·Z0. ``cond`` is the dimensionless singularity
+    measure: the 1-norm condition number of the transposed 12×12 frictionless-closure
+    matrix with lengths in units of the humerus length (the same in any unit system;
+    see :class:`limbmodel.physics.statics.ThreeActuatorSolver`); ``cond_si`` is the same
+    condition number in SI (metres and radians), a diagnostic. ``singular`` flags frames
+    where the actuator set cannot hold the mechanism (cond above ``singular_cond``, or the
+    matrix singular to working precision). ``status`` is 'ok', 'singular', 'non_finite',
+    or the displacement status of a frame that did not converge.
     """
 
     t_s: np.ndarray
@@ -59,6 +62,7 @@ class ThreeActuatorResult:
     actuators: tuple[str, str, str]
     efforts: np.ndarray
     cond: np.ndarray
+    cond_si: np.ndarray
     singular: np.ndarray
     status: np.ndarray
     load_scale: float

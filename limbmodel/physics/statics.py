@@ -6,6 +6,8 @@ the relative-twist Jacobian of the two loop closures and ``lambda`` (12) their
 constraint wrenches. In the three-actuator analysis, ``tau = 0`` on the 12
 frictionless coordinates fixes ``lambda``; ``rnea``'s ``data.f`` then carries every
 joint wrench, converted here to frame 0 about each joint centre (spec §5).
+Given joint velocities and accelerations, ``rnea(q, v, a, f_ext)`` adds each body's
+inertial wrench and the same equations are Newton–Euler's (spec §8).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import pinocchio as pin
 
 from limbmodel.errors import InvalidParameterError
 from limbmodel.model.limb import LimbModel
-from limbmodel.names import DEFAULT_ACTUATORS, THREE_ACTUATOR_JOINTS
+from limbmodel.names import DEFAULT_ACTUATORS, THREE_ACTUATOR_JOINTS, TRANSLATIONS
 from limbmodel.names import DEFAULT_SINGULAR_COND as DEFAULT_SINGULAR_COND
 from limbmodel.physics.closure import ClosureEvaluator
 from limbmodel.physics.kinematics import Motion, validate_coordinate_set
@@ -36,14 +38,19 @@ WRENCH_JOINTS: dict[str, tuple[str, float]] = {
 }
 RADIUS_JOINT = "theta6"
 
+WORKING_PRECISION_COND = 1.0 / np.finfo(float).eps
+"""A frame whose dimensionless condition number reaches 1/eps (≈ 4.5e15) is singular whatever
+``singular_cond``: its loop wrenches have no correct digit left."""
+
 
 class Statics:
     """Equilibrium terms of the limb at a closed configuration, reusing one Pinocchio Data.
 
-    Call :meth:`update` with q and the robot load, then read ``open_tree_torque``
-    (nq, ``g(q) - J_loadᵀ w_load``, N·m or N) and ``constraint_jacobian`` (12, nq).
-    :meth:`joint_wrenches` runs ``rnea`` with given loop-closure wrenches and returns
-    the joint wrenches in frame 0.
+    Call :meth:`update` with q and the robot load (and optionally the joint velocity and
+    acceleration), then read ``open_tree_torque`` (nq, ``g(q) - J_loadᵀ w_load``, plus the
+    inertial terms ``M(q) a + C(q, v) v`` when moving; N·m or N) and ``constraint_jacobian``
+    (12, nq). :meth:`joint_wrenches` runs ``rnea`` with given loop-closure wrenches and
+    returns the joint wrenches in frame 0.
     """
 
     def __init__(self, limb: LimbModel):
@@ -57,6 +64,7 @@ class Statics:
             self.fext.append(pin.Force.Zero())
         self._zero = np.zeros(model.nv)
         self._zero6 = np.zeros(6)
+        self._v = self._a = self._zero  # joint velocity and acceleration of the last update
 
         # Per closure: its rows in lambda, its data, then each side's joint and the dual action of its
         # placement (the force map from the cut frame to the joint; None when it is the identity).
@@ -86,12 +94,21 @@ class Statics:
         """Relative-twist Jacobian of the two loop closures (12, nq) at the last update."""
         return self.closure.twist_jacobian
 
-    def update(self, q: np.ndarray, Fd_N: np.ndarray, Td7_Nm: np.ndarray) -> None:
-        """Evaluate the closure Jacobian and the open tree's static torques at q.
+    def update(
+        self,
+        q: np.ndarray,
+        Fd_N: np.ndarray,
+        Td7_Nm: np.ndarray,
+        velocity: np.ndarray | None = None,
+        acceleration: np.ndarray | None = None,
+    ) -> None:
+        """Evaluate the closure Jacobian and the open tree's joint efforts at q.
 
         ``Fd_N`` is the robot force on the wrist J_E in frame 0 (N); ``Td7_Nm`` its
-        torque in frame-7 components (N·m). ``open_tree_torque`` (nq) is then
-        ``g(q) - J_loadᵀ w_load``: what the joints would carry with both loops cut.
+        torque in frame-7 components (N·m). ``velocity`` and ``acceleration`` (nv,
+        Pinocchio's order; rad/s, m/s and rad/s², m/s²) default to zero: statics.
+        ``open_tree_torque`` (nq) is then ``rnea(q, v, a, f_load)``: what the joints
+        would carry with both loops cut. :meth:`joint_wrenches` uses the same v and a.
         """
         model, data = self.limb.model, self.limb.data
         self.closure.twist_jacobian_at(q)
@@ -102,11 +119,14 @@ class Statics:
         for i in self._loaded:
             fext[i].vector = self._zero6
         fext[self.radius_joint].vector = self._load_local
-        self.open_tree_torque[:] = pin.rnea(model, data, q, self._zero, self._zero, fext)
+        self._v = self._zero if velocity is None else velocity
+        self._a = self._zero if acceleration is None else acceleration
+        self.open_tree_torque[:] = pin.rnea(model, data, q, self._v, self._a, fext)
 
     def joint_wrenches(self, q: np.ndarray, lam: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Run ``rnea`` with the robot load and loop wrenches ``lam`` (12); fill ``out`` (5, 6).
 
+        The load, velocity and acceleration are those of the last :meth:`update`.
         Returns the joint efforts tau (nq). ``out[k]`` is (F, T) of
         :data:`limbmodel.physics.results.THREE_ACTUATOR_JOINTS`[k] in frame 0, N and N·m.
         """
@@ -124,7 +144,7 @@ class Statics:
         fext = self.fext
         for i in self._loaded:
             fext[i].vector = f[i]  # in place: fext[i] is a reference into the vector
-        tau = pin.rnea(model, data, q, self._zero, self._zero, fext)
+        tau = pin.rnea(model, data, q, self._v, self._a, fext)
         forces, placements = data.f, data.oMi
         local, rot_t = self._local, self._rotT
         for k, jid in enumerate(self._wrench_ids):
@@ -135,13 +155,29 @@ class Statics:
         return tau
 
 
+def characteristic_length_m(limb: LimbModel) -> float:
+    """The limb's characteristic length L (m): the humerus length |³r_AB|, from J_A to J_B."""
+    return float(np.linalg.norm(limb.params.r3_AB))
+
+
 class ThreeActuatorSolver:
     """Three-actuator force analysis: 3 actuated coordinates, the other 12 frictionless.
 
-    ``actuators`` may be any 3 of :data:`limbmodel.model.limb.COORDINATES`. A frame is
-    singular where the actuated set cannot hold the mechanism: the 12×12 matrix of
-    the closure Jacobian's frictionless columns has condition number above
-    ``singular_cond``.
+    ``actuators`` may be any 3 of :data:`limbmodel.model.limb.COORDINATES`. The loop
+    wrenches solve ``J_fᵀ λ = τ_f``, with ``J_f`` (12×12) the closure Jacobian's
+    frictionless columns. A frame is singular where the actuated set cannot hold the
+    mechanism: ``J_f`` is (nearly) rank-deficient.
+
+    The singularity measure, ``cond``, is dimensionless: the 1-norm condition number of
+    ``(D_r J_f D_c)ᵀ``, where ``D_r`` divides the 6 translational constraint rows by the
+    characteristic length L (:func:`characteristic_length_m`, the humerus length) and
+    ``D_c`` multiplies the prismatic coordinates' columns (hD, r1x, r1y) by L: every
+    entry of the scaled matrix is a pure number, so ``cond`` is the same in any length
+    unit. It is ``J_f``'s condition number when lengths are measured in humerus lengths;
+    L = |³r_AB| nearly minimizes its median over the demo trial (≈ 370). ``cond_si``,
+    the same number without scaling (metres and radians mixed), is kept as a diagnostic.
+    A frame is singular when ``cond`` exceeds ``singular_cond``, when ``J_f`` is exactly
+    singular, or when ``cond`` reaches :data:`WORKING_PRECISION_COND`.
     """
 
     def __init__(
@@ -157,21 +193,41 @@ class ThreeActuatorSolver:
         self.statics = Statics(limb)
         self.act_idx = limb.indices(self.actuators)
         self.free_idx = limb.other_indices(self.actuators)
+        self.length_m = characteristic_length_m(limb)
+        # D_r J_f D_c as J_f * scale: rows (lin, ang) x 2 closures, columns the free coordinates in q's order.
+        translational_row = np.tile(np.repeat([True, False], 3), 2)
+        prismatic = np.isin(self.free_idx, limb.indices(sorted(TRANSLATIONS)))
+        self._scale = np.outer(
+            np.where(translational_row, 1.0 / self.length_m, 1.0), np.where(prismatic, self.length_m, 1.0)
+        )
 
-    def solve(self, q: np.ndarray, Fd_N: np.ndarray, Td7_Nm: np.ndarray, wrenches: np.ndarray):
-        """Solve one frame; fill ``wrenches`` (5, 6). Return (efforts (3,), lambda (12,), cond)."""
+    def solve(
+        self,
+        q: np.ndarray,
+        Fd_N: np.ndarray,
+        Td7_Nm: np.ndarray,
+        wrenches: np.ndarray,
+        velocity: np.ndarray | None = None,
+        acceleration: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """Solve one frame; fill ``wrenches`` (5, 6). Return (efforts (3,), lambda (12,), cond, cond_si).
+
+        ``velocity``, ``acceleration`` (nv, Pinocchio's order) default to zero (statics).
+        ``cond`` is the dimensionless singularity measure, ``cond_si`` the unscaled one; both
+        are inf, with NaN efforts, loop wrenches and ``wrenches``, where ``J_f`` is exactly singular.
+        """
         st = self.statics
-        st.update(q, Fd_N, Td7_Nm)
+        st.update(q, Fd_N, Td7_Nm, velocity, acceleration)
         rhs = st.open_tree_torque
         jf = st.constraint_jacobian[:, self.free_idx]
         lu = LU(jf, transpose=True)
-        cond = lu.cond()
         if lu.singular:  # exactly singular: no loop wrenches hold the mechanism
             wrenches[:] = np.nan
-            return np.full(3, np.nan), np.full(12, np.nan), cond
+            return np.full(3, np.nan), np.full(12, np.nan), np.inf, np.inf
+        cond = LU(np.multiply(jf, self._scale), transpose=True).cond()
         lam = lu.solve(rhs[self.free_idx])
         tau = st.joint_wrenches(q, lam, wrenches)
-        return tau[self.act_idx], lam, cond
+        return tau[self.act_idx], lam, cond, lu.cond()
 
 
 def three_actuator(
@@ -183,31 +239,41 @@ def three_actuator(
     load_scale: float = 1.0,
     singular_cond: float = DEFAULT_SINGULAR_COND,
     progress: Callable[[int, int], None] | None = None,
+    velocities: np.ndarray | None = None,
+    accelerations: np.ndarray | None = None,
 ) -> ThreeActuatorResult:
-    """Three-actuator analysis of a solved motion.
+    """Three-actuator analysis of a solved motion; ``limb`` itself is not changed.
 
     ``Fd_N`` (N, 3) is the robot force on the wrist in frame 0 (N), ``Td7_Nm`` (N, 3)
     its torque in frame-7 components (N·m); both are multiplied by ``load_scale``
-    (gravity is not). Singular frames get status 'singular' and NaN wrenches.
+    (gravity is not). ``velocities`` and ``accelerations`` (N, nv; Pinocchio's order,
+    rad/s or m/s and rad/s² or m/s²) make the analysis dynamic (Newton–Euler); None is
+    statics. Singular frames get status 'singular' and NaN wrenches; frames whose numbers
+    are not finite, 'non_finite'.
     """
     check_load_scale(load_scale)
-    solver = ThreeActuatorSolver(limb, actuators, singular_cond)
+    solver = ThreeActuatorSolver(limb.at_r1z(motion.r1z_m), actuators, singular_cond)
     n = len(motion)
+    v = check_rates(velocities, n, solver.limb.model.nv, "velocities")
+    a = check_rates(accelerations, n, solver.limb.model.nv, "accelerations")
     values = np.full((n, len(THREE_ACTUATOR_JOINTS), 6), np.nan)  # each frame filled in place
     efforts = np.full((n, 3), np.nan)
     cond = np.full(n, np.nan)
+    cond_si = np.full(n, np.nan)
     status = np.array(motion.status, dtype=object)
-    limb.set_r1z(motion.r1z_m)
     Fd = load_scale * np.asarray(Fd_N, float)
     Td = load_scale * np.asarray(Td7_Nm, float)
     for k in range(n):
         if status[k] == Status.OK:
-            efforts[k], _, cond[k] = solver.solve(motion.q[k], Fd[k], Td[k], values[k])
-            if np.isfinite(cond[k]) and not (np.isfinite(values[k]).all() and np.isfinite(efforts[k]).all()):
+            vk = None if v is None else v[k]
+            ak = None if a is None else a[k]
+            efforts[k], _, cond[k], cond_si[k] = solver.solve(motion.q[k], Fd[k], Td[k], values[k], vk, ak)
+            if not (np.isfinite(values[k]).all() and np.isfinite(efforts[k]).all()):
                 status[k] = Status.NON_FINITE
         if progress is not None:
             progress(k + 1, n)
-    singular = cond > solver.singular_cond
+    # inf (exactly singular) is flagged even with singular_cond = inf; NaN (no frame solved) is not.
+    singular = (cond > solver.singular_cond) | (cond >= WORKING_PRECISION_COND)
     status[singular] = Status.SINGULAR
     bad = status != Status.OK
     values[bad] = np.nan
@@ -218,6 +284,7 @@ def three_actuator(
         actuators=solver.actuators,
         efforts=efforts,
         cond=cond,
+        cond_si=cond_si,
         singular=singular,
         status=status.astype(str),
         load_scale=float(load_scale),
@@ -225,10 +292,24 @@ def three_actuator(
     )
 
 
+def check_rates(rates: np.ndarray | None, n: int, nv: int, name: str) -> np.ndarray | None:
+    """Reject per-frame joint velocities or accelerations that are not an (N, nv) array; None passes."""
+    if rates is None:
+        return None
+    x = np.asarray(rates, dtype=float)
+    if x.shape != (n, nv):
+        raise InvalidParameterError(
+            f"{name} must be an (N, nv) = ({n}, {nv}) array in Pinocchio's velocity order, got shape {x.shape}"
+        )
+    return x
+
+
 def check_singular_cond(singular_cond: float) -> None:
     """Reject a singularity threshold that is not a number > 1 (a condition number is at least 1)."""
     if not singular_cond > 1:
-        raise InvalidParameterError(f"singular_cond must be a condition number > 1, got {singular_cond}")
+        raise InvalidParameterError(
+            f"singular_cond must be a (dimensionless) condition number > 1, got {singular_cond}"
+        )
 
 
 def check_load_scale(load_scale: float) -> None:
