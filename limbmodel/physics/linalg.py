@@ -26,6 +26,11 @@ class LU:
         x, info = lapack.dgetrs(self._lu, self._piv, b, trans=self._trans)
         return x
 
+    def inverse(self) -> np.ndarray:
+        """``a^-T``, the inverse of the factored matrix ``a^T`` (only when not singular)."""
+        inverse, info = lapack.dgetri(self._lu, self._piv)
+        return inverse
+
     def cond(self) -> float:
         """1-norm condition number of ``a^T`` (= the inf-norm condition number of ``a``); inf if singular.
 
@@ -33,8 +38,20 @@ class LU:
         """
         if self.singular:
             return float("inf")
-        inverse, info = lapack.dgetri(self._lu, self._piv)
-        return float(lapack.dlange("1", self._source) * lapack.dlange("1", inverse))
+        return float(lapack.dlange("1", self._source) * lapack.dlange("1", self.inverse()))
+
+    def cond_scaled(self, scale: np.ndarray) -> tuple[float, float]:
+        """1-norm condition numbers of ``a^T`` and of ``(a ∘ scale)^T``, from one inverse; inf if singular.
+
+        ``scale = outer(r, c)`` (r, c > 0) scales the rows of ``a`` by r and its columns by c;
+        the inverse of ``(a ∘ scale)^T`` is then ``a^-T ∘ (1 / scale)``, so no second factorization is needed.
+        """
+        if self.singular:
+            return float("inf"), float("inf")
+        inverse, at = self.inverse(), self._source
+        plain = lapack.dlange("1", at) * lapack.dlange("1", inverse)
+        scaled = lapack.dlange("1", at * scale.T) * lapack.dlange("1", inverse / scale)
+        return float(plain), float(scaled)
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

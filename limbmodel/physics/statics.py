@@ -194,7 +194,7 @@ class ThreeActuatorSolver:
         self.act_idx = limb.indices(self.actuators)
         self.free_idx = limb.other_indices(self.actuators)
         self.length_m = characteristic_length_m(limb)
-        # D_r J_f D_c as J_f * scale: rows (lin, ang) x 2 closures, columns the free coordinates in q's order.
+        # D_r J_f D_c = J_f ∘ scale: rows (linear, angular) × 2 closures, columns the free coordinates in q's order.
         translational_row = np.tile(np.repeat([True, False], 3), 2)
         prismatic = np.isin(self.free_idx, limb.indices(sorted(TRANSLATIONS)))
         self._scale = np.outer(
@@ -224,10 +224,10 @@ class ThreeActuatorSolver:
         if lu.singular:  # exactly singular: no loop wrenches hold the mechanism
             wrenches[:] = np.nan
             return np.full(3, np.nan), np.full(12, np.nan), np.inf, np.inf
-        cond = LU(np.multiply(jf, self._scale), transpose=True).cond()
+        cond_si, cond = lu.cond_scaled(self._scale)
         lam = lu.solve(rhs[self.free_idx])
         tau = st.joint_wrenches(q, lam, wrenches)
-        return tau[self.act_idx], lam, cond, lu.cond()
+        return tau[self.act_idx], lam, cond, cond_si
 
 
 def three_actuator(
