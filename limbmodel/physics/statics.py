@@ -119,8 +119,8 @@ class Statics:
         for i in self._loaded:
             fext[i].vector = self._zero6
         fext[self.radius_joint].vector = self._load_local
-        self._v = self._zero if velocity is None else velocity
-        self._a = self._zero if acceleration is None else acceleration
+        self._v = self._zero if velocity is None else np.asarray(velocity, float)
+        self._a = self._zero if acceleration is None else np.asarray(acceleration, float)
         self.open_tree_torque[:] = pin.rnea(model, data, q, self._v, self._a, fext)
 
     def joint_wrenches(self, q: np.ndarray, lam: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -272,7 +272,7 @@ def three_actuator(
                 status[k] = Status.NON_FINITE
         if progress is not None:
             progress(k + 1, n)
-    # inf (exactly singular) is flagged even with singular_cond = inf; NaN (no frame solved) is not.
+    # inf (exactly singular) is flagged even with singular_cond = inf; NaN (frame not solved) compares False.
     singular = (cond > solver.singular_cond) | (cond >= WORKING_PRECISION_COND)
     status[singular] = Status.SINGULAR
     bad = status != Status.OK
