@@ -29,7 +29,7 @@ from limbmodel.io.demo import demo_trial_path
 from limbmodel.io.trial import Trial, read_trial
 from limbmodel.model.limb import LimbModel, load
 from limbmodel.names import COORDINATES, DEFAULT_ACTUATORS, DEFAULT_SINGULAR_COND, THREE_ACTUATOR_JOINTS, TRANSLATIONS
-from limbmodel.physics.closure import closure_jacobian, closure_residual
+from limbmodel.physics.closure import ClosureEvaluator, closure_jacobian, closure_residual
 from limbmodel.physics.kinematics import DisplacementSolver, SolverSettings
 from limbmodel.physics.statics import WORKING_PRECISION_COND, ThreeActuatorSolver, three_actuator
 from limbmodel.pipeline import analyze
@@ -422,8 +422,26 @@ def test_default_threshold_flags_the_demo_singularity_and_nothing_else(default_r
     assert np.abs(ref[r.singular]).max() == pytest.approx(7253, abs=1)  # the reference's blown-up wrenches
     ordinary = ~r.singular
     assert np.median(r.cond[ordinary]) < 0.1 * DEFAULT_SINGULAR_COND  # ordinary frames are far from it
-    # cond_si is the unscaled SI condition number: larger than cond here, and still flagging nothing by itself.
-    assert np.all(r.cond_si > r.cond) and np.all(np.isfinite(r.cond_si))
+    assert np.all(np.isfinite(r.cond_si)) and np.all(r.cond_si > r.cond)  # the raw SI number, larger here
+
+
+@pytest.mark.parametrize("actuators", [DEFAULT_ACTUATORS, ("theta12", "hD", "r1x")])
+def test_cond_is_the_condition_number_in_humerus_lengths(limb, demo_motion, actuators):
+    """cond, cond_si against numpy: the 1-norm condition numbers of J_fᵀ with lengths in units of |³r_AB|, and in m."""
+    L = np.linalg.norm(limb.params.r3_AB)
+    free = limb.other_indices(actuators)  # the solver's columns, in q's order
+    prismatic = np.isin(free, limb.indices(sorted(TRANSLATIONS)))
+    assert prismatic.sum() == len(TRANSLATIONS - set(actuators))
+    solver = ThreeActuatorSolver(limb, actuators)
+    for k in (0, 300, 493):
+        q = demo_motion.q[k]
+        jf = ClosureEvaluator(limb).twist_jacobian_at(q)[:, free]
+        scaled = jf.copy()
+        scaled[[0, 1, 2, 6, 7, 8], :] /= L  # translational rows: m/rad -> humerus lengths per rad
+        scaled[:, prismatic] *= L  # prismatic columns: per m -> per humerus length
+        cond, cond_si = solver.solve(q, np.zeros(3), np.zeros(3), np.zeros((5, 6)))[2:]
+        assert cond == pytest.approx(np.linalg.cond(scaled.T, 1), rel=1e-9)
+        assert cond_si == pytest.approx(np.linalg.cond(jf.T, 1), rel=1e-9)
 
 
 def _millimetre_params(params):
