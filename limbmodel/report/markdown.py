@@ -242,7 +242,7 @@ def render_report(result: TrialAnalysis) -> str:
     first = result.three[scales[0]]
     act = ", ".join(_symbol(a) for a in first.actuators)
     L.append(f"- actuator set: {act}; a frame is singular where the condition number of the 12×12 "
-             f"frictionless-closure matrix exceeds **{first.singular_cond:g}** (its wrenches are then not "
+             f"frictionless-closure matrix, measured in humerus lengths, exceeds **{first.singular_cond:g}** (its wrenches are then not "
              "reported, NaN)")  # fmt: skip
     same = all(np.array_equal(frame_masks(r)[0], frame_masks(first)[0]) for r in result.three.values())
     for k in scales if not same else scales[:1]:
