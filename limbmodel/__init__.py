@@ -22,6 +22,7 @@ _EXPORTS: dict[str, str] = {
     "InvalidParameterError": "errors",
     "LimbModelError": "errors",
     "OutputError": "errors",
+    "SubjectFormatError": "errors",
     "TrialFormatError": "errors",
     "UnknownCoordinateError": "errors",
     "DisplacementSolver": "physics.kinematics",
@@ -35,6 +36,7 @@ _EXPORTS: dict[str, str] = {
     "INPUTS": "names",
     "PAPER": "model.params",
     "LimbParameters": "model.params",
+    "read_subject": "model.subject",
     "JointWrenches": "physics.results",
     "MultiActuatorResult": "physics.results",
     "ThreeActuatorResult": "physics.results",
@@ -66,6 +68,7 @@ __all__ = [
     "SharingWeights",
     "SolverSettings",
     "Status",
+    "SubjectFormatError",
     "ThreeActuatorResult",
     "Trial",
     "TrialAnalysis",
@@ -77,6 +80,7 @@ __all__ = [
     "demo_trial_path",
     "load",
     "multi_actuator",
+    "read_subject",
     "read_trial",
     "solve_displacement",
     "three_actuator",
@@ -101,12 +105,14 @@ if TYPE_CHECKING:
         InvalidParameterError,
         LimbModelError,
         OutputError,
+        SubjectFormatError,
         TrialFormatError,
         UnknownCoordinateError,
     )
     from limbmodel.io.trial import Trial, read_trial
     from limbmodel.model.limb import LimbModel, load
     from limbmodel.model.params import PAPER, LimbParameters
+    from limbmodel.model.subject import read_subject
     from limbmodel.names import COORDINATES, DEFAULT_ACTUATORS, INPUTS
     from limbmodel.physics.closure import closure_jacobian, closure_residual
     from limbmodel.physics.kinematics import DisplacementSolver, Motion, SolverSettings, solve_displacement

@@ -1,4 +1,4 @@
-"""Command-line interface: ``limbmodel analyze``, ``limbmodel demo``, ``limbmodel view``.
+"""Command-line interface: ``limbmodel analyze``, ``limbmodel demo``, ``limbmodel view``, ``limbmodel model``.
 
 Exit codes: 0 every frame solved, 1 some frames failed (results written with a
 per-frame status), 2 bad input (nothing written), 130 interrupted (nothing half-written).
@@ -35,6 +35,11 @@ EXIT_CODES_HELP = (
     "2 bad input (nothing written); 130 interrupted (no half-written file)."
 )
 DEMO_LOAD_SCALES = (1.0, 1.5, 2.0)
+SUBJECT_HELP = (
+    "subject TOML file (default: the paper's 75 kg subject); keys, all optional: mass_kg, "
+    "upper_arm_mass_fraction, forearm_mass_fraction, radius_mass_share, upper_arm_scale, forearm_scale, "
+    "gravity_m_s2 and a [points_mm] table of bone vectors"
+)
 
 
 class InterruptGuard:
@@ -162,6 +167,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
                        help="condition number above which a three-actuator frame is singular "
                        f"(default {DEFAULT_SINGULAR_COND:g})")  # fmt: skip
         p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+        p.add_argument("--subject", type=Path, default=None, help=SUBJECT_HELP)
 
     epilog = f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}"
     pa = sub.add_parser("analyze", help="analyze a trial CSV (spec §6 columns, units in the names)", epilog=epilog)
@@ -183,6 +189,12 @@ def get_argument_parser() -> argparse.ArgumentParser:
     pv.add_argument("--forces", action="store_true", help="draw the multi-actuator joint-force arrows")
     pv.add_argument("--overwrite", action="store_true", help="replace an existing --html file")
     pv.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    pv.add_argument("--subject", type=Path, default=None, help=SUBJECT_HELP)
+    pm = sub.add_parser("model", help="a subject's limb: print its masses and bone lengths, write its URDF",
+                        epilog=EXIT_CODES_HELP)  # fmt: skip
+    pm.add_argument("--subject", type=Path, default=None, help=SUBJECT_HELP)
+    pm.add_argument("--urdf", type=Path, default=None, help="write the subject's URDF to this file")
+    pm.add_argument("--overwrite", action="store_true", help="replace an existing --urdf file")
     return parser
 
 
@@ -194,6 +206,7 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int
     from limbmodel.physics.sharing import SharingWeights
     from limbmodel.pipeline import analyze, check_options
 
+    params = _subject_params(args.subject)
     interrupt.check()
     if args.command == "demo":
         trial_path, scales = demo_trial_path(), DEMO_LOAD_SCALES
@@ -214,7 +227,9 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int
     interrupt.check()
     files.prepare_output_dir(args.out, names, args.overwrite)
     progress = StderrProgress(quiet=args.quiet, interrupt=interrupt)
-    result = analyze(trial, args.actuators, scales, weights, bounds, args.singular_cond, progress=progress)
+    result = analyze(
+        trial, args.actuators, scales, weights, bounds, args.singular_cond, params=params, progress=progress
+    )
     paths = files.write_results(result, args.out, before_each=interrupt.check)
     if figures:
         from limbmodel.report.markdown import write_figures_and_report
@@ -231,6 +246,36 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int
     return EXIT_OK
 
 
+def _subject_params(path: Path | None):
+    """The limb parameters of ``--subject`` (the paper's without one)."""
+    from limbmodel.model.params import PAPER
+    from limbmodel.model.subject import read_subject
+
+    return PAPER if path is None else read_subject(path)
+
+
+def _model_command(args: argparse.Namespace) -> int:
+    """``model``: print the subject's masses (kg) and bone lengths (mm); write its URDF with --urdf."""
+    from limbmodel.errors import OutputError
+    from limbmodel.io.atomic import atomic_write_text
+    from limbmodel.model.urdf import build_urdf
+
+    params = _subject_params(args.subject)
+    if args.urdf is not None and args.urdf.exists() and not args.overwrite:
+        raise OutputError(f"'{args.urdf}' exists; pass --overwrite to replace it")
+    lengths = params.segment_lengths_m
+    print(f"subject: {args.subject if args.subject is not None else 'the paper (Chiou et al. 2018)'}")
+    print(f"body mass: {params.operator_mass_kg:.6g} kg")
+    print(f"humerus (m2): {params.m2_kg:.6g} kg, length |r3_AB| {lengths['humerus'] * 1e3:.6g} mm")
+    print(f"radius (m3): {params.m3_kg:.6g} kg, length |r7_BE| {lengths['radius'] * 1e3:.6g} mm")
+    print(f"ulna (m4): {params.m4_kg:.6g} kg, length |r15_CD| {lengths['ulna'] * 1e3:.6g} mm")
+    print(f"gravity: {params.gravity_m_s2:.6g} m/s^2")
+    if args.urdf is not None:
+        atomic_write_text(args.urdf, build_urdf(params))
+        print(f"wrote {args.urdf}", file=sys.stderr)
+    return EXIT_OK
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``limbmodel`` command; returns the exit code."""
     interrupt = InterruptGuard()
@@ -239,13 +284,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             args = get_argument_parser().parse_args(argv)
         except SystemExit as e:  # --help, or a usage error argparse has already printed
             return e.code if isinstance(e.code, int) else EXIT_BAD_INPUT
+        if args.command == "model":
+            return _model_command(args)
         if args.command == "view":  # the live viewer serves until Ctrl-C, handled inside
             interrupt.restore()
             interrupt.check()
             from limbmodel.viz.meshcat_view import view_trial
 
             progress = StderrProgress(quiet=args.quiet)
-            failed = view_trial(args.trial, args.html, args.fps, args.forces, args.overwrite, args.quiet, progress)
+            failed = view_trial(
+                args.trial, args.html, args.fps, args.forces, args.overwrite, args.quiet, progress,
+                params=_subject_params(args.subject),
+            )  # fmt: skip
             return EXIT_FRAMES_FAILED if failed and args.html is not None else EXIT_OK
         return _analyze_command(args, interrupt)
     except LimbModelError as e:

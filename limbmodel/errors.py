@@ -36,3 +36,12 @@ class InvalidParameterError(LimbModelError, ValueError):
 
 class OutputError(LimbModelError, OSError):
     """A result file or directory that cannot be written."""
+
+
+class SubjectFormatError(LimbModelError, ValueError):
+    """A subject file that cannot be read: names the file and, where there is one, the key."""
+
+    def __init__(self, path: str, message: str, key: str | None = None):
+        self.path, self.key = str(path), key
+        where = self.path if key is None else f"{self.path}, key '{key}'"
+        super().__init__(f"{where}: {message}")

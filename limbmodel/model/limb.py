@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from importlib import resources
 
 import numpy as np
 import pinocchio as pin
 
-from limbmodel.errors import UnknownCoordinateError
+from limbmodel.errors import InvalidParameterError, UnknownCoordinateError
 from limbmodel.model.params import PAPER, LimbParameters
+from limbmodel.model.subject import read_subject
 from limbmodel.model.urdf import URDF_NAME, build_urdf
 from limbmodel.names import COORDINATES as COORDINATES
 from limbmodel.names import DEFAULT_ACTUATORS as DEFAULT_ACTUATORS
@@ -125,12 +127,19 @@ def shipped_urdf_text() -> str:
     return resources.files("limbmodel").joinpath("data", URDF_NAME).read_text()
 
 
-def load(params: LimbParameters = PAPER, r1z_m: float = 0.0) -> LimbModel:
+def load(params: LimbParameters | str | os.PathLike[str] = PAPER, r1z_m: float = 0.0) -> LimbModel:
     """A ready model of the limb: Pinocchio tree plus the two loop closures.
 
-    ``params`` holds the geometry (m) and masses (kg): the paper's limb is read from
-    the shipped URDF, other parameters are turned into URDF by
-    :func:`limbmodel.model.urdf.build_urdf`. ``r1z_m`` is the height of the robot plane (m).
+    ``params`` holds the geometry (m) and masses (kg), or is the path of a subject TOML file
+    (read by :func:`limbmodel.model.subject.read_subject`). The paper's limb is read from the
+    shipped URDF, other parameters are turned into URDF by :func:`limbmodel.model.urdf.build_urdf`.
+    ``r1z_m`` is the height of the robot plane (m).
     """
+    if isinstance(params, (str, os.PathLike)):
+        params = read_subject(params)
+    elif not isinstance(params, LimbParameters):
+        raise InvalidParameterError(
+            f"params must be LimbParameters or the path of a subject TOML file, got {type(params).__name__}"
+        )
     text = shipped_urdf_text() if params is PAPER else build_urdf(params)
     return LimbModel(params, urdf_text=text, r1z_m=r1z_m)

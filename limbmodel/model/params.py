@@ -25,7 +25,9 @@ class LimbParameters:
     """Geometry and masses of the F_R-SUCr-S limb (Garner & Pandy 1999 bone data).
 
     Lengths in m, masses in kg. ``operator_mass_kg`` scales the segment masses
-    through the fractions ``upper_arm_fraction`` and ``forearm_fraction``.
+    through the fractions ``upper_arm_fraction`` and ``forearm_fraction``; the radius
+    carries ``radius_mass_share`` of the forearm mass, the ulna the rest. A subject's
+    parameters are read from a TOML file by :func:`limbmodel.model.subject.read_subject`.
     """
 
     r3_AB: np.ndarray = field(default_factory=lambda: _mm(23.85, 25.19, -297.21))
@@ -39,6 +41,7 @@ class LimbParameters:
     operator_mass_kg: float = 75.0
     upper_arm_fraction: float = 0.028
     forearm_fraction: float = 0.016
+    radius_mass_share: float = 0.5
     gravity_m_s2: float = GRAVITY_M_S2
 
     @property
@@ -49,12 +52,21 @@ class LimbParameters:
     @property
     def m3_kg(self) -> float:
         """Radius share of the forearm mass, kg."""
-        return 0.5 * self.forearm_fraction * self.operator_mass_kg
+        return self.radius_mass_share * self.forearm_fraction * self.operator_mass_kg
 
     @property
     def m4_kg(self) -> float:
         """Ulna share of the forearm mass, kg."""
-        return 0.5 * self.forearm_fraction * self.operator_mass_kg
+        return (1.0 - self.radius_mass_share) * self.forearm_fraction * self.operator_mass_kg
+
+    @property
+    def segment_lengths_m(self) -> dict[str, float]:
+        """Bone lengths, m: humerus |³r_AB|, radius |⁷r_BE|, ulna |¹⁵r_CD| (the URDF's inertia lengths)."""
+        return {
+            "humerus": float(np.linalg.norm(self.r3_AB)),
+            "radius": float(np.linalg.norm(self.r7_BE)),
+            "ulna": float(np.linalg.norm(self.r15_CD)),
+        }
 
     @property
     def gravity(self) -> np.ndarray:

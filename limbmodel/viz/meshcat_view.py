@@ -34,6 +34,7 @@ from limbmodel.io.atomic import atomic_write_text
 from limbmodel.io.demo import demo_trial_path
 from limbmodel.io.trial import Trial, read_trial
 from limbmodel.model.limb import LimbModel, load
+from limbmodel.model.params import PAPER, LimbParameters
 from limbmodel.physics.kinematics import Motion, solve_displacement
 from limbmodel.physics.results import MultiActuatorResult
 from limbmodel.physics.sharing import multi_actuator
@@ -366,10 +367,14 @@ def build_scene(
 
 
 def solve_trial(
-    trial: Trial, with_forces: bool, progress: Callable[[str, int, int], None] | None = None
+    trial: Trial,
+    with_forces: bool,
+    progress: Callable[[str, int, int], None] | None = None,
+    params: LimbParameters = PAPER,
 ) -> tuple[LimbModel, Motion, MultiActuatorResult | None]:
-    """The paper's limb, the trial's displacement analysis and, if asked, its multi-actuator forces (k = 1)."""
-    limb = load(r1z_m=trial.r1z_m)
+    """The limb of ``params`` (default the paper's), the trial's displacement analysis and, if asked,
+    its multi-actuator forces (k = 1)."""
+    limb = load(params, r1z_m=trial.r1z_m)
 
     def stage(name: str) -> Callable[[int, int], None] | None:
         return None if progress is None else (lambda k, n: progress(name, k, n))
@@ -433,11 +438,13 @@ def view_trial(
     overwrite: bool = False,
     quiet: bool = False,
     progress: Callable[[str, int, int], None] | None = None,
+    params: LimbParameters = PAPER,
 ) -> int:
     """Animate a trial's solved motion, live in MeshCat or exported to a self-contained ``html`` file.
 
     ``trial_path`` defaults to the demo trial; ``fps`` (frames/s) to the trial's sample rate;
-    ``forces`` adds the multi-actuator joint-force arrows. Returns the number of frames shown
+    ``forces`` adds the multi-actuator joint-force arrows; ``params`` is the subject's limb (default
+    the paper's, see :func:`limbmodel.model.subject.read_subject`). Returns the number of frames shown
     without a result (held pose or no arrows). The live viewer prints its URL on stdout and
     serves until Ctrl-C.
     """
@@ -446,7 +453,7 @@ def view_trial(
         _check_html_target(html, overwrite)
     trial = read_trial(trial_path if trial_path is not None else demo_trial_path())
     fps = animation_fps(trial, fps)
-    limb, motion, force_result = solve_trial(trial, forces, progress)
+    limb, motion, force_result = solve_trial(trial, forces, progress, params)
     failed = _frames_without_result(motion, force_result)
     if force_result is not None and not quiet:
         print(f"view: force arrows are {FORCE_SCALE_M_PER_N * 1e3:g} mm per N", file=sys.stderr)

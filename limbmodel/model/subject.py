@@ -1,0 +1,165 @@
+"""Subject files: one person's body mass, segment fractions and bone geometry, in TOML.
+
+Every key is optional; an omitted key keeps the paper's value (:data:`limbmodel.model.params.PAPER`)::
+
+    mass_kg = 62.0                  # body mass (paper: 75)
+    upper_arm_mass_fraction = 0.028 # of body mass
+    forearm_mass_fraction = 0.016   # of body mass
+    radius_mass_share = 0.5         # share of the forearm mass carried by the radius (the rest: ulna)
+    upper_arm_scale = 0.95          # multiplies r3_AB, r3_AC, r3_2m
+    forearm_scale = 1.04            # multiplies r7_BD, r7_BE, r7_3m, r15_CD, r15_4m
+    gravity_m_s2 = 9.81
+    [points_mm]                     # explicit bone vectors (mm, in their bone frame), taken as given
+    r3_AB = [23.85, 25.19, -297.21]
+
+The elbow axis R_3_4 follows from the resulting ³r_AB − ³r_AC, and the URDF's inertias from the
+resulting bone lengths (:attr:`LimbParameters.segment_lengths_m`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from limbmodel.errors import SubjectFormatError
+from limbmodel.model.params import MM, PAPER, LimbParameters
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on Python 3.10 only
+    import tomli as tomllib
+
+UPPER_ARM_POINTS = ("r3_AB", "r3_AC", "r3_2m")
+FOREARM_POINTS = ("r7_BD", "r7_BE", "r7_3m", "r15_CD", "r15_4m")
+POINTS = UPPER_ARM_POINTS + FOREARM_POINTS
+"""The names of the ``[points_mm]`` table: the bone vectors of the spec, in their bone frame."""
+
+POINTS_TABLE = "points_mm"
+
+# key -> (LimbParameters field, kind, description); kind: 'positive', 'fraction', 'gravity' or 'scale'.
+SUBJECT_KEYS: dict[str, tuple[str | None, str, str]] = {
+    "mass_kg": ("operator_mass_kg", "positive", "body mass, kg"),
+    "upper_arm_mass_fraction": ("upper_arm_fraction", "fraction", "upper-arm mass / body mass"),
+    "forearm_mass_fraction": ("forearm_fraction", "fraction", "forearm mass / body mass"),
+    "radius_mass_share": ("radius_mass_share", "fraction", "share of the forearm mass carried by the radius"),
+    "upper_arm_scale": (None, "positive", "factor on r3_AB, r3_AC, r3_2m"),
+    "forearm_scale": (None, "positive", "factor on r7_BD, r7_BE, r7_3m, r15_CD, r15_4m"),
+    "gravity_m_s2": ("gravity_m_s2", "gravity", "magnitude of gravity, m/s² (down along -Z0)"),
+}
+"""The top-level keys of a subject file (plus the ``[points_mm]`` table)."""
+
+# Vectors from a joint centre to another joint centre: a zero one would put two joints on one point.
+_JOINT_VECTORS = ("r3_AB", "r3_AC", "r7_BD", "r7_BE", "r15_CD")
+
+
+def valid_keys() -> str:
+    """The valid keys of a subject file, as one line for an error message."""
+    return f"{', '.join(SUBJECT_KEYS)} and a [{POINTS_TABLE}] table of {', '.join(POINTS)}"
+
+
+def read_subject(path: str | Path) -> LimbParameters:
+    """The limb parameters of the subject described by the TOML file ``path`` (see the module docstring).
+
+    Raises :class:`~limbmodel.errors.SubjectFormatError` naming the file and the key for a missing
+    or unreadable file, a TOML syntax error (with its line), an unknown key, or a bad value.
+    """
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise SubjectFormatError(path, "no such subject file") from None
+    except IsADirectoryError:
+        raise SubjectFormatError(path, "is a directory, not a subject file") from None
+    except OSError as e:
+        raise SubjectFormatError(path, f"cannot read: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise SubjectFormatError(path, f"not UTF-8 text ({e.reason} at byte {e.start})") from None
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SubjectFormatError(path, f"not valid TOML: {e}") from None
+    return subject_parameters(table, source=str(path))
+
+
+def subject_parameters(
+    table: Mapping[str, Any], source: str = "<subject>", base: LimbParameters = PAPER
+) -> LimbParameters:
+    """The limb parameters from a parsed subject table; omitted keys keep ``base``'s values.
+
+    ``source`` names the table in error messages (the file's path).
+    """
+    for key in table:
+        if key not in SUBJECT_KEYS and key != POINTS_TABLE:
+            raise SubjectFormatError(source, f"unknown key; valid keys are {valid_keys()}", key)
+    changes: dict[str, Any] = {}
+    scales = {"upper_arm_scale": 1.0, "forearm_scale": 1.0}
+    for key, (field, kind, _) in SUBJECT_KEYS.items():
+        if key not in table:
+            continue
+        value = _number(table[key], source, key)
+        if kind == "fraction" and not 0.0 < value < 1.0:
+            raise SubjectFormatError(source, f"must lie strictly between 0 and 1, got {value:g}", key)
+        if kind == "positive" and not value > 0.0:
+            raise SubjectFormatError(source, f"must be positive, got {value:g}", key)
+        if kind == "gravity" and value < 0.0:
+            raise SubjectFormatError(source, f"must be zero or positive (gravity points down -Z0), got {value:g}", key)
+        if field is None:
+            scales[key] = value
+        else:
+            changes[field] = value
+    for name in UPPER_ARM_POINTS:
+        changes[name] = _frozen(getattr(base, name) * scales["upper_arm_scale"])
+    for name in FOREARM_POINTS:
+        changes[name] = _frozen(getattr(base, name) * scales["forearm_scale"])
+    points = table.get(POINTS_TABLE, {})
+    if not isinstance(points, Mapping):
+        raise SubjectFormatError(source, f"must be a table of {', '.join(POINTS)} (mm)", POINTS_TABLE)
+    for name, value in points.items():
+        key = f"{POINTS_TABLE}.{name}"
+        if name not in POINTS:
+            raise SubjectFormatError(source, f"unknown point; valid points are {', '.join(POINTS)}", key)
+        changes[name] = _frozen(_vector_mm(value, source, key) * MM)
+    params = dataclasses.replace(base, **changes)
+    _check_geometry(params, source)
+    return params
+
+
+def _number(value: Any, source: str, key: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SubjectFormatError(source, f"must be a number, got {value!r}", key)
+    if not math.isfinite(value):
+        raise SubjectFormatError(source, f"must be a finite number, got {value!r}", key)
+    return float(value)
+
+
+def _vector_mm(value: Any, source: str, key: str) -> np.ndarray:
+    ok = isinstance(value, list) and len(value) == 3
+    ok = ok and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in value)
+    if not ok:
+        raise SubjectFormatError(
+            source, f"must be a vector of 3 finite numbers in mm, e.g. [23.85, 25.19, -297.21]; got {value!r}", key
+        )
+    return np.array(value, dtype=float)
+
+
+def _frozen(v: np.ndarray) -> np.ndarray:
+    v = np.array(v, dtype=float)
+    v.setflags(write=False)
+    return v
+
+
+def _check_geometry(p: LimbParameters, source: str) -> None:
+    """Reject geometry that puts two joint centres on one point (no elbow axis, no bone)."""
+    for name in _JOINT_VECTORS:
+        if np.linalg.norm(getattr(p, name)) < 1e-9:
+            raise SubjectFormatError(source, "must not be zero: it joins two joint centres", f"{POINTS_TABLE}.{name}")
+    if np.linalg.norm(p.r3_AB - p.r3_AC) < 1e-9:
+        raise SubjectFormatError(
+            source, "r3_AB and r3_AC must differ: their difference is the elbow axis", f"{POINTS_TABLE}.r3_AB"
+        )
