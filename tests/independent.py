@@ -1,0 +1,284 @@
+"""A second, independent implementation of the limb, straight from the spec's formulas (numpy + scipy).
+
+No Pinocchio and no limbmodel physics: only the names and a :class:`LimbParameters` (its vectors,
+masses and gravity) come from the package. Forward kinematics is written from the frame chain of
+docs/conventions.md §2, the displacement is ``scipy.optimize.root`` from the previous frame, the
+three-actuator statics a dense 30×30 linear solve of the 18 equilibrium equations and 12
+frictionless conditions, and the multi-actuator QP a dense KKT solve. SI inside; the ``*_files``
+helpers give the result-file columns in the files' units.
+
+Sign of a generalized force (the three-actuator efforts): the wrench the parent body of the
+coordinate's joint exerts on its child, in the URDF's tree (ground → humerus → radius → wrist chain
+→ robot plane; humerus → ulna → Cr chain), projected on the coordinate's motion direction about a
+point on its axis. Prismatic coordinates move along −Y17 (h_D), −X10 (r1x) and −Y10 (r1y).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import root
+
+from limbmodel.model.params import LimbParameters
+from limbmodel.names import COORDINATES
+
+UNKNOWNS = tuple(f"theta{i}" for i in range(1, 11)) + ("theta12", "hD")
+"""The 12 unknowns of the displacement analysis; the inputs are r1x, r1y and theta11."""
+
+NATURAL_POSTURE_DEG = (6.0, 91.1, -85.7, -95.8, 5.8, -9.6, -95.0, 10.3, -9.7, -4.6, None, 91.0)
+NATURAL_HD_M = 0.64e-3
+
+JOINTS = ("12", "32", "42", "43", "13")
+# coordinate -> (joint whose wrench it carries, sign of the parent -> child wrench)
+COORDINATE_JOINT = {
+    **dict.fromkeys(("theta1", "theta2", "theta3"), ("12", 1.0)),
+    **dict.fromkeys(("theta4", "theta5", "theta6"), ("32", -1.0)),
+    **dict.fromkeys(("theta7", "theta8"), ("42", -1.0)),
+    **dict.fromkeys(("theta9", "hD", "theta10"), ("43", 1.0)),
+    **dict.fromkeys(("theta11", "theta12", "r1x", "r1y"), ("13", -1.0)),
+}
+MOMENT_POINT = {"12": "A", "32": "B", "42": "C", "43": "Dr", "13": "E"}
+PRISMATIC = ("hD", "r1x", "r1y")
+
+
+# ---------------------------------------------------------------- rotations
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def Rx(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def Ry(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def Rz(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def elbow_rotation(r3_AB: np.ndarray, r3_AC: np.ndarray) -> np.ndarray:
+    """R_3_4 = A Rz(180°), A the least rotation taking X onto e = unit(³r_AB − ³r_AC)."""
+    e = (r3_AB - r3_AC) / np.linalg.norm(r3_AB - r3_AC)
+    x = np.array([1.0, 0.0, 0.0])
+    axis = np.cross(x, e)
+    s, c = np.linalg.norm(axis), float(x @ e)
+    k = skew(axis / s)
+    return (np.eye(3) + s * k + (1.0 - c) * k @ k) @ Rz(np.pi)
+
+
+def vee_skew(R: np.ndarray) -> np.ndarray:
+    """The skew part of R as a vector: sin(angle)·axis, zero exactly when R = I near I."""
+    return 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+
+
+# ---------------------------------------------------------------- kinematics
+
+
+@dataclass
+class Pose:
+    """Points (m), rotations and coordinate axes of one configuration, frame 0."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    Du: np.ndarray
+    Dr: np.ndarray
+    O18: np.ndarray
+    E: np.ndarray
+    com2: np.ndarray
+    com3: np.ndarray
+    com4: np.ndarray
+    R07: np.ndarray
+    R019: np.ndarray
+    R0_10: np.ndarray
+    axes: dict  # coordinate -> (point on its axis, unit motion direction)
+
+
+def pose(p: LimbParameters, q: dict[str, float]) -> Pose:
+    """Forward kinematics of both open chains (spec §2) at coordinates q (rad, m)."""
+    ex, ey, ez = np.eye(3)
+    R34 = elbow_rotation(p.r3_AB, p.r3_AC)
+    R01 = Rz(q["theta1"])
+    R02 = R01 @ Rx(q["theta2"])
+    R03 = R02 @ Rz(q["theta3"])
+    R04 = R03 @ R34
+    R05 = R04 @ Rx(q["theta4"])
+    R06 = R05 @ Ry(q["theta5"])
+    R07 = R06 @ Rz(q["theta6"])
+    R014 = R04 @ Rx(q["theta7"])
+    R015 = R014 @ Ry(q["theta8"])
+    R017 = R015 @ Rz(q["theta9"])
+    R019 = R017 @ Ry(q["theta10"])
+    R09 = R07 @ Rz(q["theta11"])
+    R0_10 = R09 @ Rx(-np.pi / 2) @ Rz(q["theta12"])
+    A = np.zeros(3)
+    B = A + R03 @ p.r3_AB
+    C = A + R03 @ p.r3_AC
+    Du = C + R015 @ p.r15_CD
+    O18 = Du - q["hD"] * (R017 @ ey)
+    Dr = B + R07 @ p.r7_BD
+    E = B + R07 @ p.r7_BE
+    axes = {
+        "theta1": (A, ez),
+        "theta2": (A, R01 @ ex),
+        "theta3": (A, R02 @ ez),
+        "theta4": (B, R04 @ ex),
+        "theta5": (B, R05 @ ey),
+        "theta6": (B, R06 @ ez),
+        "theta7": (C, R04 @ ex),
+        "theta8": (C, R014 @ ey),
+        "theta9": (Du, R015 @ ez),
+        "hD": (Du, -(R017 @ ey)),
+        "theta10": (O18, R017 @ ey),
+        "theta11": (E, R07 @ ez),
+        "theta12": (E, R09 @ Rx(-np.pi / 2) @ ez),
+        "r1x": (E, -(R0_10 @ ex)),
+        "r1y": (E, -(R0_10 @ ey)),
+    }
+    return Pose(
+        A=A, B=B, C=C, Du=Du, Dr=Dr, O18=O18, E=E,
+        com2=A + R03 @ p.r3_2m, com3=B + R07 @ p.r7_3m, com4=C + R015 @ p.r15_4m,
+        R07=R07, R019=R019, R0_10=R0_10, axes=axes,
+    )  # fmt: skip
+
+
+def closure(p: LimbParameters, q: dict[str, float], r1z_m: float) -> np.ndarray:
+    """The 12 loop-closure residuals (m, and sin of the rotation error): loop 2 then loop 1."""
+    P = pose(p, q)
+    r1 = np.array([q["r1x"], q["r1y"], r1z_m])
+    return np.concatenate([P.O18 - P.Dr, vee_skew(P.R07.T @ P.R019), P.E - r1, vee_skew(P.R0_10)])
+
+
+def solve_closure(
+    p: LimbParameters, fixed: dict[str, float], free: tuple[str, ...], x0: np.ndarray, r1z_m: float
+) -> tuple[np.ndarray, float]:
+    """Solve the 12 closure equations for the 12 ``free`` coordinates; returns (x, max |residual|)."""
+
+    def residual(x):
+        return closure(p, {**fixed, **dict(zip(free, x, strict=True))}, r1z_m)
+
+    sol = root(residual, x0, method="hybr", options={"xtol": 1e-15, "maxfev": 20000})
+    x = sol.x
+    return x, float(np.max(np.abs(residual(x))))
+
+
+def natural_posture(theta11_rad: float) -> np.ndarray:
+    """The spec's natural initial posture (§4) for the 12 unknowns, rad and m."""
+    deg = dict(zip((f"theta{i}" for i in range(1, 13)), NATURAL_POSTURE_DEG, strict=True))
+    return np.array([NATURAL_HD_M if n == "hD" else np.deg2rad(deg[n]) for n in UNKNOWNS])
+
+
+def displacement(p: LimbParameters, inputs: np.ndarray, r1z_m: float, tol: float = 1e-11) -> np.ndarray:
+    """q (N, 15) in COORDINATES order for inputs (N, 3) = [r1x m, r1y m, theta11 rad]; NaN rows failed.
+
+    The first frame starts from the natural posture, every later one from the previous solution.
+    """
+    out = np.full((len(inputs), len(COORDINATES)), np.nan)
+    x = natural_posture(inputs[0, 2])
+    for k, (r1x, r1y, th11) in enumerate(inputs):
+        fixed = {"r1x": r1x, "r1y": r1y, "theta11": th11}
+        xk, res = solve_closure(p, fixed, UNKNOWNS, x, r1z_m)
+        if res > tol:
+            continue
+        x = xk
+        q = {**fixed, **dict(zip(UNKNOWNS, x, strict=True))}
+        out[k] = [q[c] for c in COORDINATES]
+    return out
+
+
+# ---------------------------------------------------------------- statics
+
+
+def _block(i: int) -> slice:
+    return slice(3 * i, 3 * i + 3)
+
+
+def equilibrium(p: LimbParameters, P: Pose, Fd_N, Td7_Nm, k: float) -> tuple[np.ndarray, np.ndarray]:
+    """The 18 equilibrium equations (spec eqs. 3-8) as M x = b, x = (F12, T12, F32, T32, ..., F13, T13)."""
+    g = np.array([0.0, 0.0, -p.gravity_m_s2])
+    Fd = k * np.asarray(Fd_N, float)
+    Td = k * (P.R07 @ np.asarray(Td7_Nm, float))
+    F12, T12, F32, T32, F42, T42, F43, T43, F13, T13 = range(10)
+    M = np.zeros((18, 30))
+    b = np.zeros(18)
+    I3 = np.eye(3)
+
+    def put(row: int, var: int, m: np.ndarray) -> None:
+        M[_block(row), _block(var)] += m
+
+    # humerus, about J_A
+    put(0, F12, I3), put(0, F32, I3), put(0, F42, I3)
+    b[_block(0)] = -p.m2_kg * g
+    put(1, T12, I3), put(1, T32, I3), put(1, T42, I3)
+    put(1, F32, skew(P.B - P.A)), put(1, F42, skew(P.C - P.A))
+    b[_block(1)] = -np.cross(P.com2 - P.A, p.m2_kg * g)
+    # ulna, about J_C
+    put(2, F42, -I3), put(2, F43, -I3)
+    b[_block(2)] = -p.m4_kg * g
+    put(3, T42, -I3), put(3, T43, -I3), put(3, F43, -skew(P.Dr - P.C))
+    b[_block(3)] = -np.cross(P.com4 - P.C, p.m4_kg * g)
+    # radius, about J_B
+    put(4, F32, -I3), put(4, F43, I3), put(4, F13, I3)
+    b[_block(4)] = -Fd - p.m3_kg * g
+    put(5, T32, -I3), put(5, T43, I3), put(5, T13, I3)
+    put(5, F43, skew(P.Dr - P.B)), put(5, F13, skew(P.E - P.B))
+    b[_block(5)] = -Td - np.cross(P.E - P.B, Fd) - np.cross(P.com3 - P.B, p.m3_kg * g)
+    return M, b
+
+
+def generalized_force_rows(P: Pose) -> dict[str, np.ndarray]:
+    """Per coordinate, the row g (30,) with g·x = its generalized force (spec eqs. 9-23)."""
+    points = {"A": P.A, "B": P.B, "C": P.C, "Dr": P.Dr, "E": P.E}
+    rows = {}
+    for name in COORDINATES:
+        joint, sign = COORDINATE_JOINT[name]
+        point, direction = P.axes[name]
+        j = JOINTS.index(joint)
+        g = np.zeros(30)
+        if name in PRISMATIC:
+            g[_block(2 * j)] = sign * direction
+        else:  # (T + (c - point) × F)·axis, c the torque's moment point
+            c = points[MOMENT_POINT[joint]]
+            g[_block(2 * j + 1)] = sign * direction
+            g[_block(2 * j)] = sign * np.cross(direction, c - point)  # a·(r × F) = (a × r)·F
+        rows[name] = g
+    return rows
+
+
+def three_actuator(p: LimbParameters, q: dict, Fd_N, Td7_Nm, actuators, k: float = 1.0):
+    """(x (30,), tau (3,), cond) of the three-actuator system: a dense 30×30 solve."""
+    P = pose(p, q)
+    M, b = equilibrium(p, P, Fd_N, Td7_Nm, k)
+    rows = generalized_force_rows(P)
+    free = [rows[c] for c in COORDINATES if c not in actuators]
+    system = np.vstack([M, *free])
+    rhs = np.concatenate([b, np.zeros(len(free))])
+    x = np.linalg.solve(system, rhs)
+    tau = np.array([rows[c] @ x for c in actuators])
+    return x, tau, float(np.linalg.cond(system))
+
+
+def multi_actuator(p: LimbParameters, q: dict, Fd_N, Td7_Nm, k: float = 1.0, s1=0.01, w=(1.0,) * 5):
+    """(x (24,), J) of the load-sharing QP (spec §5) with F13 = T13 = 0: a dense KKT solve."""
+    P = pose(p, q)
+    M, b = equilibrium(p, P, Fd_N, Td7_Nm, k)
+    A = M[:, :24]
+    h = np.zeros(24)
+    # blocks of x: F12 T12 F32 T32 F42 T42 F43 T43
+    h[_block(6)] = s1**2 * w[0]  # F43
+    h[_block(1)] = w[1]  # T12
+    h[_block(3)] = w[2]  # T32
+    h[_block(7)] = w[3]  # T43
+    h[_block(5)] = w[4]  # T42
+    kkt = np.block([[2.0 * np.diag(h), A.T], [A, np.zeros((18, 18))]])
+    sol = np.linalg.solve(kkt, np.concatenate([np.zeros(24), b]))
+    x = sol[:24]
+    return x, float(x @ (h * x))
