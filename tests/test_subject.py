@@ -223,10 +223,11 @@ def test_tests_exercise_the_installed_package():
     Plain ``pytest`` keeps the current directory off sys.path; ``python -m pytest`` puts it on.
     """
     imported = Path(limbmodel.__file__).resolve().parent
-    try:
-        dist = importlib.metadata.distribution("limbmodel")
-    except importlib.metadata.PackageNotFoundError:
+    # An installer writes INSTALLER (pip, uv...); a source tree's limbmodel.egg-info is no install.
+    installed = [d for d in importlib.metadata.distributions(name="limbmodel") if d.read_text("INSTALLER")]
+    if not installed:
         pytest.fail(f"limbmodel is imported from {imported} but is not installed: pip install it first")
+    dist = installed[0]
     direct = json.loads(dist.read_text("direct_url.json") or "{}")
     if direct.get("dir_info", {}).get("editable"):
         expected = _file_url_path(direct["url"]) / "limbmodel"
