@@ -146,12 +146,16 @@ def test_missing_subject_file(tmp_path):
         read_subject(tmp_path / "nobody.toml")
 
 
-@pytest.mark.parametrize("command", ["analyze", "demo", "model"])
+@pytest.mark.parametrize("command", ["analyze", "demo", "view", "model"])
 def test_cli_bad_subject_exits_2_and_writes_nothing(tmp_path, capsys, command):
     subject = write(tmp_path, "mass_kg = 62\nbogus = 1\n")
     out = tmp_path / "out"
-    argv = {"analyze": ["analyze", str(DEMO_TRIAL), "--out", str(out)], "demo": ["demo", "--out", str(out)],
-            "model": ["model", "--urdf", str(out / "x.urdf")]}[command]  # fmt: skip
+    argv = {
+        "analyze": ["analyze", str(DEMO_TRIAL), "--out", str(out)],
+        "demo": ["demo", "--out", str(out)],
+        "view": ["view", "--html", str(out / "x.html")],
+        "model": ["model", "--urdf", str(out / "x.urdf")],
+    }[command]
     assert main([*argv, "--subject", str(subject)]) == 2
     err = capsys.readouterr().err
     assert f"{subject}, key 'bogus': unknown key; valid keys are mass_kg" in err and "Traceback" not in err

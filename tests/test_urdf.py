@@ -15,7 +15,7 @@ import pytest
 import yourdfpy
 
 from limbmodel.model.params import PAPER
-from limbmodel.model.urdf import build_urdf, shipped_urdf_paths
+from limbmodel.model.urdf import URDF_NAME, build_urdf, shipped_urdf_paths
 
 TOL = 1e-9  # m and rad
 N_SAMPLES = 20
@@ -106,7 +106,10 @@ def assert_placements_close(actual: dict, expected: dict, what: str) -> None:
 # ---------------------------------------------------------------- the tools
 
 
-URDF_PATH = shipped_urdf_paths()[0]
+URDF_PATH = shipped_urdf_paths()[0]  # the installed package's copy
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED_PATHS = [REPO / "limbmodel" / "data" / URDF_NAME, REPO / "urdf" / URDF_NAME]
+"""The repository's two copies (the tests may run against a non-editable install, elsewhere)."""
 
 
 def random_coordinates(seed: int) -> dict[str, float]:
@@ -165,15 +168,14 @@ def mujoco_placements(model: mujoco.MjModel, coords: dict[str, float], bodies) -
 
 
 def test_both_shipped_copies_exist_in_the_expected_places():
-    paths = shipped_urdf_paths()
-    assert len({p.resolve() for p in paths}) == 2
-    assert {p.relative_to(Path(__file__).resolve().parents[1]).as_posix() for p in paths} == {
-        "urdf/fr_sucr_s.urdf",
-        "limbmodel/data/fr_sucr_s.urdf",
-    }
+    assert all(p.is_file() for p in SHIPPED_PATHS)
+    assert (
+        URDF_PATH.name == URDF_NAME and URDF_PATH.parent.name == "data" and URDF_PATH.parent.parent.name == "limbmodel"
+    )
+    assert URDF_PATH.read_text() == SHIPPED_PATHS[0].read_text(), "the installed package's URDF is not the repository's"
 
 
-@pytest.mark.parametrize("path", shipped_urdf_paths(), ids=lambda p: p.parent.name)
+@pytest.mark.parametrize("path", SHIPPED_PATHS, ids=lambda p: p.parent.name)
 def test_shipped_urdf_is_build_urdf_of_paper(path: Path):
     assert path.read_text() == build_urdf(PAPER), f"{path} is stale: run `python -m limbmodel.model.urdf`"
 
@@ -181,7 +183,7 @@ def test_shipped_urdf_is_build_urdf_of_paper(path: Path):
 # ---------------------------------------------------------------- 2. the three tools load it
 
 
-@pytest.mark.parametrize("path", shipped_urdf_paths(), ids=lambda p: p.parent.name)
+@pytest.mark.parametrize("path", SHIPPED_PATHS, ids=lambda p: p.parent.name)
 def test_pinocchio_loads_the_file(path: Path):
     model = pin.buildModelFromUrdf(str(path))
     assert model.nq == model.nv == len(JOINTS)
@@ -192,7 +194,7 @@ def test_pinocchio_loads_the_file(path: Path):
         assert model.existFrame(body, pin.FrameType.BODY), body
 
 
-@pytest.mark.parametrize("path", shipped_urdf_paths(), ids=lambda p: p.parent.name)
+@pytest.mark.parametrize("path", SHIPPED_PATHS, ids=lambda p: p.parent.name)
 def test_yourdfpy_loads_the_file(path: Path):
     robot = yourdfpy.URDF.load(str(path), build_scene_graph=True, load_meshes=False)
     assert robot.validate()
@@ -203,7 +205,7 @@ def test_yourdfpy_loads_the_file(path: Path):
     assert {*BODIES, "loop1_ground"} <= set(robot.link_map)
 
 
-@pytest.mark.parametrize("path", shipped_urdf_paths(), ids=lambda p: p.parent.name)
+@pytest.mark.parametrize("path", SHIPPED_PATHS, ids=lambda p: p.parent.name)
 def test_mujoco_loads_the_file(path: Path):
     model = mujoco.MjModel.from_xml_path(str(path))
     assert model.nq == model.nv == model.njnt == len(JOINTS)
