@@ -1,11 +1,12 @@
 """A second, independent implementation of the limb, straight from the spec's formulas (numpy + scipy).
 
-No Pinocchio and no limbmodel physics: only the names and a :class:`LimbParameters` (its vectors,
-masses and gravity) come from the package. Forward kinematics is written from the frame chain of
-docs/conventions.md §2, the displacement is ``scipy.optimize.root`` from the previous frame, the
-three-actuator statics a dense 30×30 linear solve of the 18 equilibrium equations and 12
-frictionless conditions, and the multi-actuator QP a dense KKT solve. SI inside; the ``*_files``
-helpers give the result-file columns in the files' units.
+No Pinocchio and no limbmodel physics: only the coordinate names come from the package. The subject
+(:class:`Subject`) is built here from a subject file's text (:func:`subject_from_toml`), with the
+paper's numbers typed in again, so neither ``read_subject`` nor ``LimbParameters`` is trusted.
+Forward kinematics is written from the frame chain of docs/conventions.md §2, the displacement is
+``scipy.optimize.root`` from the previous frame, the three-actuator statics a dense 30×30 linear
+solve of the 18 equilibrium equations and 12 frictionless conditions, and the multi-actuator QP a
+dense KKT solve. SI inside.
 
 Sign of a generalized force (the three-actuator efforts): the wrench the parent body of the
 coordinate's joint exerts on its child, in the URDF's tree (ground → humerus → radius → wrist chain
@@ -15,13 +16,18 @@ point on its axis. Prismatic coordinates move along −Y17 (h_D), −X10 (r1x) a
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import root
 
-from limbmodel.model.params import LimbParameters
 from limbmodel.names import COORDINATES
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
 
 UNKNOWNS = tuple(f"theta{i}" for i in range(1, 11)) + ("theta12", "hD")
 """The 12 unknowns of the displacement analysis; the inputs are r1x, r1y and theta11."""
@@ -40,6 +46,58 @@ COORDINATE_JOINT = {
 }
 MOMENT_POINT = {"12": "A", "32": "B", "42": "C", "43": "Dr", "13": "E"}
 PRISMATIC = ("hD", "r1x", "r1y")
+
+
+# ---------------------------------------------------------------- the subject
+
+PAPER_POINTS_MM = {  # spec §3, in the frame named by the prefix
+    "r3_AB": (23.85, 25.19, -297.21),
+    "r3_AC": (0.81, 25.18, -303.29),
+    "r3_2m": (-5.47, 8.88, -125.73),
+    "r7_BD": (-18.34, -0.34, -278.11),
+    "r7_BE": (16.65, 6.33, -283.46),
+    "r7_3m": (-6.12, 9.79, -152.91),
+    "r15_CD": (-19.63, -0.35, -282.94),
+    "r15_4m": (7.08, -12.51, -89.33),
+}
+
+
+@dataclass
+class Subject:
+    """Bone vectors (m, in their bone frames), segment masses (kg) and gravity (m/s²)."""
+
+    r3_AB: np.ndarray
+    r3_AC: np.ndarray
+    r3_2m: np.ndarray
+    r7_BD: np.ndarray
+    r7_BE: np.ndarray
+    r7_3m: np.ndarray
+    r15_CD: np.ndarray
+    r15_4m: np.ndarray
+    m2_kg: float
+    m3_kg: float
+    m4_kg: float
+    gravity_m_s2: float
+
+
+def subject_from_toml(text: str) -> Subject:
+    """A subject from a subject file's text (spec §8); an empty text is the paper's subject."""
+    d = tomllib.loads(text)
+    mass = d.get("mass_kg", 75.0)
+    forearm = d.get("forearm_mass_fraction", 0.016) * mass
+    share = d.get("radius_mass_share", 0.5)
+    points = {}
+    for name, mm in PAPER_POINTS_MM.items():
+        scale = d.get("upper_arm_scale", 1.0) if name.startswith("r3_") else d.get("forearm_scale", 1.0)
+        given = d.get("points_mm", {}).get(name)
+        points[name] = np.array(given, float) * 1e-3 if given is not None else np.array(mm) * 1e-3 * scale
+    return Subject(
+        **points,
+        m2_kg=d.get("upper_arm_mass_fraction", 0.028) * mass,
+        m3_kg=share * forearm,
+        m4_kg=(1.0 - share) * forearm,
+        gravity_m_s2=d.get("gravity_m_s2", 9.81),
+    )
 
 
 # ---------------------------------------------------------------- rotations
@@ -102,7 +160,7 @@ class Pose:
     axes: dict  # coordinate -> (point on its axis, unit motion direction)
 
 
-def pose(p: LimbParameters, q: dict[str, float]) -> Pose:
+def pose(p: Subject, q: dict[str, float]) -> Pose:
     """Forward kinematics of both open chains (spec §2) at coordinates q (rad, m)."""
     ex, ey, ez = np.eye(3)
     R34 = elbow_rotation(p.r3_AB, p.r3_AC)
@@ -150,7 +208,7 @@ def pose(p: LimbParameters, q: dict[str, float]) -> Pose:
     )  # fmt: skip
 
 
-def closure(p: LimbParameters, q: dict[str, float], r1z_m: float) -> np.ndarray:
+def closure(p: Subject, q: dict[str, float], r1z_m: float) -> np.ndarray:
     """The 12 loop-closure residuals (m, and sin of the rotation error): loop 2 then loop 1."""
     P = pose(p, q)
     r1 = np.array([q["r1x"], q["r1y"], r1z_m])
@@ -158,7 +216,7 @@ def closure(p: LimbParameters, q: dict[str, float], r1z_m: float) -> np.ndarray:
 
 
 def solve_closure(
-    p: LimbParameters, fixed: dict[str, float], free: tuple[str, ...], x0: np.ndarray, r1z_m: float
+    p: Subject, fixed: dict[str, float], free: tuple[str, ...], x0: np.ndarray, r1z_m: float
 ) -> tuple[np.ndarray, float]:
     """Solve the 12 closure equations for the 12 ``free`` coordinates; returns (x, max |residual|)."""
 
@@ -176,7 +234,7 @@ def natural_posture(theta11_rad: float) -> np.ndarray:
     return np.array([NATURAL_HD_M if n == "hD" else np.deg2rad(deg[n]) for n in UNKNOWNS])
 
 
-def displacement(p: LimbParameters, inputs: np.ndarray, r1z_m: float, tol: float = 1e-11) -> np.ndarray:
+def displacement(p: Subject, inputs: np.ndarray, r1z_m: float, tol: float = 1e-11) -> np.ndarray:
     """q (N, 15) in COORDINATES order for inputs (N, 3) = [r1x m, r1y m, theta11 rad]; NaN rows failed.
 
     The first frame starts from the natural posture, every later one from the previous solution.
@@ -201,7 +259,7 @@ def _block(i: int) -> slice:
     return slice(3 * i, 3 * i + 3)
 
 
-def equilibrium(p: LimbParameters, P: Pose, Fd_N, Td7_Nm, k: float) -> tuple[np.ndarray, np.ndarray]:
+def equilibrium(p: Subject, P: Pose, Fd_N, Td7_Nm, k: float) -> tuple[np.ndarray, np.ndarray]:
     """The 18 equilibrium equations (spec eqs. 3-8) as M x = b, x = (F12, T12, F32, T32, ..., F13, T13)."""
     g = np.array([0.0, 0.0, -p.gravity_m_s2])
     Fd = k * np.asarray(Fd_N, float)
@@ -253,7 +311,7 @@ def generalized_force_rows(P: Pose) -> dict[str, np.ndarray]:
     return rows
 
 
-def three_actuator(p: LimbParameters, q: dict, Fd_N, Td7_Nm, actuators, k: float = 1.0):
+def three_actuator(p: Subject, q: dict, Fd_N, Td7_Nm, actuators, k: float = 1.0):
     """(x (30,), tau (3,), cond) of the three-actuator system: a dense 30×30 solve."""
     P = pose(p, q)
     M, b = equilibrium(p, P, Fd_N, Td7_Nm, k)
@@ -266,7 +324,7 @@ def three_actuator(p: LimbParameters, q: dict, Fd_N, Td7_Nm, actuators, k: float
     return x, tau, float(np.linalg.cond(system))
 
 
-def multi_actuator(p: LimbParameters, q: dict, Fd_N, Td7_Nm, k: float = 1.0, s1=0.01, w=(1.0,) * 5):
+def multi_actuator(p: Subject, q: dict, Fd_N, Td7_Nm, k: float = 1.0, s1=0.01, w=(1.0,) * 5):
     """(x (24,), J) of the load-sharing QP (spec §5) with F13 = T13 = 0: a dense KKT solve."""
     P = pose(p, q)
     M, b = equilibrium(p, P, Fd_N, Td7_Nm, k)

@@ -18,8 +18,6 @@ import numpy as np
 import pytest
 
 from limbmodel.cli import main
-from limbmodel.model.params import PAPER
-from limbmodel.model.subject import read_subject
 from limbmodel.names import COORDINATES
 
 pytestmark = pytest.mark.slow
@@ -127,7 +125,7 @@ def assert_close(actual, expected, what: str, tol: float = TOL) -> None:
 def test_independent_matches_the_reference_on_the_paper_subject(reference):
     """The checker itself: on the demo trial it reproduces the shipped reference (the paper's subject)."""
     trial = read_csv(DATA / "paper_like_trial.csv")
-    disp, three, _, multi, _ = independent_results(PAPER, trial)
+    disp, three, _, multi, _ = independent_results(ind.subject_from_toml(""), trial)
     ref = reference
     for c in ANGLES:
         assert_close(disp[c], ref["displacement"][f"{c}_deg"], c)
@@ -144,7 +142,7 @@ def test_independent_matches_the_reference_on_the_paper_subject(reference):
 def test_analyze_subject_agrees_with_the_independent_implementation(tmp_path, name):
     subject = tmp_path / f"{name}.toml"
     subject.write_text(SUBJECTS[name])
-    params = read_subject(subject)
+    params = ind.subject_from_toml(SUBJECTS[name])
     trial_path = tmp_path / "trial.csv"
     path = make_trial(params, trial_path, *RECIPES[name])
     out = tmp_path / "out"
