@@ -174,3 +174,33 @@ def test_analyze_subject_agrees_with_the_independent_implementation(tmp_path, na
     for i, c in enumerate(WRENCH[:24]):
         assert_close(fm[c], multi[:, i], f"multi-actuator {c}")
     assert_close(fm["objective"], objective, "multi-actuator objective")
+
+
+def test_other_actuators_agree_including_a_prismatic_one(tmp_path):
+    """Actuators theta4, theta7, r1x: the efforts' signs (revolute and prismatic) match the independent ones.
+
+    These actuators leave frames with cond up to 1e4 and forces of some 100 N, which magnify the
+    ~1e-11 rad difference between the two displacement solutions: 1e-6 plus 1e-8 of the frame's
+    largest force there.
+    """
+    actuators = ("theta4", "theta7", "r1x")
+    subject = tmp_path / "light.toml"
+    subject.write_text(SUBJECTS["light"])
+    params = ind.subject_from_toml(SUBJECTS["light"])
+    trial_path = tmp_path / "trial.csv"
+    make_trial(params, trial_path, 8, *RECIPES["light"][1:])
+    out = tmp_path / "out"
+    argv = ["analyze", str(trial_path), "--subject", str(subject), "--out", str(out), "--quiet"]
+    main([*argv, "--actuators", ",".join(actuators)])
+    f3 = read_csv(out / "forces_three_actuator.csv")
+    _, three, tau, _, _ = independent_results(params, read_csv(trial_path), actuators)
+    ok = f3["status"] == "ok"
+    assert ok.sum() > 0.9 * len(ok)
+    scale = np.max(np.abs(three[ok]), axis=1)
+    package = np.column_stack(
+        [f3[c][ok] for c in WRENCH] + [f3[f"tau_{a}_{'N' if a == 'r1x' else 'Nm'}"][ok] for a in actuators]
+    )
+    expected = np.column_stack([three[ok], tau[ok]])
+    err = np.abs(package - expected)
+    assert (err <= TOL + 1e-8 * scale[:, None]).all(), f"worst {err.max():.3e} (force scale {scale.max():.0f} N)"
+    assert np.abs(tau[ok]).max() > 1.0  # the efforts are not all zero: their sign is tested
