@@ -446,7 +446,11 @@ def test_cond_is_the_condition_number_in_humerus_lengths(limb, demo_motion, actu
 
 def _millimetre_params(params):
     """The same limb with every length in mm (mass in kg, time in s): r* vectors x1000, gravity in mm/s²."""
-    scaled = {f.name: getattr(params, f.name) * MM for f in dataclasses.fields(params) if f.name.startswith("r")}
+    scaled = {
+        f.name: getattr(params, f.name) * MM
+        for f in dataclasses.fields(params)
+        if f.name[:1] == "r" and f.name[1:2].isdigit()
+    }
     assert len(scaled) == 8, sorted(scaled)
     return dataclasses.replace(params, **scaled, gravity_m_s2=params.gravity_m_s2 * MM)
 
