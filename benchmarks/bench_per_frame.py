@@ -3,8 +3,9 @@
 Run: ``python benchmarks/bench_per_frame.py [--repeat 5] [--json FILE]``.
 
 Each frame's solve is timed on its own (``time.perf_counter_ns``) inside one
-trial-long pass per stage that reuses one Pinocchio Data, preallocated arrays and
-one warm-started ProxSuite QP, as the analyses run. Reported: median and p95 in µs
+trial-long pass per stage that reuses one Pinocchio Data and preallocated arrays,
+as the analyses run; the multi-actuator stage is its per-frame build plus an equal
+share of its exact solve, which is batched over the trial as ``multi_actuator`` does. Reported: median and p95 in µs
 over all frames and repeats. The baseline, measured in the same run, is one
 ``pinocchio.computeJointJacobians`` call per frame on the same model and solved
 configurations.
@@ -65,11 +66,19 @@ def run(repeat: int) -> dict[str, dict[str, float]]:
             t0 = clock()
             three.solve(qs[k], Fd[k], Td[k], wrenches)
             times[1, k] = clock() - t0
+        # Multi-actuator: each frame's build (Pinocchio) timed between the builder's per-frame
+        # progress calls, plus an equal share of the exact solve, batched over the trial.
         builder, qp = SharingProblemBuilder(limb), LoadSharingSolver()
-        for k in range(n):
-            t0 = clock()
-            qp.solve(builder.build(qs[k], Fd[k], Td[k]))
-            times[2, k] = clock() - t0
+        stamps = np.zeros(n + 1, dtype=np.int64)
+
+        def stamp(done: int, total: int, stamps=stamps) -> None:
+            stamps[done] = clock()
+
+        stamps[0] = clock()
+        problem = builder.build_frames(qs, Fd, Td, progress=stamp)
+        t0 = clock()
+        qp.solve(problem)
+        times[2] = np.diff(stamps) + (clock() - t0) // n
         for k in range(n):
             t0 = clock()
             pin.computeJointJacobians(limb.model, limb.data, qs[k])

@@ -1,25 +1,40 @@
-"""Multi-actuator load-sharing QP (spec §5, eqs. 24-26): golden values, KKT, equilibrium, Pinocchio cross-check.
+"""Multi-actuator load-sharing QP (spec §5, eqs. 24-26): golden values, KKT, equilibrium, robustness, dynamics.
 
-The QP's optimality is checked without ProxSuite's multipliers: feasibility A x = b and a
-vanishing reduced gradient Z^T H x (Z a null-space basis of A), and against the exact solution
-of the KKT linear system. Equilibrium is checked with the equations written out in ``physics.py``.
+The QP is built from Pinocchio (x = x0 + N y); every check here writes the equilibrium
+independently, from ``physics.py``: the 18 equations as A x + c = 0, obtained by
+evaluating its residuals at x = 0 and at the unit vectors. Optimality is checked without
+the solver's multipliers (feasibility and a vanishing reduced gradient Zᵀ H x, Z a
+null-space basis of A), against the exact KKT solution and, with bounds, against SciPy.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
 import physics as ph
+import pinocchio as pin
 import pytest
 import scipy.linalg
+import scipy.optimize
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from limbmodel.errors import InvalidParameterError
+from limbmodel.model.limb import load as load_limb
+from limbmodel.model.params import PAPER
 from limbmodel.names import MULTI_ACTUATOR_JOINTS
-from limbmodel.physics.sharing import VARIABLES, SharingProblemBuilder, SharingWeights, multi_actuator
-from limbmodel.physics.statics import Statics
+from limbmodel.physics.closure import ClosureEvaluator
+from limbmodel.physics.sharing import (
+    VARIABLES,
+    LoadSharingSolver,
+    SharingProblemBuilder,
+    SharingWeights,
+    multi_actuator,
+)
+from limbmodel.physics.statics import Statics, three_actuator
+from limbmodel.status import Status
 
 N_DEMO = 889
 TOL = ph.TOL
@@ -27,6 +42,7 @@ COLUMNS = ph.wrench_columns(MULTI_ACTUATOR_JOINTS)
 
 frames = st.integers(0, N_DEMO - 1)
 vectors24 = st.lists(st.floats(-100.0, 100.0), min_size=24, max_size=24).map(np.array)
+vectors6 = st.lists(st.floats(-100.0, 100.0), min_size=6, max_size=6).map(np.array)
 loads = st.lists(st.floats(-20.0, 20.0), min_size=6, max_size=6).map(lambda v: (np.array(v[:3]), np.array(v[3:]) / 10))
 positive = st.floats(1e-3, 1e3)
 
@@ -49,10 +65,17 @@ def spec_objective(x: np.ndarray, w: SharingWeights) -> float:
     )
 
 
-def problem_copy(builder, q, Fd, Td7):
-    """(H, A, b) of one frame, copied (the builder rewrites its arrays in place on every build)."""
-    p = builder.build(q, np.asarray(Fd, float), np.asarray(Td7, float))
-    return p.H.copy(), p.A.copy(), p.b.copy()
+def spec_equalities(limb, q, Fd, Td7) -> tuple[np.ndarray, np.ndarray]:
+    """(A (18, 24), b) with A x = b exactly eqs. (3)-(6), (25)-(26), from the independent ``physics.py``."""
+    Fd, Td7 = np.asarray(Fd, float), np.asarray(Td7, float)
+
+    def residual(x, Fd, Td7):
+        return ph.stacked_equilibrium(ph.equilibrium_residuals(limb, q, ph.wrenches_from_vector(x), Fd, Td7))
+
+    zero = np.zeros(3)  # A does not depend on the load; without it, its columns carry no cancellation error
+    c0 = residual(np.zeros(24), zero, zero)
+    A = np.column_stack([residual(e, zero, zero) - c0 for e in np.eye(24)])
+    return A, -residual(np.zeros(24), Fd, Td7)
 
 
 def kkt_solution(H, A, b, extra=None):
@@ -64,6 +87,34 @@ def kkt_solution(H, A, b, extra=None):
     kkt = np.block([[H, A.T], [A, np.zeros((m, m))]])
     sol = np.linalg.solve(kkt, np.concatenate([np.zeros(24), b]))
     return sol[:24], sol[24:]
+
+
+def newton_euler_residuals(limb, q, v, a, w, Fd, Td7) -> dict[str, np.ndarray]:
+    """Static residuals of ``physics.py`` minus each bone's inertial wrench, from Pinocchio's body motion.
+
+    Sum of forces = m a_c; sum of moments about the joint centre P = I_c α + ω × I_c ω + (c - P) × m a_c,
+    with ω, α, a_c (classical) in frame 0 from ``data.v``/``data.a`` and the model's inertias.
+    """
+    model, data = limb.model, limb.data
+    res = ph.equilibrium_residuals(limb, q, w, Fd, Td7)
+    G = ph.geometry(limb, q)
+    pin.forwardKinematics(model, data, q, v, a)
+    out = {}
+    for bone, joint, point in (("humerus", "theta3", G.A), ("radius", "theta6", G.B), ("ulna", "theta8", G.C)):
+        jid = model.getJointId(joint)
+        inertia, R = model.inertias[jid], data.oMi[jid].rotation
+        vel, acc = data.v[jid], data.a[jid]
+        w_b, v_b, alpha_b, a_b = vel.angular, vel.linear, acc.angular, acc.linear
+        c = inertia.lever
+        a_com = R @ (a_b + np.cross(alpha_b, c) + np.cross(w_b, v_b + np.cross(w_b, c)))
+        I0, omega, alpha = R @ inertia.inertia @ R.T, R @ w_b, R @ alpha_b
+        com = data.oMi[jid].translation + R @ c
+        m = inertia.mass
+        out[f"{bone}_F"] = res[f"{bone}_F"] - m * a_com
+        out[f"{bone}_T"] = res[f"{bone}_T"] - (
+            I0 @ alpha + np.cross(omega, I0 @ omega) + np.cross(com - point, m * a_com)
+        )
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -111,14 +162,39 @@ def test_hessian_is_spec_objective(limb, x, s1, ws):
 
 
 @settings(deadline=None, max_examples=20)
-@given(k=frames, x=vectors24, load=loads)
-def test_constraints_are_spec_equilibrium(limb, demo_motion, k, x, load):
-    """A x - b is exactly the residual of eqs. (3)-(6), (25)-(26), for any x."""
+@given(k=frames, y=vectors6, load=loads)
+def test_feasible_set_is_spec_equilibrium(limb, demo_motion, k, y, load):
+    """Every x0 + N y meets eqs. (3)-(6), (25)-(26), and N spans all their solutions (A N = 0, rank 6)."""
     Fd, Td7 = load
     q = demo_motion.q[k]
-    _, A, b = problem_copy(SharingProblemBuilder(limb), q, Fd, Td7)
-    res = ph.stacked_equilibrium(ph.equilibrium_residuals(limb, q, ph.wrenches_from_vector(x), Fd, Td7))
-    np.testing.assert_allclose(A @ x - b, res, atol=1e-10)
+    p = SharingProblemBuilder(limb).build(q, Fd, Td7)
+    A, b = spec_equalities(limb, q, Fd, Td7)
+    x = p.x(y[None])[0]
+    tol = ph.tolerance(np.abs(x).max(), demo_motion.closure_residual[k])
+    assert np.abs(A @ x - b).max() <= tol
+    assert np.abs(A @ p.N[0]).max() <= ph.tolerance(1.0, demo_motion.closure_residual[k])
+    assert np.linalg.matrix_rank(p.N[0]) == 6 and np.linalg.matrix_rank(A) == 18
+
+
+def test_loop_wrench_map_is_the_linear_part_of_joint_wrenches(limb, demo_motion, demo_trial):
+    """Statics.loop_wrench_map: joint_wrenches(q, lam) = open_tree_wrenches + map @ lam0, for both loops."""
+    rng = np.random.default_rng(3)
+    statics = Statics(limb)
+    for k in (0, 300, 700):
+        q, Fd, Td7 = demo_motion.q[k], demo_trial.Fd_N[k], demo_trial.Td7_Nm[k]
+        base = np.zeros((5, 6))
+        statics.open_tree_wrenches(q, Fd, Td7, base)
+        for c, closure in enumerate(limb.closures):
+            m = statics.loop_wrench_map(c, np.zeros((5, 6, 6)))
+            cm = closure.model
+            R = (limb.data.oMi[cm.joint1_id] * cm.joint1_placement).rotation
+            lam0 = rng.normal(size=6) * 10
+            lam = np.zeros(12)
+            lam[6 * c : 6 * c + 3], lam[6 * c + 3 : 6 * c + 6] = R.T @ lam0[:3], R.T @ lam0[3:]
+            statics.update(q, Fd, Td7)
+            out = np.zeros((5, 6))
+            statics.joint_wrenches(q, lam, out)
+            assert np.abs(out - base - m @ lam0).max() <= 1e-12, (k, c)
 
 
 # --- optimality, checked independently of ProxSuite's multipliers ------------------------------
@@ -126,7 +202,8 @@ def test_constraints_are_spec_equilibrium(limb, demo_motion, k, x, load):
 
 @pytest.mark.parametrize("k", range(0, N_DEMO, 37))
 def test_kkt_conditions(limb, demo_motion, demo_trial, x_default, k):
-    H, A, b = problem_copy(SharingProblemBuilder(limb), demo_motion.q[k], demo_trial.Fd_N[k], demo_trial.Td7_Nm[k])
+    H = SharingWeights().hessian()
+    A, b = spec_equalities(limb, demo_motion.q[k], demo_trial.Fd_N[k], demo_trial.Td7_Nm[k])
     x = x_default[k]
     assert np.abs(A @ x - b).max() <= TOL
     Z = scipy.linalg.null_space(A)
@@ -246,15 +323,15 @@ def test_T32x_bound_respected_with_kkt(limb, demo_motion, demo_trial, multi_defa
     assert np.all(r.status == "ok")
     assert np.max(r.primal_residual) <= TOL
     x = x_matrix(r)
-    assert np.abs(x[:, i]).max() <= bound + 1e-6
+    assert np.abs(x[:, i]).max() <= bound + 1e-8
     active = np.abs(x_default[:, i]) > bound
     assert active.sum() > 100  # the bound really binds
     assert np.all(r.objective >= multi_default.objective - 1e-9)  # a constrained minimum is not lower
-    builder = SharingProblemBuilder(limb)
+    H = SharingWeights().hessian()
     e = np.zeros((1, 24))
     e[0, i] = 1.0
     for k in range(0, N_DEMO, 29):
-        H, A, b = problem_copy(builder, demo_motion.q[k], demo_trial.Fd_N[k], demo_trial.Td7_Nm[k])
+        A, b = spec_equalities(limb, demo_motion.q[k], demo_trial.Fd_N[k], demo_trial.Td7_Nm[k])
         assert np.abs(A @ x[k] - b).max() <= TOL
         if active[k]:
             # Active set {x_i = ±bound}: stationarity H x + A^T y + nu e_i = 0, nu of the bound's sign.
@@ -295,3 +372,208 @@ def test_unknown_bound_name_lists_valid_names(limb, demo_motion, demo_trial):
 def test_reversed_bound_raises(limb, demo_motion, demo_trial):
     with pytest.raises(InvalidParameterError):
         multi_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, bounds={"T32x_Nm": (1.0, -1.0)})
+
+
+# --- other parameters: one source for masses ----------------------------------------------------
+
+
+def test_vertical_support_agrees_for_other_parameters(demo_motion, demo_trial):
+    """A 62 kg operator: both analyses carry the model's own weight (they gave 21.58 vs 23.74 N before).
+
+    Whole-limb equilibrium: the external vertical forces F12z + F13z equal the weight minus F_d z,
+    the weight read from the model's inertias.
+    """
+    limb62 = load_limb(dataclasses.replace(PAPER, operator_mass_kg=62.0))
+    model = limb62.model
+    weight = -model.gravity.linear[2] * sum(model.inertias[j].mass for j in range(model.njoints))
+    assert weight == pytest.approx(62.0 * (0.028 + 0.016) * 9.81, rel=1e-12)
+    rows = list(range(0, N_DEMO, 10))
+    motion = ph.sub_motion(demo_motion, rows)  # the geometry is the paper's: the motion still closes
+    Fd, Td7 = demo_trial.Fd_N[rows], demo_trial.Td7_Nm[rows]
+    multi = multi_actuator(limb62, motion, Fd, Td7)
+    three = three_actuator(limb62, motion, Fd, Td7)
+    expected = weight - Fd[:, 2]
+    assert np.all(multi.status == "ok")
+    np.testing.assert_allclose(multi.wrenches.force_N["12"][:, 2], expected, rtol=0, atol=TOL)
+    ok = three.status == "ok"
+    assert ok.sum() > 0.9 * len(rows)
+    support = three.wrenches.force_N["12"][:, 2] + three.wrenches.force_N["13"][:, 2]
+    mag = np.abs(three.wrenches.force_N["13"]).max(axis=1)
+    assert np.all(np.abs(support - expected)[ok] <= ph.tolerance(1.0) + 1e-12 * mag[ok])
+    assert abs(multi.wrenches.force_N["12"][0, 2] - 21.582) > 3.0  # not the 75 kg operator's support
+
+
+# --- bounds: KKT and an independent solver --------------------------------------------------------
+
+
+def test_bounded_solution_meets_kkt_and_matches_scipy(limb, demo_motion, demo_trial, x_default):
+    """Two active bounds; KKT from the solver's multipliers on the independent equalities; SciPy's SLSQP agrees."""
+    rows = [0, 250, 500, 750]
+    i42 = VARIABLES.index("T42z_Nm")
+    b42 = 0.5 * np.abs(x_default[rows, i42]).min()
+    bounds = {"T32x_Nm": (-1e-3, 1e-3), "T42z_Nm": (-b42, b42)}
+    builder = SharingProblemBuilder(limb, bounds=bounds)
+    q, Fd, Td7 = demo_motion.q[rows], demo_trial.Fd_N[rows], demo_trial.Td7_Nm[rows]
+    sol = LoadSharingSolver().solve(builder.build_frames(q, Fd, Td7))
+    assert np.all(sol.status == Status.OK)
+    H = SharingWeights().hessian()
+    lower, upper = builder.lower, builder.upper
+    for n, k in enumerate(rows):
+        x, nu = sol.x[n], sol.bound_multipliers[n]
+        A, b = spec_equalities(limb, q[n], Fd[n], Td7[n])
+        assert np.abs(A @ x - b).max() <= TOL
+        assert np.all(x >= lower - 1e-12) and np.all(x <= upper + 1e-12)
+        at_upper, at_lower = np.isclose(x, upper, rtol=0, atol=1e-12), np.isclose(x, lower, rtol=0, atol=1e-12)
+        assert at_upper[i42] or at_lower[i42]  # the T42z bound binds
+        assert np.all(nu[at_upper] >= 0) and np.all(nu[at_lower] <= 0) and np.all(nu[~(at_upper | at_lower)] == 0)
+        Z = scipy.linalg.null_space(A)
+        assert np.abs(Z.T @ (H @ x + nu)).max() <= 1e-9  # stationarity on the feasible set
+        ref = scipy.optimize.minimize(
+            lambda v: 0.5 * v @ H @ v,
+            x_default[k],
+            jac=lambda v: H @ v,
+            method="SLSQP",
+            constraints=[{"type": "eq", "fun": lambda v, A=A, b=b: A @ v - b, "jac": lambda v, A=A: A}],
+            bounds=list(zip(lower, upper, strict=True)),
+            options={"ftol": 1e-12, "maxiter": 1000},
+        )
+        assert ref.success, ref.message
+        assert 0.5 * x @ H @ x <= ref.fun * (1 + 1e-9) + 1e-15
+        np.testing.assert_allclose(x, ref.x, rtol=0, atol=1e-7)
+
+
+# --- robustness ------------------------------------------------------------------------------------
+
+BOUNDS = {"T32x_Nm": (-1e-3, 1e-3)}
+
+
+def test_frame_after_a_skipped_or_failed_frame_starts_cold(limb, demo_motion, demo_trial):
+    """Frame 12 after a skipped frame, or after an infeasible one, is solved exactly as on its own."""
+    rows = [10, 11, 12]
+    Fd, Td7 = demo_trial.Fd_N[rows].copy(), demo_trial.Td7_Nm[rows]
+    alone = multi_actuator(limb, ph.sub_motion(demo_motion, [12]), Fd[2:], Td7[2:], bounds=BOUNDS)
+    warm = multi_actuator(limb, ph.sub_motion(demo_motion, rows), Fd, Td7, bounds=BOUNDS)
+    assert np.all(warm.status == "ok")
+    assert warm.iterations[2] != alone.iterations[0]  # warm-started after an ok frame: another path
+    skipped = ph.sub_motion(demo_motion, rows)
+    skipped.q[1], skipped.status = np.nan, np.array(["ok", "no_convergence", "ok"])
+    r = multi_actuator(limb, skipped, Fd, Td7, bounds=BOUNDS)
+    assert list(r.status) == ["ok", "no_convergence", "ok"]
+    assert np.array_equal(x_matrix(r)[2], x_matrix(alone)[0]) and r.iterations[2] == alone.iterations[0]
+    # Frame 11's robot pushes up 500 N: F12z = weight - F_d z < 0 breaks the F12z bound, frame 11 alone.
+    bounds = {**BOUNDS, "F12z_N": (0.0, 100.0)}
+    Fd[1, 2] = 500.0
+    alone = multi_actuator(limb, ph.sub_motion(demo_motion, [12]), Fd[2:], Td7[2:], bounds=bounds)
+    r = multi_actuator(limb, ph.sub_motion(demo_motion, rows), Fd, Td7, bounds=bounds)
+    assert list(r.status) == ["ok", "infeasible", "ok"]
+    assert np.array_equal(x_matrix(r)[2], x_matrix(alone)[0]) and r.iterations[2] == alone.iterations[0]
+
+
+def test_huge_load_scale_is_ok_and_affine(limb, demo_motion, demo_trial, x_default):
+    """k = 1e5: every frame ok (relative tolerance), x(k) = x(0) + k (x(1) - x(0)), equilibrium relative."""
+    k = 1e5
+    r = multi_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, load_scale=k)
+    assert np.all(r.status == "ok")
+    x0 = x_matrix(multi_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, load_scale=0.0))
+    xk = x_matrix(r)
+    assert np.abs(xk - (x0 + k * (x_default - x0))).max() <= 1e-12 * np.abs(xk).max()
+    rows = list(range(0, N_DEMO, 40))
+    rb = multi_actuator(
+        limb, ph.sub_motion(demo_motion, rows), demo_trial.Fd_N[rows], demo_trial.Td7_Nm[rows], load_scale=k,
+        bounds=BOUNDS,
+    )  # fmt: skip
+    assert np.all(rb.status == "ok")
+    xb = x_matrix(rb)
+    assert np.abs(xb[:, VARIABLES.index("T32x_Nm")]).max() <= 1e-3 + 1e-15 * np.abs(xb).max()  # round-off of x0 + N y
+    for n, f in enumerate(rows):
+        A, b = spec_equalities(limb, demo_motion.q[f], k * demo_trial.Fd_N[f], k * demo_trial.Td7_Nm[f])
+        assert np.abs(A @ xb[n] - b).max() <= ph.tolerance(np.abs(xb[n]).max(), demo_motion.closure_residual[f])
+
+
+def test_iteration_cap_caps_work_and_is_not_infeasibility(limb, demo_motion, demo_trial):
+    """max_iter x max_iter_in bounds ProxSuite's steps; stopping there is max_iterations, never infeasible."""
+    rows = list(range(0, N_DEMO, 100))
+    problem = SharingProblemBuilder(limb, bounds=BOUNDS).build_frames(
+        demo_motion.q[rows], demo_trial.Fd_N[rows], demo_trial.Td7_Nm[rows]
+    )
+    full = LoadSharingSolver().solve(problem)
+    assert np.all(full.status == Status.OK) and full.iterations.max() > 2
+    capped = LoadSharingSolver(max_iter=1, max_iter_in=2).solve(problem)
+    assert np.all(capped.iterations <= 2)
+    assert set(capped.status) == {Status.MAX_ITERATIONS}  # all feasible: slow, not infeasible
+    assert np.all(np.isnan(capped.x))
+
+
+def test_real_infeasibility_is_infeasible_even_at_the_cap(limb, demo_motion, demo_trial):
+    """F43x = 0 and F32x in (100, 101) N cannot hold together (radius: F32 = F43 + a few N)."""
+    rows = [0, 400]
+    bounds = {"F43x_N": (0.0, 0.0), "F32x_N": (100.0, 101.0)}
+    problem = SharingProblemBuilder(limb, bounds=bounds).build_frames(
+        demo_motion.q[rows], demo_trial.Fd_N[rows], demo_trial.Td7_Nm[rows]
+    )
+    for solver in (LoadSharingSolver(), LoadSharingSolver(max_iter=1, max_iter_in=1)):
+        t0 = time.perf_counter()
+        sol = solver.solve(problem)
+        assert time.perf_counter() - t0 < 3.0
+        assert set(sol.status) == {Status.INFEASIBLE}
+
+
+def test_dual_infeasible_is_a_status_member():
+    from proxsuite import proxqp
+
+    assert all(isinstance(s, Status) for s in LoadSharingSolver._STATUS.values())
+    assert LoadSharingSolver._STATUS[proxqp.QPSolverOutput.PROXQP_DUAL_INFEASIBLE] == Status.MAX_ITERATIONS
+
+
+@pytest.mark.parametrize("bad", [np.nan, 1e308])
+@pytest.mark.parametrize("bounds", [None, BOUNDS])
+def test_non_finite_load_on_one_frame_touches_no_other(limb, demo_motion, demo_trial, bad, bounds):
+    rows = list(range(20, 32))
+    motion = ph.sub_motion(demo_motion, rows)
+    Fd, Td7 = demo_trial.Fd_N[rows].copy(), demo_trial.Td7_Nm[rows]
+    clean = multi_actuator(limb, motion, Fd, Td7, bounds=bounds)
+    Fd[5] = bad
+    r = multi_actuator(limb, motion, Fd, Td7, bounds=bounds)
+    assert r.status[5] == "non_finite" and np.all(np.isnan(x_matrix(r)[5])) and np.isnan(r.objective[5])
+    others = np.arange(len(rows)) != 5
+    assert np.all(r.status[others] == "ok")
+    if bounds is None:  # exact, frame by frame: bit for bit
+        assert np.array_equal(x_matrix(r)[others], x_matrix(clean)[others])
+    else:  # frame 6 starts cold, the others follow it: equal to the solver's tolerance
+        assert np.array_equal(x_matrix(r)[:5], x_matrix(clean)[:5])
+        assert np.abs(x_matrix(r)[others] - x_matrix(clean)[others]).max() <= 1e-9
+
+
+# --- dynamics hook (issue E) ------------------------------------------------------------------------
+
+
+def test_zero_rates_are_the_static_analysis_bit_for_bit(limb, demo_motion, demo_trial, x_default):
+    zeros = np.zeros((N_DEMO, limb.model.nv))
+    r = multi_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, velocities=zeros, accelerations=zeros)
+    assert np.array_equal(x_matrix(r), x_default)
+
+
+def test_rates_of_the_wrong_shape_raise(limb, demo_motion, demo_trial):
+    with pytest.raises(InvalidParameterError, match="velocities"):
+        multi_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, velocities=np.zeros((3, 15)))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_newton_euler_holds_with_the_inertial_wrenches(limb, demo_motion, demo_trial, seed):
+    """At a closed configuration with random v (closure-consistent) and a: each bone's Newton–Euler equation."""
+    rng = np.random.default_rng(seed)
+    k = int(rng.integers(N_DEMO))
+    q = ph.perturbed_configuration(limb, demo_motion.q[k], rng.normal(size=3) * [0.01, 0.01, 0.1])
+    assert q is not None
+    jc = ClosureEvaluator(limb).twist_jacobian_at(q)
+    v = scipy.linalg.null_space(jc) @ rng.normal(size=3) * 2.0
+    a = rng.normal(size=limb.model.nv) * 5.0
+    Fd, Td7 = demo_trial.Fd_N[k], demo_trial.Td7_Nm[k]
+    problem = SharingProblemBuilder(limb).build(q, Fd, Td7, velocity=v, acceleration=a)
+    x_opt = LoadSharingSolver().solve(problem).x[0]
+    for x in (x_opt, problem.x(rng.normal(size=(1, 6)) * 10)[0]):
+        w = ph.wrenches_from_vector(x)
+        res = newton_euler_residuals(limb, q, v, a, w, Fd, Td7)
+        assert max(np.abs(r).max() for r in res.values()) <= ph.tolerance(np.abs(x).max())
+        static = ph.equilibrium_residuals(limb, q, w, Fd, Td7)
+        assert max(np.abs(r).max() for r in static.values()) > 1e-2  # the inertial wrenches matter here

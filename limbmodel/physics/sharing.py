@@ -1,14 +1,30 @@
-"""Multi-actuator force analysis: the load-sharing QP of spec §5, solved by ProxSuite.
+"""Multi-actuator force analysis: the load-sharing QP of spec §5, on the model's own Pinocchio physics.
 
-Every joint direction is actuated. The 24 variables are F12, T12, F32, T32, F42,
-T42, F43, T43 (frame 0; N, N·m); the 18 equality constraints are the equilibrium
-equations (3)-(6), (25)-(26). The objective is
+Every joint direction is actuated. The 24 variables x are F12, T12, F32, T32, F42, T42,
+F43, T43 (frame 0; N, N·m; :data:`limbmodel.names.QP_VARIABLES`). The objective is
 
-    J = s1² w1 |F43|² + w2 |T12|² + w3 |T32|² + w4 |T43|² + w5 |T42|²   (SI units).
+    J = s1² w1 |F43|² + w2 |T12|² + w3 |T32|² + w4 |T43|² + w5 |T42|²   (SI units),
 
-Build a :class:`SharingProblem` per frame with :meth:`SharingProblemBuilder.build`,
-then solve it with :class:`LoadSharingSolver`, which keeps one ProxSuite QP and
-warm-starts it from the previous frame.
+subject to the Newton–Euler equations of the three bones with loop 1 carrying nothing
+(F13 = T13 = 0: the robot acts through F_d, T_d alone). Those equations are not written
+here: with loop 1 free, the feasible set is exactly
+
+    x = x0 + N y,    y = (F43, T43), the loop-2 wrench (frame 0, torque about J_Dr),
+
+where x0 (24) are the joint wrenches of the cut tree from ``rnea`` with gravity, the robot
+load and (optionally) inertia, and N (24, 6) is how the loop-2 wrench reaches each joint
+(:meth:`limbmodel.physics.statics.Statics.open_tree_wrenches` and
+:meth:`~limbmodel.physics.statics.Statics.loop_wrench_map`, the machinery of the
+three-actuator statics). Masses, mass centres and inertias come from the loaded model only.
+
+Without bounds the QP is a 6-variable weighted least-squares problem with an exact
+solution (the normal equations, solved for all frames at once). With bounds
+(``{'T32x_Nm': (lo, hi)}``), ProxSuite solves the 6-variable QP with the bounded rows of
+x0 + N y as inequalities, warm-started from the previous frame. Equilibrium holds to
+round-off in both cases, by construction.
+
+Build a :class:`SharingProblem` with :class:`SharingProblemBuilder`, solve it with
+:class:`LoadSharingSolver`; :func:`multi_actuator` does both for a trial.
 """
 
 from __future__ import annotations
@@ -17,7 +33,6 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
 from proxsuite import proxqp
 
 from limbmodel.errors import InvalidParameterError
@@ -26,8 +41,13 @@ from limbmodel.names import MULTI_ACTUATOR_JOINTS, PAPER_S1_M
 from limbmodel.names import QP_VARIABLES as VARIABLES
 from limbmodel.physics.kinematics import Motion
 from limbmodel.physics.results import JointWrenches, MultiActuatorResult
-from limbmodel.physics.statics import check_load_scale
+from limbmodel.physics.statics import Statics, check_load_scale
 from limbmodel.status import Status
+
+N_VARIABLES = len(VARIABLES)  # 24
+N_LOOP = 6  # the loop-2 wrench y = (F43, T43)
+RADIOULNAR_LOOP = "radioulnar"
+_Y = VARIABLES.index("F43x_N")  # 18: F43, T43 = y are the last six variables
 
 
 @dataclass(frozen=True)
@@ -53,18 +73,21 @@ class SharingWeights:
                     "with a zero weight the objective is no longer strictly convex on the feasible set"
                 )
 
+    def hessian_diagonal(self) -> np.ndarray:
+        """h (24,) with J = ½ Σ h_i x_i², in VARIABLES order."""
+        diag = {"12": (0.0, self.w2), "32": (0.0, self.w3), "42": (0.0, self.w5), "43": (self.s1**2 * self.w1, self.w4)}
+        return 2.0 * np.concatenate([np.repeat(diag[j], 3) for j in MULTI_ACTUATOR_JOINTS])
+
     def hessian(self) -> np.ndarray:
         """H (24, 24) with J = ½ xᵀ H x."""
-        diag = {"12": (0.0, self.w2), "32": (0.0, self.w3), "42": (0.0, self.w5), "43": (self.s1**2 * self.w1, self.w4)}
-        d = np.concatenate([np.repeat(diag[j], 3) for j in MULTI_ACTUATOR_JOINTS])
-        return np.diag(2.0 * d)
+        return np.diag(self.hessian_diagonal())
 
 
 def bounds_arrays(bounds: Mapping[str, tuple[float, float]] | None) -> tuple[np.ndarray, np.ndarray] | None:
     """Lower and upper bounds (24,) from ``{'T32x_Nm': (-5, 5), ...}``; None if no bounds."""
     if not bounds:
         return None
-    lower, upper = np.full(24, -np.inf), np.full(24, np.inf)
+    lower, upper = np.full(N_VARIABLES, -np.inf), np.full(N_VARIABLES, np.inf)
     for name, (lo, hi) in bounds.items():
         if name not in VARIABLES:
             raise InvalidParameterError(f"unknown QP variable '{name}'; valid names are: {', '.join(VARIABLES)}")
@@ -75,177 +98,341 @@ def bounds_arrays(bounds: Mapping[str, tuple[float, float]] | None) -> tuple[np.
     return lower, upper
 
 
-def _cross(a: list[float], b: list[float]) -> tuple[float, float, float]:
-    """Cross product of two 3-vectors given as plain floats."""
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-@dataclass
+@dataclass(frozen=True)
 class SharingProblem:
-    """One frame's QP: minimise ½ xᵀHx subject to A x = b (and lower ≤ x ≤ upper)."""
+    """The load-sharing QP of n frames, on its feasible set: minimise ½ xᵀ diag(h) x over x = x0 + N y.
 
-    H: np.ndarray
-    A: np.ndarray
-    b: np.ndarray
+    ``x0`` (n, 24) and ``N`` (n, 24, 6) per frame (SI, VARIABLES order); ``hessian_diagonal``
+    h (24,); ``lower``/``upper`` (24,) bounds on x, or None. A frame whose x0 or N is not
+    finite (no configuration, or an absurd load) cannot be solved.
+    """
+
+    x0: np.ndarray
+    N: np.ndarray
+    hessian_diagonal: np.ndarray
     lower: np.ndarray | None = None
     upper: np.ndarray | None = None
 
+    def __len__(self) -> int:
+        return len(self.x0)
+
+    @property
+    def H(self) -> np.ndarray:
+        """H (24, 24) with J = ½ xᵀ H x."""
+        return np.diag(self.hessian_diagonal)
+
+    @property
+    def has_bounds(self) -> bool:
+        return self.lower is not None
+
+    def x(self, y: np.ndarray) -> np.ndarray:
+        """The joint wrenches x (n, 24) of loop-2 wrenches y (n, 6): every one meets equilibrium."""
+        return self.x0 + np.matmul(self.N, y[..., None])[..., 0]
+
 
 class SharingProblemBuilder:
-    """Builds the equilibrium constraints (3)-(6), (25)-(26) at a configuration from Pinocchio's frames.
+    """Builds :class:`SharingProblem` from the model's Pinocchio physics (one :class:`Statics`).
 
-    ``A`` has constant identity blocks and four moment-arm blocks ``[r]×`` that change
-    with the configuration; :meth:`build` rewrites only those in its template and
-    returns a problem with its own copies.
+    x0 is :meth:`Statics.open_tree_wrenches` (rnea with gravity, the robot load and inertia);
+    N is minus :meth:`Statics.loop_wrench_map` of the radioulnar loop: y = (F43, T43) is what
+    the radius receives at J_Dr (c1's origin), the Cr chain's tip receives −y. The rows of
+    F43, T43 are y itself (x0 = 0, N = I there).
     """
 
-    # Column offset of each variable block in x: F12, T12, F32, T32, F42, T42, F43, T43.
-    _COL = {name: 3 * i for i, name in enumerate(("F12", "T12", "F32", "T32", "F42", "T42", "F43", "T43"))}
-    # Each equation block: (first row, [(variable block, sign)]), spec eqs. (3)-(6), (25), (26).
-    _IDENTITY_BLOCKS = (
-        (0, (("F12", 1), ("F32", 1), ("F42", 1))),  # humerus force (3)
-        (3, (("T12", 1), ("T32", 1), ("T42", 1))),  # humerus moment about J_A (4)
-        (6, (("F42", -1), ("F43", -1))),  # ulna force (5)
-        (9, (("T42", -1), ("T43", -1))),  # ulna moment about J_C (6)
-        (12, (("F32", -1), ("F43", 1))),  # radius force (25)
-        (15, (("T32", -1), ("T43", 1))),  # radius moment about J_B (26)
-    )
-    # Moment-arm blocks sign·[r]×: r_AB×F32, r_AC×F42 in (4); −(J_Dr−J_C)×F43 in (6); r_BD×F43 in (26).
-    _ARM_BLOCKS = ((3, "F32", 1.0), (3, "F42", 1.0), (9, "F43", -1.0), (15, "F43", 1.0))
-    # The off-diagonal entries of [r]×, row by row: (0,1) = -z, (0,2) = y, (1,0) = z, (1,2) = -x, ...
-    _SKEW_ROWS = np.array([0, 0, 1, 1, 2, 2])
-    _SKEW_COLS = np.array([1, 2, 0, 2, 0, 1])
-
-    def __init__(self, limb: LimbModel, weights: SharingWeights | None = None, bounds=None):
+    def __init__(
+        self,
+        limb: LimbModel,
+        weights: SharingWeights | None = None,
+        bounds: Mapping[str, tuple[float, float]] | None = None,
+    ):
         self.limb = limb
         self.weights = weights or SharingWeights()
-        model = limb.model
-        self._humerus, self._radius, self._ulna = (model.getJointId(n) for n in ("theta3", "theta6", "theta8"))
-        p = limb.params
-        # Vectors fixed in the radius frame 7: J_B -> J_Dr, J_B -> J_E, J_B -> radius COM.
-        self._radius_local = np.array([p.r7_BD, p.r7_BE, model.inertias[self._radius].lever])
-        self._com2_local = model.inertias[self._humerus].lever.copy()
-        self._com4_local = model.inertias[self._ulna].lever.copy()
-        g = p.gravity
-        self._weights = np.array([p.m2_kg * g, p.m4_kg * g, p.m3_kg * g])  # humerus, ulna, radius weights, N
-        self._weights_f = self._weights.tolist()
+        self.statics = Statics(limb)
+        self.hessian_diagonal = self.weights.hessian_diagonal()
+        self.hessian_diagonal.setflags(write=False)
         box = bounds_arrays(bounds)
-        self.H = self.weights.hessian()
         self.lower, self.upper = box if box is not None else (None, None)
-        a = np.zeros((18, 24))
-        for row, blocks in self._IDENTITY_BLOCKS:
-            for var, sign in blocks:
-                c = self._COL[var]
-                a[row : row + 3, c : c + 3] = sign * np.eye(3)
-        self._A = a
-        self._arm_flat = np.concatenate(
-            [(row + self._SKEW_ROWS) * 24 + self._COL[var] + self._SKEW_COLS for row, var, _ in self._ARM_BLOCKS]
-        )
-        self._arm_block_signs = [sign for _, _, sign in self._ARM_BLOCKS]
-        self._b = np.zeros(18)
-        self._b[0:3] = -self._weights[0]
-        self._b[6:9] = -self._weights[1]
+        self._loop = [c.name for c in limb.closures].index(RADIOULNAR_LOOP)
+        self._wrenches = np.zeros((len(MULTI_ACTUATOR_JOINTS) + 1, 6))  # + F13, T13 (loop 1 carries nothing)
+        self._map = np.zeros((len(MULTI_ACTUATOR_JOINTS) + 1, 6, N_LOOP))
 
-    def build(self, q: np.ndarray, Fd_N: np.ndarray, Td7_Nm: np.ndarray) -> SharingProblem:
-        """The QP at configuration q under the robot load (``Fd_N`` frame 0, N; ``Td7_Nm`` frame 7, N·m)."""
-        model, data = self.limb.model, self.limb.data
-        pin.forwardKinematics(model, data, q)
-        m_humerus, m_radius, m_ulna = data.oMi[self._humerus], data.oMi[self._radius], data.oMi[self._ulna]
-        p_a, p_b, p_c = m_humerus.translation, m_radius.translation, m_ulna.translation
-        r07 = m_radius.rotation
-        r_bd, r_be, r_b3m = self._radius_local @ r07.T  # J_B -> J_Dr, J_B -> J_E, J_B -> COM3 in frame 0
-        r_a2m = m_humerus.rotation @ self._com2_local
-        r_c4m = m_ulna.rotation @ self._com4_local
-        pa, pb, pc, bd = p_a.tolist(), p_b.tolist(), p_c.tolist(), r_bd.tolist()
-        arms = (  # r_AB, r_AC, J_Dr - J_C, r_BD
-            (pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]),
-            (pc[0] - pa[0], pc[1] - pa[1], pc[2] - pa[2]),
-            (pb[0] + bd[0] - pc[0], pb[1] + bd[1] - pc[1], pb[2] + bd[2] - pc[2]),
-            bd,
-        )
-        values = []
-        for (x, y, z), s in zip(arms, self._arm_block_signs, strict=True):
-            values += (-s * z, s * y, s * z, -s * x, -s * y, s * x)  # s·[r]× row by row, off-diagonal
-        self._A.flat[self._arm_flat] = values
-        # The right-hand side in plain floats: at this size, several times faster than NumPy calls.
-        w2, w4, w3 = self._weights_f
-        fd = Fd_N.tolist()
-        td0 = (r07 @ Td7_Nm).tolist()
-        m2, m4 = _cross(r_a2m.tolist(), w2), _cross(r_c4m.tolist(), w4)
-        me, m3 = _cross(r_be.tolist(), fd), _cross(r_b3m.tolist(), w3)
-        b = self._b
-        b[3:6] = (-m2[0], -m2[1], -m2[2])
-        b[9:12] = (-m4[0], -m4[1], -m4[2])
-        b[12:15] = (-fd[0] - w3[0], -fd[1] - w3[1], -fd[2] - w3[2])
-        b[15:18] = (-td0[0] - me[0] - m3[0], -td0[1] - me[1] - m3[1], -td0[2] - me[2] - m3[2])
-        return SharingProblem(self.H, self._A.copy(), b.copy(), self.lower, self.upper)
+    @property
+    def H(self) -> np.ndarray:
+        """H (24, 24) with J = ½ xᵀ H x."""
+        return np.diag(self.hessian_diagonal)
+
+    def build(
+        self,
+        q: np.ndarray,
+        Fd_N: np.ndarray,
+        Td7_Nm: np.ndarray,
+        velocity: np.ndarray | None = None,
+        acceleration: np.ndarray | None = None,
+    ) -> SharingProblem:
+        """The QP of one frame (n = 1) at configuration q under the robot load.
+
+        ``Fd_N`` frame 0 (N); ``Td7_Nm`` frame 7 (N·m); optional joint ``velocity`` and
+        ``acceleration`` (nv, Pinocchio order, rad/s, m/s and /s²; None = static).
+        """
+        x0, N = np.empty((1, N_VARIABLES)), np.empty((1, N_VARIABLES, N_LOOP))
+        self._fill(q, Fd_N, Td7_Nm, velocity, acceleration, x0[0], N[0])
+        return SharingProblem(x0, N, self.hessian_diagonal, self.lower, self.upper)
+
+    def build_frames(
+        self,
+        q: np.ndarray,
+        Fd_N: np.ndarray,
+        Td7_Nm: np.ndarray,
+        velocities: np.ndarray | None = None,
+        accelerations: np.ndarray | None = None,
+        frames: np.ndarray | None = None,
+        progress: Callable[[int, int], None] | None = None,
+    ) -> SharingProblem:
+        """The QP of every frame: q (n, nq), loads (n, 3), optional rates (n, nv).
+
+        Only the frames in the boolean mask ``frames`` (default all) are built; the others
+        are NaN. ``progress(done, n)`` is called once per frame.
+        """
+        n = len(q)
+        x0, N = np.full((n, N_VARIABLES), np.nan), np.full((n, N_VARIABLES, N_LOOP), np.nan)
+        for k in range(n):
+            if frames is None or frames[k]:
+                v = None if velocities is None else velocities[k]
+                a = None if accelerations is None else accelerations[k]
+                self._fill(q[k], Fd_N[k], Td7_Nm[k], v, a, x0[k], N[k])
+            if progress is not None:
+                progress(k + 1, n)
+        return SharingProblem(x0, N, self.hessian_diagonal, self.lower, self.upper)
+
+    def _fill(self, q, Fd_N, Td7_Nm, velocity, acceleration, x0: np.ndarray, N: np.ndarray) -> None:
+        st, w, m = self.statics, self._wrenches, self._map
+        st.open_tree_wrenches(q, Fd_N, Td7_Nm, w, velocity, acceleration)
+        st.loop_wrench_map(self._loop, m)
+        x0[:_Y] = w[:3].ravel()  # F12, T12, F32, T32, F42, T42: the VARIABLES order
+        np.negative(m[:3].reshape(_Y, N_LOOP), out=N[:_Y])
+        # F43, T43 are y itself: what the radius receives at J_Dr (c1's origin), T43 about J_Dr (spec §5).
+        # (Statics reports the Cr joint's wrench about the ulna-side point, equal only on a closed loop.)
+        x0[_Y:] = 0.0
+        N[_Y:] = np.eye(N_LOOP)
 
 
 @dataclass
 class SharingSolution:
-    """One frame's QP solution: x (24, SI), objective J, status, residuals, iterations."""
+    """Solutions of n frames: x (n, 24, SI), y = (F43, T43) (n, 6), objective J, status and residuals.
+
+    ``primal_residual`` is the largest bound violation (N, N·m; 0 without bounds): equilibrium
+    holds by construction. ``dual_residual`` is the max-abs stationarity residual on the
+    feasible set, Nᵀ(H x + ν). ``bound_multipliers`` ν (n, 24; 0 off the bounded rows,
+    > 0 at an active upper bound, < 0 at a lower one) or None without bounds.
+    ``iterations`` are ProxSuite's (total inner) iterations, 0 for an exact solve.
+    """
 
     x: np.ndarray
-    objective: float
-    status: str
-    primal_residual: float
-    dual_residual: float
-    iterations: int
+    y: np.ndarray
+    objective: np.ndarray
+    status: np.ndarray
+    primal_residual: np.ndarray
+    dual_residual: np.ndarray
+    iterations: np.ndarray
+    bound_multipliers: np.ndarray | None = None
 
 
 class LoadSharingSolver:
-    """One ProxSuite dense QP kept across a trial and warm-started from the previous frame.
+    """Solves :class:`SharingProblem`: exactly without bounds, with one warm-started ProxSuite QP with bounds.
 
-    ``eps_abs`` is ProxSuite's absolute tolerance on the primal and dual residuals
-    (N, N·m).
+    With bounds each frame is the 6-variable QP in y, scaled by s = max(1, |x0|∞) so that
+    ``eps_abs`` (ProxSuite's tolerance on that scaled problem) is relative for large loads.
+    ``max_iter`` caps ProxSuite's outer iterations and ``max_iter_in`` the inner ones of
+    each, so a frame costs at most ``max_iter · max_iter_in`` Newton steps. A frame starts
+    from the previous frame's result, unless that frame was not ``ok`` or could not be
+    solved (it then starts cold, from a fresh QP), or after :meth:`reset`.
+
+    Status of a bounded frame: ``ok`` when ProxSuite meets its tolerance; ``infeasible``
+    only for a proven infeasibility: ProxSuite's PRIMAL_INFEASIBLE (or closest feasible),
+    a bound on a variable that no y moves (e.g. F12, fixed by gravity and the load) and
+    that x0 violates, or, after the iteration cap, a linear program proving the bounds
+    cannot be met; otherwise ``max_iterations``. ProxSuite's DUAL_INFEASIBLE (an objective
+    unbounded below) cannot hold for this strictly convex objective and can only come
+    from numerical failure, so it is reported as ``max_iterations``: not solved, not
+    proven infeasible. A frame with a non-finite x0, N or solution is ``non_finite``.
     """
 
     _STATUS = {
         proxqp.QPSolverOutput.PROXQP_SOLVED: Status.OK,
         proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE: Status.INFEASIBLE,
         proxqp.QPSolverOutput.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE: Status.INFEASIBLE,
-        proxqp.QPSolverOutput.PROXQP_DUAL_INFEASIBLE: "dual_infeasible",
+        proxqp.QPSolverOutput.PROXQP_DUAL_INFEASIBLE: Status.MAX_ITERATIONS,
         proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED: Status.MAX_ITERATIONS,
     }
 
-    INFEASIBLE_RESIDUAL = 1e-6
-    """A frame that stops at the iteration limit with a primal residual above this (N, N·m) is infeasible."""
+    def __init__(self, eps_abs: float = 1e-10, max_iter: int = 200, max_iter_in: int = 50):
+        if not (np.isfinite(eps_abs) and eps_abs > 0):
+            raise InvalidParameterError(f"eps_abs must be a finite number > 0, got {eps_abs}")
+        if not (max_iter >= 1 and max_iter_in >= 1):
+            raise InvalidParameterError(f"max_iter and max_iter_in must be >= 1, got {max_iter}, {max_iter_in}")
+        self.eps_abs = float(eps_abs)
+        self.max_iter = int(max_iter)
+        self.max_iter_in = int(max_iter_in)
+        self._qp: proxqp.dense.QP | None = None  # None: the next bounded frame starts cold
 
-    def __init__(self, has_bounds: bool = False, eps_abs: float = 1e-10, max_iter: int = 200, max_iter_in: int = 50):
-        self.has_bounds = has_bounds
-        self.qp = proxqp.dense.QP(24, 18, 0, has_bounds, proxqp.dense.HessianType.Diagonal)
-        self.qp.settings.eps_abs = eps_abs
-        self.qp.settings.eps_rel = 0.0
-        self.qp.settings.max_iter = max_iter
-        self.qp.settings.max_iter_in = max_iter_in  # bounds ProxSuite's total work on an infeasible frame
-        self.qp.settings.verbose = False
-        self._initialized = False
-        self._g = np.zeros(24)
+    def reset(self) -> None:
+        """Make the next bounded frame start cold."""
+        self._qp = None
 
     def solve(self, problem: SharingProblem) -> SharingSolution:
-        """Solve one frame's QP, warm-started from the previous solution."""
-        qp = self.qp
-        if (problem.lower is not None) != self.has_bounds:
-            raise InvalidParameterError(f"this solver was built with has_bounds={self.has_bounds}")
-        box = {"l_box": problem.lower, "u_box": problem.upper} if self.has_bounds else {}
-        if not self._initialized:
-            qp.init(H=problem.H, g=self._g, A=problem.A, b=problem.b, **box)
+        """Solve every frame of ``problem``, in order."""
+        n = len(problem)
+        h = problem.hessian_diagonal
+        finite = np.isfinite(problem.x0).all(axis=1) & np.isfinite(problem.N).all(axis=(1, 2))
+        y = np.full((n, N_LOOP), np.nan)
+        with np.errstate(all="ignore"):  # an absurd load overflows; its frame becomes non_finite
+            hn = h[:, None] * problem.N[finite]  # H N
+            normal = np.matmul(problem.N[finite].transpose(0, 2, 1), hn)  # Nᵀ H N (m, 6, 6)
+            gradient = np.matmul(hn.transpose(0, 2, 1), problem.x0[finite][..., None])[..., 0]  # Nᵀ H x0
+            ok_normal = np.isfinite(normal).all(axis=(1, 2)) & np.isfinite(gradient).all(axis=1)
+            finite[np.flatnonzero(finite)[~ok_normal]] = False
+            normal, gradient = normal[ok_normal], gradient[ok_normal]
+            y[finite] = _solve_normal_equations(normal, gradient)
+        ok_y = np.isfinite(y[finite]).all(axis=1)  # an overflow in the solve: not solvable either
+        finite[np.flatnonzero(finite)[~ok_y]] = False
+        normal, gradient = normal[ok_y], gradient[ok_y]
+        status = np.full(n, Status.OK, dtype=object)
+        iterations = np.zeros(n, dtype=int)
+        multipliers = None
+        if problem.has_bounds:
+            multipliers = np.zeros((n, N_VARIABLES))
+            row = np.cumsum(finite) - 1  # frame k's row in normal, gradient
+            for k in range(n):
+                if not finite[k]:
+                    self.reset()  # nothing to warm-start from
+                    continue
+                i = row[k]
+                status[k], y[k], multipliers[k], iterations[k] = self._solve_bounded(
+                    problem.x0[k], problem.N[k], normal[i], gradient[i], y[k], problem.lower, problem.upper
+                )
+        with np.errstate(all="ignore"):
+            x = problem.x(y)
+            bad = ~finite | ~np.isfinite(x).all(axis=1)
+            status[bad & (status == Status.OK)] = Status.NON_FINITE
+            status[~finite] = Status.NON_FINITE
+            stationarity = h * x if multipliers is None else h * x + multipliers
+            dual = np.abs(np.matmul(problem.N.transpose(0, 2, 1), stationarity[..., None])[..., 0]).max(axis=1)
+            primal = np.zeros(n)
+            if problem.has_bounds:
+                primal = np.maximum(np.maximum(problem.lower - x, x - problem.upper), 0.0).max(axis=1)
+            objective = 0.5 * (h * x * x).sum(axis=1)
+        failed = status != Status.OK
+        x[failed], y[failed], objective[failed] = np.nan, np.nan, np.nan
+        return SharingSolution(x, y, objective, status, primal, dual, iterations, multipliers)
+
+    def _solve_bounded(self, x0, N, normal, gradient, y_free, lower, upper):
+        """One bounded frame: (status, y, bound multipliers (24,), iterations); resets after a frame not ok."""
+        nu = np.zeros(N_VARIABLES)
+        rows = np.flatnonzero(np.isfinite(lower) | np.isfinite(upper))
+        scale = max(1.0, float(np.abs(x0).max()))
+        tol = self.eps_abs * scale
+        fixed = rows[~N[rows].any(axis=1)]  # variables no loop-2 wrench moves: x = x0 whatever y
+        if np.any(x0[fixed] < lower[fixed] - tol) or np.any(x0[fixed] > upper[fixed] + tol):
+            self.reset()
+            return Status.INFEASIBLE, y_free, nu, 0
+        free = rows[N[rows].any(axis=1)]
+        if free.size == 0:
+            return Status.OK, y_free, nu, 0
+        C = N[free]
+        lo, hi = (lower[free] - x0[free]) / scale, (upper[free] - x0[free]) / scale
+        g = gradient / scale
+        qp = self._qp
+        if qp is None or qp.model.n_in != free.size:
+            qp = proxqp.dense.QP(N_LOOP, 0, free.size)
+            qp.settings.eps_abs = self.eps_abs
+            qp.settings.eps_rel = 0.0
+            qp.settings.max_iter = self.max_iter
+            qp.settings.max_iter_in = self.max_iter_in
+            qp.settings.verbose = False
+            qp.init(H=normal, g=g, C=C, l=lo, u=hi)
             qp.solve()
             # Only once a first result exists: warm-starting from none crashes ProxSuite 0.8.
             qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-            self._initialized = True
+            self._qp = qp
         else:
-            qp.update(A=problem.A, b=problem.b, **box)
+            qp.update(H=normal, g=g, C=C, l=lo, u=hi)
             qp.solve()
-        res = qp.results
-        info = res.info
-        status = self._STATUS.get(info.status, str(info.status))
-        # ProxSuite's residuals are max-abs norms on the unscaled problem: equilibrium and bounds
-        # (primal), stationarity H x + A^T y + z (dual). The tests recheck KKT independently.
-        primal, dual = float(info.pri_res), float(info.dua_res)
-        if status == Status.MAX_ITERATIONS and primal > self.INFEASIBLE_RESIDUAL:
-            status = Status.INFEASIBLE  # equilibrium and bounds cannot be met together
-        return SharingSolution(res.x.copy(), float(info.objValue), status, primal, dual, int(info.iter))
+        info = qp.results.info
+        status = self._STATUS.get(info.status, Status.MAX_ITERATIONS)
+        if info.status == proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED and _proven_infeasible(C, lo, hi):
+            status = Status.INFEASIBLE
+        if status != Status.OK:
+            self.reset()
+            return status, scale * qp.results.x, nu, int(info.iter)
+        y, z = _polish(normal, g, C, lo, hi, qp.results.x, qp.results.z)
+        nu[free] = scale * z
+        return status, scale * y, nu, int(info.iter)
+
+
+def _polish(normal, g, C, lo, hi, y, z, slack: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+    """ProxSuite's (y, z) made exact: the KKT system of its active set, kept only if it verifies.
+
+    The active rows (z ≠ 0, at the upper bound if z > 0; or outside a bound within ProxSuite's
+    tolerance) become equalities; the solution of that KKT system is the QP's exact solution
+    if it meets every bound (to ``slack``, scaled units) and its multipliers keep their signs
+    (to ``slack`` times the gradient); otherwise ProxSuite's own result is kept.
+    """
+    cy = C @ y
+    side = np.where(z > 0, 1.0, np.where(z < 0, -1.0, np.where(cy > hi, 1.0, np.where(cy < lo, -1.0, 0.0))))
+    active = np.flatnonzero(side)
+    if active.size == 0:
+        return y, z
+    side = side[active]
+    m = active.size
+    kkt = np.block([[normal, C[active].T], [C[active], np.zeros((m, m))]])
+    rhs = np.concatenate([-g, np.where(side > 0, hi[active], lo[active])])
+    try:
+        sol = np.linalg.solve(kkt, rhs)
+    except np.linalg.LinAlgError:  # degenerate active set (dependent rows): keep ProxSuite's result
+        return y, z
+    y_exact, mu = sol[:N_LOOP], sol[N_LOOP:]
+    cy = C @ y_exact
+    if (
+        np.all(side * mu >= -slack * max(1.0, np.abs(g).max()))
+        and np.all(cy >= lo - slack)
+        and np.all(cy <= hi + slack)
+    ):
+        z_exact = np.zeros_like(z)
+        z_exact[active] = mu
+        return y_exact, z_exact
+    return y, z
+
+
+def _solve_normal_equations(normal: np.ndarray, gradient: np.ndarray) -> np.ndarray:
+    """y (m, 6) with (Nᵀ H N) y = −Nᵀ H x0, for all frames at once, Jacobi-scaled (the weights span decades)."""
+    if len(normal) == 0:
+        return np.zeros((0, N_LOOP))
+    d = 1.0 / np.sqrt(np.diagonal(normal, axis1=1, axis2=2))  # Nᵀ H N is positive definite: F43, T43 are weighted
+    scaled = normal * d[:, :, None] * d[:, None, :]
+    return d * np.linalg.solve(scaled, (-d * gradient)[..., None])[..., 0]
+
+
+def _proven_infeasible(C: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+    """True if a linear program (HiGHS) proves that no y meets lo ≤ C y ≤ hi."""
+    from scipy.optimize import linprog
+
+    keep_hi, keep_lo = np.isfinite(hi), np.isfinite(lo)
+    a = np.vstack([C[keep_hi], -C[keep_lo]])
+    b = np.concatenate([hi[keep_hi], -lo[keep_lo]])
+    lp = linprog(np.zeros(C.shape[1]), A_ub=a, b_ub=b, bounds=(None, None), method="highs")
+    return lp.status == 2  # 2: infeasible
+
+
+def _rates(values: np.ndarray | None, name: str, n: int, nv: int) -> np.ndarray | None:
+    """Joint velocities or accelerations (n, nv) as floats, or None; a wrong shape is an error."""
+    if values is None:
+        return None
+    values = np.asarray(values, dtype=float)
+    if values.shape != (n, nv):
+        raise InvalidParameterError(
+            f"{name} must have shape (frames, nv) = ({n}, {nv}) in Pinocchio's velocity order, got {values.shape}"
+        )
+    return values
 
 
 def multi_actuator(
@@ -257,44 +444,44 @@ def multi_actuator(
     load_scale: float = 1.0,
     bounds: Mapping[str, tuple[float, float]] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    velocities: np.ndarray | None = None,
+    accelerations: np.ndarray | None = None,
+    solver: LoadSharingSolver | None = None,
 ) -> MultiActuatorResult:
     """Multi-actuator (load-sharing) analysis of a solved motion.
 
     ``Fd_N`` (N, 3) in frame 0 (N) and ``Td7_Nm`` (N, 3) in frame 7 (N·m) are scaled
     by ``load_scale``. ``bounds`` optionally bounds QP variables by name, in SI,
-    e.g. ``{'T32x_Nm': (-5.0, 5.0)}`` for a physiological torque limit.
+    e.g. ``{'T32x_Nm': (-5.0, 5.0)}`` for a physiological torque limit. ``velocities`` and
+    ``accelerations`` (N, nv; Pinocchio order) add the bones' inertial wrenches (None: static).
+    ``solver`` sets ProxSuite's tolerance and caps (default :class:`LoadSharingSolver`).
+    Frames the displacement analysis did not solve keep their status.
     """
     check_load_scale(load_scale)
+    n, nv = len(motion), limb.model.nv
+    velocities = _rates(velocities, "velocities", n, nv)
+    accelerations = _rates(accelerations, "accelerations", n, nv)
     builder = SharingProblemBuilder(limb, weights, bounds)
-    solver = LoadSharingSolver(has_bounds=builder.lower is not None)
-    n = len(motion)
-    x_all = np.full((n, 24), np.nan)
-    objective = np.full(n, np.nan)
-    primal, dual = np.full(n, np.nan), np.full(n, np.nan)
-    iterations = np.zeros(n, dtype=int)
+    solver = solver or LoadSharingSolver()
     status = np.array(motion.status, dtype=object)
+    run = status == Status.OK
     Fd = load_scale * np.asarray(Fd_N, float)
     Td = load_scale * np.asarray(Td7_Nm, float)
-    for k in range(n):
-        if status[k] == Status.OK:
-            sol = solver.solve(builder.build(motion.q[k], Fd[k], Td[k]))
-            status[k] = sol.status if np.isfinite(sol.x).all() else Status.NON_FINITE
-            objective[k], primal[k], dual[k], iterations[k] = (
-                sol.objective, sol.primal_residual, sol.dual_residual, sol.iterations,
-            )  # fmt: skip
-            x_all[k] = sol.x
-        if progress is not None:
-            progress(k + 1, n)
+    with np.errstate(all="ignore"):  # an absurd load is that frame's non_finite status, not a warning
+        problem = builder.build_frames(motion.q, Fd, Td, velocities, accelerations, frames=run, progress=progress)
+    solver.reset()
+    sol = solver.solve(problem)  # a skipped frame is NaN: the solver starts the next one cold
+    status[run] = sol.status[run]
     bad = status != Status.OK
-    x_all[bad] = np.nan
-    objective[bad] = np.nan
+    x_all, objective = sol.x, sol.objective
+    x_all[bad], objective[bad] = np.nan, np.nan
     return MultiActuatorResult(
         t_s=motion.t_s.copy(),
         wrenches=JointWrenches.from_array(x_all.reshape(n, len(MULTI_ACTUATOR_JOINTS), 6), MULTI_ACTUATOR_JOINTS),
         objective=objective,
-        primal_residual=primal,
-        dual_residual=dual,
-        iterations=iterations,
+        primal_residual=np.where(run, sol.primal_residual, np.nan),
+        dual_residual=np.where(run, sol.dual_residual, np.nan),
+        iterations=sol.iterations,
         status=status.astype(str),
         load_scale=float(load_scale),
     )

@@ -80,6 +80,9 @@ class Statics:
         self._rotT = np.zeros((n_wrench, 3, 3))  # and the transpose of its rotation to frame 0
         self.open_tree_torque = np.zeros(model.nv)
         self._load_local = np.zeros(6)  # the robot's wrench on the radius, frame 7 about J_B
+        self._loop_maps = [
+            _loop_wrench_coefficients(model, c, self._wrench_ids, self._wrench_signs) for c in limb.closures
+        ]
 
     @property
     def constraint_jacobian(self) -> np.ndarray:
@@ -95,14 +98,18 @@ class Statics:
         """
         model, data = self.limb.model, self.limb.data
         self.closure.twist_jacobian_at(q)
-        f7 = data.oMi[self.radius_joint].rotation.T @ Fd_N
+        self._apply_robot_load(Fd_N, Td7_Nm)
+        self.open_tree_torque[:] = pin.rnea(model, data, q, self._zero, self._zero, self.fext)
+
+    def _apply_robot_load(self, Fd_N: np.ndarray, Td7_Nm: np.ndarray) -> None:
+        """Make the robot's load on the radius the only external force, at the placements in ``data``."""
+        f7 = self.limb.data.oMi[self.radius_joint].rotation.T @ Fd_N
         self._load_local[:3] = f7
         self._load_local[3:] = Td7_Nm + cross(self.r7_BE, f7)
         fext = self.fext
         for i in self._loaded:
             fext[i].vector = self._zero6
         fext[self.radius_joint].vector = self._load_local
-        self.open_tree_torque[:] = pin.rnea(model, data, q, self._zero, self._zero, fext)
 
     def joint_wrenches(self, q: np.ndarray, lam: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Run ``rnea`` with the robot load and loop wrenches ``lam`` (12); fill ``out`` (5, 6).
@@ -125,14 +132,86 @@ class Statics:
         for i in self._loaded:
             fext[i].vector = f[i]  # in place: fext[i] is a reference into the vector
         tau = pin.rnea(model, data, q, self._zero, self._zero, fext)
-        forces, placements = data.f, data.oMi
+        self._frame0_wrenches(out)
+        return tau
+
+    def _frame0_wrenches(self, out: np.ndarray) -> None:
+        """Fill ``out`` (5, 6) from the last ``rnea``'s ``data.f``: each joint's (F, T) in frame 0, with its sign."""
+        forces, placements = self.limb.data.f, self.limb.data.oMi
         local, rot_t = self._local, self._rotT
         for k, jid in enumerate(self._wrench_ids):
             local[k] = forces[jid].vector.reshape(2, 3)
             rot_t[k] = placements[jid].rotation.T
         # (F, T) rows of each local wrench, rotated to frame 0 (rows @ R^T), with the joint's sign.
         np.multiply(np.matmul(local, rot_t), self._wrench_signs, out=out.reshape(-1, 2, 3))
+
+    def open_tree_wrenches(
+        self,
+        q: np.ndarray,
+        Fd_N: np.ndarray,
+        Td7_Nm: np.ndarray,
+        out: np.ndarray,
+        velocity: np.ndarray | None = None,
+        acceleration: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Joint wrenches (5, 6) of the cut tree, both loops carrying nothing, into ``out``; returns tau (nv).
+
+        ``rnea(q, v, a)`` with the robot load (as in :meth:`update`) and no loop wrench: gravity,
+        the load and, with joint ``velocity``/``acceleration`` (nv, Pinocchio order; None = 0),
+        the bones' inertial wrenches. ``out`` rows as in :meth:`joint_wrenches`. Leaves ``data``
+        at q, ready for :meth:`loop_wrench_map`.
+        """
+        model, data = self.limb.model, self.limb.data
+        pin.forwardKinematics(model, data, q)
+        self._apply_robot_load(Fd_N, Td7_Nm)
+        v = self._zero if velocity is None else velocity
+        a = self._zero if acceleration is None else acceleration
+        tau = pin.rnea(model, data, q, v, a, self.fext)
+        self._frame0_wrenches(out)
         return tau
+
+    def loop_wrench_map(self, k: int, out: np.ndarray) -> np.ndarray:
+        """How closure k's wrench enters the joint wrenches: fill and return ``out`` (5, 6, 6).
+
+        ``lam0`` is closure k's wrench of :meth:`joint_wrenches` (the one cut frame c2's body
+        receives; c1's body receives −lam0) in frame-0 components, torque about c1's origin. Then
+        ``joint_wrenches(q, lam) = open_tree_wrenches + out @ lam0`` with lam_k = (R_0c1ᵀ F, R_0c1ᵀ T):
+        ``rnea`` carries an external wrench down to every joint that supports its body, here a
+        rigid shift from c1's origin to each joint centre. Uses the placements in ``data``
+        (call after :meth:`open_tree_wrenches` or :meth:`joint_wrenches` at the same q).
+        """
+        placements = self.limb.data.oMi
+        cm, identity, rows, ids, coef = self._loop_maps[k]
+        origin = placements[cm.joint1_id].act(cm.joint1_placement.translation)  # c1's origin, frame 0
+        arm = np.array([origin - placements[jid].translation for jid in ids])  # joints the wrench reaches
+        out[:] = identity
+        out[rows[:, None], 3 + _SKEW_ROWS, _SKEW_COLS] = (coef * _SKEW_SIGNS) * arm[:, _SKEW_COMPONENTS]
+        return out
+
+
+# [d]× (T' = T + d × F) entry by entry: rows, columns, the component of d and its sign.
+_SKEW_ROWS = np.array([0, 0, 1, 1, 2, 2])
+_SKEW_COLS = np.array([1, 2, 0, 2, 0, 1])
+_SKEW_COMPONENTS = np.array([2, 1, 2, 0, 1, 0])
+_SKEW_SIGNS = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
+
+
+def _loop_wrench_coefficients(model: pin.Model, closure, wrench_ids: list[int], wrench_signs: np.ndarray):
+    """(constraint model, identity blocks, reached rows, their joints, their coef) for ``loop_wrench_map``.
+
+    ``data.f`` of a joint carries minus every external wrench on its subtree, so reported
+    wrench k gets ``-sign_k`` times (+1 if c2's body is in its subtree) − (1 if c1's body is);
+    a side on the universe (joint 0) reaches no joint.
+    """
+    cm = closure.model
+    coef = np.zeros(len(wrench_ids))
+    for k, jid in enumerate(wrench_ids):
+        subtree = set(model.subtrees[jid])
+        carried = (cm.joint2_id in subtree and cm.joint2_id > 0) - (cm.joint1_id in subtree and cm.joint1_id > 0)
+        coef[k] = -float(wrench_signs[k, 0, 0]) * carried
+    rows = np.flatnonzero(coef)
+    identity = coef[:, None, None] * np.eye(6)  # the map's force and torque blocks; its [arm]× blocks vary
+    return cm, identity, rows, [wrench_ids[r] for r in rows], coef[rows, None]
 
 
 class ThreeActuatorSolver:
