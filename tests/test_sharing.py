@@ -439,7 +439,7 @@ def test_bounded_solution_meets_kkt_and_matches_scipy(limb, demo_motion, demo_tr
         )
         assert ref.success, ref.message
         assert 0.5 * x @ H @ x <= ref.fun * (1 + 1e-9) + 1e-15
-        np.testing.assert_allclose(x, ref.x, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(x, ref.x, rtol=0, atol=1e-5)  # SLSQP itself is good to ~1e-6 here
 
 
 # --- robustness ------------------------------------------------------------------------------------

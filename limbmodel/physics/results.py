@@ -69,12 +69,13 @@ class ThreeActuatorResult:
 class MultiActuatorResult:
     """Multi-actuator (load-sharing QP) force analysis of a trial.
 
-    ``objective`` is J of spec eq. (24) (SI units); ``primal_residual`` the max-abs
-    violation of equilibrium and bounds (N, N·m) and ``dual_residual`` the max-abs KKT
-    stationarity residual of the QP; ``iterations`` ProxSuite's iteration counts.
+    ``objective`` is J of spec eq. (24) (SI units); ``primal_residual`` the largest
+    bound violation (N, N·m; 0 without bounds: equilibrium holds by construction) and
+    ``dual_residual`` the max-abs stationarity residual on the feasible set;
+    ``iterations`` ProxSuite's iteration counts (0 for the exact solve without bounds).
     ``status`` is 'ok'; 'infeasible' where equilibrium and bounds cannot be met
-    together; 'max_iterations' where ProxSuite stopped short; or the displacement
-    status of a frame that has no configuration.
+    together; 'max_iterations' where ProxSuite stopped short; 'non_finite' for an
+    absurd load; or the displacement status of a frame that has no configuration.
     """
 
     t_s: np.ndarray
