@@ -365,8 +365,13 @@ class LoadSharingSolver:
             self.reset()
             return status, scale * qp.results.x, nu, int(info.iter)
         y, z = _polish(normal, g, C, lo, hi, qp.results.x, qp.results.z)
+        y = scale * y
+        with np.errstate(all="ignore"):
+            if not np.isfinite(x0 + N @ y).all():  # overflow: not ok, so no warm start from it
+                self.reset()
+                return Status.NON_FINITE, y, nu, int(info.iter)
         nu[free] = scale * z
-        return status, scale * y, nu, int(info.iter)
+        return status, y, nu, int(info.iter)
 
 
 def _polish(normal, g, C, lo, hi, y, z, slack: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
