@@ -1,7 +1,13 @@
 """Command-line interface: ``limbmodel analyze``, ``limbmodel demo``, ``limbmodel view``.
 
-Exit codes: 0 every frame solved, 1 some frames failed (results written with a
-per-frame status), 2 bad input (nothing written), 130 interrupted (nothing half-written).
+Exit codes: 0 every frame solved; 1 some frames failed (results written with a per-frame
+status); 2 bad input or another run holds ``--out`` (nothing changed); 3 an output could not
+be written (previous results untouched); 4 internal error (one line; ``--debug`` shows the
+traceback); 130 SIGINT, 143 SIGTERM, 129 SIGHUP: interrupted (previous results untouched).
+
+Every output of a run is staged beside ``--out`` and swapped in as one set only when all of it
+is written (:class:`limbmodel.io.files.ResultSet`). SIGINT, SIGTERM and SIGHUP are acted on
+between frames and files (:class:`InterruptGuard`).
 
 This module imports only the standard library and :mod:`limbmodel.names` at start-up:
 Ctrl-C is caught from the first moment of :func:`main`, and the heavy libraries load
@@ -15,58 +21,79 @@ import signal
 import sys
 import threading
 import time
+import traceback
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from limbmodel.errors import LimbModelError
+from limbmodel.errors import LimbModelError, OutputBusyError, OutputError
 from limbmodel.names import COORDINATES, DEFAULT_ACTUATORS, DEFAULT_SINGULAR_COND, PAPER_S1_M, QP_VARIABLES
 
 if TYPE_CHECKING:
     from limbmodel.pipeline import TrialAnalysis
 
-EXIT_OK, EXIT_FRAMES_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OK, EXIT_FRAMES_FAILED, EXIT_BAD_INPUT, EXIT_OUTPUT_FAILED, EXIT_INTERNAL_ERROR = 0, 1, 2, 3, 4
+EXIT_INTERRUPTED = 128 + signal.SIGINT
+"""Exit code after SIGINT (130); after another handled signal it is 128 + its number (SIGTERM 143)."""
+HANDLED_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
 TRIAL_COLUMNS_HELP = (
     "Trial CSV columns (units in the names): t_s, r1x_mm|r1x_m, r1y_mm|r1y_m, r1z_mm|r1z_m (constant), "
     "theta11_deg|theta11_rad, Fdx_N, Fdy_N, Fdz_N (frame 0), Tdx_Nm, Tdy_Nm, Tdz_Nm (frame 7)."
 )
 EXIT_CODES_HELP = (
     "Exit codes: 0 all frames solved; 1 some frames failed or singular (written with per-frame status); "
-    "2 bad input (nothing written); 130 interrupted (no half-written file)."
+    "2 bad input or --out in use by another run (nothing changed); 3 an output could not be written "
+    "(previous results untouched); 4 internal error (--debug shows the traceback); "
+    "130 (SIGINT) or 143 (SIGTERM) interrupted (previous results untouched). "
+    "All result files of a run replace the previous ones in --out together, or not at all."
 )
 DEMO_LOAD_SCALES = (1.0, 1.5, 2.0)
 
 
-class InterruptGuard:
-    """Turns Ctrl-C into a request acted on at safe points (between frames and files).
+class Interrupted(KeyboardInterrupt):
+    """A handled signal (SIGINT, SIGTERM, SIGHUP) acted on; ``signum`` says which."""
 
-    Python's default handler raises KeyboardInterrupt wherever the signal lands, even
-    inside a finalizer, where it is swallowed. Here the first Ctrl-C sets a flag that
-    :meth:`check` turns into KeyboardInterrupt; a second one interrupts at once.
+    def __init__(self, signum: int = signal.SIGINT):
+        super().__init__(signum)
+        self.signum = signum
+
+
+class InterruptGuard:
+    """Turns SIGINT, SIGTERM and SIGHUP into a request acted on at safe points (between frames and files).
+
+    Python's default handler raises KeyboardInterrupt wherever SIGINT lands, even inside a
+    finalizer, where it is swallowed, and SIGTERM kills at once. Here the first signal sets a
+    flag that :meth:`check` turns into :class:`Interrupted`; a second one interrupts at once.
     Only the main thread can install signal handlers; elsewhere the guard does nothing.
     """
 
     def __init__(self):
-        self.requested = False
-        self._previous = None
+        self.signum: int | None = None
+        self._previous: dict[int, object] = {}
         if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handle)
+            for sig in HANDLED_SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._handle)
+
+    @property
+    def requested(self) -> bool:
+        """Whether a handled signal arrived since the guard was installed."""
+        return self.signum is not None
 
     def _handle(self, signum, frame) -> None:
         if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
+            raise Interrupted(signum)
+        self.signum = signum
 
     def check(self) -> None:
-        """Raise KeyboardInterrupt if Ctrl-C was pressed since the guard was installed."""
-        if self.requested:
-            raise KeyboardInterrupt
+        """Raise :class:`Interrupted` if a handled signal arrived since the guard was installed."""
+        if self.signum is not None:
+            raise Interrupted(self.signum)
 
     def restore(self) -> None:
-        """Put back the previous SIGINT handler."""
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-            self._previous = None
+        """Put back the previous signal handlers."""
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
+        self._previous = {}
 
 
 class StderrProgress:
@@ -162,6 +189,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
                        help="condition number above which a three-actuator frame is singular "
                        f"(default {DEFAULT_SINGULAR_COND:g})")  # fmt: skip
         p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+        p.add_argument("--debug", action="store_true", help="on an internal error, print the full traceback")
 
     epilog = f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}"
     pa = sub.add_parser("analyze", help="analyze a trial CSV (spec §6 columns, units in the names)", epilog=epilog)
@@ -183,6 +211,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
     pv.add_argument("--forces", action="store_true", help="draw the multi-actuator joint-force arrows")
     pv.add_argument("--overwrite", action="store_true", help="replace an existing --html file")
     pv.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    pv.add_argument("--debug", action="store_true", help="on an internal error, print the full traceback")
     return parser
 
 
@@ -212,15 +241,19 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int
 
         names += planned_report_files(scales, with_report=with_report)
     interrupt.check()
-    files.prepare_output_dir(args.out, names, args.overwrite)
-    progress = StderrProgress(quiet=args.quiet, interrupt=interrupt)
-    result = analyze(trial, args.actuators, scales, weights, bounds, args.singular_cond, progress=progress)
-    paths = files.write_results(result, args.out, before_each=interrupt.check)
-    if figures:
-        from limbmodel.report.markdown import write_figures_and_report
+    with files.ResultSet(args.out, names, args.overwrite) as result_set:
+        if result_set.cleaned:
+            print(f"limbmodel: removed {len(result_set.cleaned)} leftovers of an interrupted run", file=sys.stderr)
+        progress = StderrProgress(quiet=args.quiet, interrupt=interrupt)
+        result = analyze(trial, args.actuators, scales, weights, bounds, args.singular_cond, progress=progress)
+        before_each = lambda name: interrupt.check()  # noqa: E731  (a signal is acted on between files)
+        files.write_results(result, result_set.stage, before_each=before_each)
+        if figures:
+            from limbmodel.report.markdown import write_figures_and_report
 
-        paths += write_figures_and_report(result, args.out, with_report=with_report, before_each=interrupt.check)
-    interrupt.check()
+            write_figures_and_report(result, result_set.stage, with_report=with_report, before_each=before_each)
+        interrupt.check()
+        paths = result_set.commit()
     summarize(result)
     print(f"wrote {len(paths)} files to {args.out}", file=sys.stderr)
     # The demo crosses a three-actuator singularity on purpose: flagged there, not failed.
@@ -232,8 +265,9 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``limbmodel`` command; returns the exit code."""
+    """Entry point of the ``limbmodel`` command; returns the exit code (see the module docstring)."""
     interrupt = InterruptGuard()
+    args = None
     try:
         try:
             args = get_argument_parser().parse_args(argv)
@@ -248,12 +282,26 @@ def main(argv: Sequence[str] | None = None) -> int:
             failed = view_trial(args.trial, args.html, args.fps, args.forces, args.overwrite, args.quiet, progress)
             return EXIT_FRAMES_FAILED if failed and args.html is not None else EXIT_OK
         return _analyze_command(args, interrupt)
+    except OutputBusyError as e:
+        print(f"limbmodel: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OutputError as e:
+        print(f"limbmodel: error: {e}; previous results untouched", file=sys.stderr)
+        return EXIT_OUTPUT_FAILED
     except LimbModelError as e:
         print(f"limbmodel: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("\nlimbmodel: interrupted; no file was half-written", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as e:
+        signum = e.signum if isinstance(e, Interrupted) else signal.SIGINT
+        name = signal.Signals(signum).name
+        print(f"\nlimbmodel: interrupted by {name}; previous results untouched", file=sys.stderr)
+        return 128 + signum
+    except Exception as e:
+        if getattr(args, "debug", False):
+            traceback.print_exc()
+        hint = "" if getattr(args, "debug", False) else "; run again with --debug for the traceback"
+        print(f"limbmodel: internal error: {type(e).__name__}: {e}{hint}", file=sys.stderr)
+        return EXIT_INTERNAL_ERROR
     finally:
         interrupt.restore()
 

@@ -36,3 +36,11 @@ class InvalidParameterError(LimbModelError, ValueError):
 
 class OutputError(LimbModelError, OSError):
     """A result file or directory that cannot be written."""
+
+
+class OutputBusyError(LimbModelError):
+    """Another run holds the lock on the output directory: nothing was changed."""
+
+
+class ResultsExistError(LimbModelError):
+    """The output directory already holds result files and replacing them was not asked for."""

@@ -3,7 +3,9 @@
 Contract under test (cli.py docstring, spec §6-7): exit 0 every frame solved; 1 some frames
 failed (all result files written, per-frame ``status``); 2 bad input (a one-line message on
 stderr naming the problem, nothing written: ``--out`` not even created, files already there
-untouched byte for byte); 130 interrupted (no half-written file). Never a traceback.
+untouched byte for byte); 3 an output could not be written; 4 internal error; 130/143/129
+interrupted by SIGINT/SIGTERM/SIGHUP (previous results untouched). Never a traceback.
+Result sets as a unit (staging, swap, lock, leftovers) are tested in tests/test_result_sets.py.
 
 Most runs call :func:`limbmodel.cli.main` in-process on small slices of the demo trial; a few
 run the installed ``limbmodel`` script or ``python -m limbmodel`` in a subprocess to check the
@@ -17,13 +19,11 @@ import dataclasses
 import errno
 import math
 import os
-import re
 import shutil
 import signal
 import subprocess
 import sys
 import tempfile
-import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -125,9 +125,9 @@ def assert_no_traceback(text: str) -> None:
     assert 'File "' not in text, text
 
 
-def assert_bad_input(res: Run, needles: tuple[str, ...], argparse_error: bool = False) -> None:
-    """Exit 2, nothing on stdout, no traceback, one clear error line naming every needle."""
-    assert res.code == 2, res
+def assert_bad_input(res: Run, needles: tuple[str, ...], argparse_error: bool = False, code: int = 2) -> None:
+    """Exit ``code`` (2), nothing on stdout, no traceback, one clear error line naming every needle."""
+    assert res.code == code, res
     assert res.out == ""
     assert_no_traceback(res.err)
     lines = res.err_lines
@@ -400,7 +400,7 @@ def test_out_under_a_regular_file(tmp_path: Path, capsys) -> None:
     blocker.write_text("I am a file\n")
     before = snapshot(tmp_path)
     res = run(["analyze", trial, "--out", blocker / "sub" / "dir"], capsys)
-    assert_bad_input(res, ("cannot write to output directory", "blocker/sub/dir", "Not a directory"))
+    assert_bad_input(res, ("cannot write to output directory", "blocker/sub/dir", "Not a directory"), code=3)
     assert snapshot(tmp_path) == before
 
 
@@ -410,32 +410,34 @@ def test_out_is_a_regular_file(tmp_path: Path, capsys) -> None:
     target.write_text("precious\n")
     before = snapshot(tmp_path)
     res = run(["analyze", trial, "--out", target, "--overwrite"], capsys)
-    assert_bad_input(res, ("results.csv", "not a directory"))
+    assert_bad_input(res, ("results.csv", "not a directory", "previous results untouched"), code=3)
     assert snapshot(tmp_path) == before
 
 
 def test_read_only_out_directory(tmp_path: Path, capsys, monkeypatch) -> None:
-    """As root chmod does not block writes; simulate EACCES on the writability probe instead."""
+    """As root chmod does not block writes; simulate EACCES on creating the staging directory instead."""
     trial = write_trial(tmp_path / "good.csv", rows())
     out = tmp_path / "ro"
     out.mkdir()
     (out / "notes.txt").write_text("mine\n")
     before = snapshot(out)
+    real_mkdir = os.mkdir
 
-    def denied(self, *a, **k):
-        raise PermissionError(errno.EACCES, "Permission denied", str(self))
+    def denied(path, *a, **k):
+        if "limbmodel-stage" in str(path):
+            raise PermissionError(errno.EACCES, "Permission denied", str(path))
+        return real_mkdir(path, *a, **k)
 
-    monkeypatch.setattr(Path, "touch", denied)
+    monkeypatch.setattr(os, "mkdir", denied)
     res = run(["analyze", trial, "--out", out], capsys)
-    assert_bad_input(res, ("cannot write to output directory", "ro", "Permission denied"))
+    monkeypatch.undo()
+    assert_bad_input(res, ("cannot write to output directory", "ro", "Permission denied"), code=3)
     assert snapshot(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["good.csv", "ro"]
 
 
 def test_write_failure_mid_run_is_reported_cleanly(tmp_path: Path, capsys, monkeypatch) -> None:
-    """Disk full on the second result file: a clean message naming it, no temporary file left.
-
-    (It exits 2 although displacement.csv, complete, was already written: see the report.)
-    """
+    """Disk full on the second result file: exit 3, one line naming it, nothing written, no temporary file."""
     trial = write_trial(tmp_path / "good.csv", rows())
     out = tmp_path / "out"
     real_open, calls = os.open, []
@@ -450,12 +452,13 @@ def test_write_failure_mid_run_is_reported_cleanly(tmp_path: Path, capsys, monke
     monkeypatch.setattr(atomic_module.os, "open", full_disk)
     res = run(["analyze", trial, "--out", out, "--quiet"], capsys)
     monkeypatch.undo()
-    assert res.code == 2
+    assert res.code == 3
     assert_no_traceback(res.err)
     assert len(res.err_lines) == 1
     assert "forces_three_actuator.csv" in res.err and "No space left" in res.err
-    assert sorted(p.name for p in out.iterdir()) == ["displacement.csv"]
-    assert_complete_results(out, 12, names=["displacement.csv"])
+    assert "previous results untouched" in res.err
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["good.csv"]
 
 
 def test_existing_results_without_overwrite(tmp_path: Path, capsys) -> None:
@@ -464,6 +467,7 @@ def test_existing_results_without_overwrite(tmp_path: Path, capsys) -> None:
     before = populate_old_results(out)
     res = run(["analyze", trial, "--out", out], capsys)
     assert_bad_input(res, ("already holds", *RESULT_FILES, "--overwrite"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["good.csv", "out"]
     assert snapshot(out) == before
 
 
@@ -672,11 +676,11 @@ def test_interrupt_in_a_writer_returns_130(tmp_path: Path, capsys, monkeypatch) 
     assert res.code == 130
     assert_no_traceback(res.err)
     assert "interrupted" in res.err_lines[-1]
-    assert sorted(p.name for p in out.iterdir()) == ["displacement.csv", "forces_three_actuator.csv"]
-    assert_complete_results(out, 12, names=["displacement.csv", "forces_three_actuator.csv"])
+    assert not out.exists(), "an interrupted run wrote part of its result set"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["good.csv"]
 
 
-def test_interrupt_mid_file_keeps_old_file_and_no_tmp(tmp_path: Path, capsys, monkeypatch) -> None:
+def test_interrupt_mid_file_keeps_old_set_and_no_tmp(tmp_path: Path, capsys, monkeypatch) -> None:
     out = tmp_path / "out"
     before = populate_old_results(out)
     _fsync_interrupting_on(2, monkeypatch)  # the temporary forces_three_actuator.csv is fully written
@@ -685,120 +689,102 @@ def test_interrupt_mid_file_keeps_old_file_and_no_tmp(tmp_path: Path, capsys, mo
     monkeypatch.undo()
     assert res.code == 130
     assert_no_traceback(res.err)
-    after = snapshot(out)
-    assert set(after) == set(before), "a temporary file was left behind"
-    assert after["displacement.csv"] != before["displacement.csv"]
-    header, body = read_result(out / "displacement.csv")
-    assert header[: len(DISPLACEMENT_HEAD)] == DISPLACEMENT_HEAD and len(body) == 12
-    for name in ("forces_three_actuator.csv", "forces_multi_actuator.csv", "notes.txt", ".hidden"):
-        assert after[name] == before[name], name
+    assert snapshot(out) == before, "the old result set changed"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["good.csv", "out"]
 
 
-def test_interrupt_during_writability_probe_leaves_nothing(tmp_path: Path, capsys, monkeypatch) -> None:
-    real_touch = Path.touch
+def test_interrupt_while_creating_the_stage_leaves_nothing(tmp_path: Path, capsys, monkeypatch) -> None:
+    real_mkdir = os.mkdir
 
-    def touch_then_interrupt(self, *a, **k):
-        real_touch(self, *a, **k)
-        raise KeyboardInterrupt
+    def mkdir_then_interrupt(path, *a, **k):
+        real_mkdir(path, *a, **k)
+        if "limbmodel-stage" in str(path):
+            raise KeyboardInterrupt
 
-    monkeypatch.setattr(Path, "touch", touch_then_interrupt)
+    monkeypatch.setattr(os, "mkdir", mkdir_then_interrupt)
     out = tmp_path / "out"
     res = run(["analyze", write_trial(tmp_path / "good.csv", rows()), "--out", out, "--quiet"], capsys)
     monkeypatch.undo()
     assert res.code == 130
-    assert list(out.iterdir()) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["good.csv"]
 
 
-def _check_interrupted_dir(out: Path, names_ok=RESULT_FILES) -> None:
-    """No temporary or hidden file; every CSV there is a complete result file, every PNG complete."""
-    if not out.exists():
-        return
-    entries = sorted(p.name for p in out.iterdir())
-    assert not [n for n in entries if n.startswith(".")], entries
-    csvs = [n for n in entries if n.endswith(".csv")]
-    assert set(csvs) <= set(names_ok), entries
-    assert_complete_results(out, DEMO_ROWS, names=csvs)
-    for png in (out / n for n in entries if n.endswith(".png")):
-        data = png.read_bytes()
-        assert data.startswith(b"\x89PNG") and data.endswith(b"IEND\xaeB`\x82"), png.name
-    if (out / "report.md").exists():
-        assert (out / "report.md").read_text(encoding="utf-8").strip()
+# A deterministic signal: run the CLI in a subprocess that sends itself SIG at a named point, either
+# the N-th os.fsync (a result file fully written to its temporary file, not yet renamed) or the end
+# of a progress stage. No sleeps: the point is reached exactly once, whatever the machine's speed.
+SIGNAL_AT = """
+import os, signal, sys
+sig, where = getattr(signal, sys.argv[1]), sys.argv[2]
+kind, _, at = where.partition(":")
+if kind == "fsync":
+    real, count = os.fsync, [0]
+    def fsync(fd):
+        real(fd)
+        count[0] += 1
+        if count[0] == int(at):
+            os.kill(os.getpid(), sig)
+    os.fsync = fsync
+else:
+    import limbmodel.cli as c
+    real_progress = c.StderrProgress.__call__
+    def progress(self, stage, done, total):
+        if stage.startswith(at) and done == total:
+            os.kill(os.getpid(), sig)
+        real_progress(self, stage, done, total)
+    c.StderrProgress.__call__ = progress
+from limbmodel.cli import main
+sys.exit(main(sys.argv[3:]))
+"""
 
 
-def _without_swallowed_interrupts(err: str) -> str:
-    """stderr minus the 'Exception ignored in ... KeyboardInterrupt' blocks of an interrupt that a
-    finalizer swallowed (documented by test_sigint_inside_a_finalizer_is_not_lost)."""
-    return re.sub(r"Exception ignored in: .*?\nKeyboardInterrupt: ?\n", "", err, flags=re.S)
+def signalled_run(sig: str, where: str, argv: list) -> subprocess.CompletedProcess:
+    """``limbmodel argv`` in a subprocess that sends itself ``sig`` at ``where`` (see SIGNAL_AT)."""
+    cmd = [sys.executable, "-c", SIGNAL_AT, sig, where, *map(str, argv)]
+    return subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=300)
 
 
-def _interrupted_subprocess(argv: list[str], out: Path, trigger: float | str) -> tuple[int, str]:
-    """Run ``python -m limbmodel argv --out out``; SIGINT after ``trigger`` seconds or stderr line prefix."""
-    p = subprocess.Popen(
-        [sys.executable, "-m", "limbmodel", *argv, "--out", str(out)],
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    seen = ""
-    if isinstance(trigger, str):
-        while True:
-            line = p.stderr.readline()
-            seen += line
-            if not line or line.startswith(trigger):
-                break
-    else:
-        time.sleep(trigger)
-    if p.poll() is None:
-        p.send_signal(signal.SIGINT)
-    try:
-        _, rest = p.communicate(timeout=120)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        raise
-    return p.returncode, seen + rest
+def _old_demo_set(out: Path) -> dict[str, tuple[bytes, int, int]]:
+    """A complete earlier demo result set (every planned name, old contents) plus user files."""
+    from limbmodel.report.markdown import planned_report_files
+
+    out.mkdir()
+    for name in [*files_module.planned_files(cli.DEMO_LOAD_SCALES), *planned_report_files((1.0,), True)]:
+        (out / name).write_text(f"old {name}\n", encoding="utf-8")
+    (out / "notes.txt").write_text("keep me\n", encoding="utf-8")
+    return snapshot(out)
 
 
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 @pytest.mark.parametrize(
-    "trigger",
-    [0.3, 0.8, 1.5, "displacement:", "three-actuator k=1:", "multi-actuator k=1:"],
-    ids=["0.3s", "0.8s", "1.5s", "after-displacement", "after-three-actuator", "while-writing"],
+    ("sig", "where"),
+    [("SIGINT", "progress:displacement"), ("SIGINT", "fsync:2"), ("SIGTERM", "fsync:1"), ("SIGHUP", "fsync:3")],
 )
-def test_sigint_leaves_no_half_written_file(trigger, tmp_path: Path) -> None:
-    """Ctrl-C anywhere in `python -m limbmodel analyze DEMO`: 130 (or a normal end), complete files only.
-
-    A SIGINT that lands outside main() kills the process by the signal (returncode -2, which the
-    shell shows as 130): during start-up, before main() runs (with a traceback, see
-    test_sigint_during_startup_exits_130), or during interpreter shutdown after main() returned.
-    Either way nothing may be half-written.
-    """
+def test_signal_during_analyze_keeps_old_set(sig: str, where: str, tmp_path: Path) -> None:
+    """SIGINT, SIGTERM, SIGHUP during `analyze DEMO --overwrite`: 128 + signal, old set byte for byte."""
     out = tmp_path / "out"
-    code, err = _interrupted_subprocess(["analyze", str(DEMO)], out, trigger)
-    if code == -signal.SIGINT:
-        assert not out.exists() or "wrote 3 files" in err, err
-    else:
-        assert code in (130, 1), err  # 1: finished (the demo crosses a three-actuator singularity)
-        assert_no_traceback(_without_swallowed_interrupts(err))
-        if code == 130:
-            assert "interrupted" in err
-        else:
-            assert_complete_results(out, DEMO_ROWS)
-    _check_interrupted_dir(out)
+    before = populate_old_results(out)
+    p = signalled_run(sig, where, ["analyze", DEMO, "--out", out, "--overwrite", "--quiet"])
+    assert p.returncode == 128 + getattr(signal, sig), p.stderr
+    assert_no_traceback(p.stderr)
+    assert f"interrupted by {sig}; previous results untouched" in p.stderr
+    assert snapshot(out) == before
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["out"]
 
 
-@pytest.mark.parametrize(
-    "trigger", [0.8, 1.5, "multi-actuator k=2:", 3.0], ids=["0.8s", "1.5s", "writing-csvs", "3.0s-figures"]
-)
-def test_sigint_during_demo(trigger, tmp_path: Path) -> None:
-    """Ctrl-C in `python -m limbmodel demo`: no temporary file, every CSV and PNG there complete."""
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+@pytest.mark.parametrize(("sig", "where"), [("SIGINT", "fsync:5"), ("SIGTERM", "fsync:12"), ("SIGINT", "fsync:19")])
+def test_signal_during_demo_keeps_old_figures_report_and_csvs(sig: str, where: str, tmp_path: Path) -> None:
+    """Regression: Ctrl-C during `demo --overwrite` left new CSVs beside old figures and an old report.
+
+    fsync 5 is a CSV, 12 a figure, 19 the report: the last file of the set.
+    """
     out = tmp_path / "demo"
-    code, err = _interrupted_subprocess(["demo"], out, trigger)
-    if code == -signal.SIGINT:  # outside main(): at start-up or at shutdown (see the analyze sweep)
-        assert not out.exists() or "wrote 19 files" in err, err
-    else:
-        assert code in (0, 130), err
-        assert_no_traceback(_without_swallowed_interrupts(err))
-    _check_interrupted_dir(out, names_ok=files_module.planned_files(cli.DEMO_LOAD_SCALES))
+    before = _old_demo_set(out)
+    p = signalled_run(sig, where, ["demo", "--out", out, "--overwrite", "--quiet"])
+    assert p.returncode == 128 + getattr(signal, sig), p.stderr
+    assert_no_traceback(p.stderr)
+    assert snapshot(out) == before
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["demo"]
 
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")

@@ -287,10 +287,14 @@ def test_read_permission_error_is_trial_format_error(tmp_path, monkeypatch):
     """The same as test_unreadable_file, but also when running as root."""
     path = write(tmp_path, good_text())
 
-    def deny(self):
-        raise PermissionError(13, "Permission denied", str(self))
+    real_open = os.open
 
-    monkeypatch.setattr(Path, "read_bytes", deny)
+    def deny(p, flags, *a, **k):
+        if str(p) == str(path):
+            raise PermissionError(13, "Permission denied", str(p))
+        return real_open(p, flags, *a, **k)
+
+    monkeypatch.setattr(os, "open", deny)
     with pytest.raises(TrialFormatError, match=r"trial\.csv: cannot read the file: Permission denied"):
         read_trial(path)
 

@@ -13,12 +13,14 @@ a record whose quoted field spans several lines is named by the line it starts o
 from __future__ import annotations
 
 import csv
-import io
 import math
 import os
-from collections.abc import Iterator
+import stat
+from array import array
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -79,24 +81,78 @@ class Trial:
         return len(self.t_s)
 
 
-def _read_text(path: Path) -> str:
-    """The file's text (UTF-8, optional BOM), or a TrialFormatError saying why not."""
+MAX_TRIAL_BYTES = 1 << 30
+"""Largest trial file read, bytes (1 GiB, about 7 million rows); counted while reading."""
+
+MAX_LINE_BYTES = 1 << 20
+"""Longest line of a trial file, bytes (1 MiB): a longer one is not a trial row."""
+
+THETA11_LIMIT_RAD = 4.0 * math.pi
+"""Largest |theta11| accepted, rad (720 deg: two turns of the forearm either way)."""
+
+
+def _open_regular(path: Path) -> BinaryIO:
+    """The file opened for binary reading, or a TrialFormatError if it is not a regular file.
+
+    FIFOs, sockets and devices are refused from ``stat`` alone, and the file is opened with
+    O_NONBLOCK and checked again with ``fstat``, so a FIFO swapped in meanwhile cannot hang the open.
+    """
     try:
-        raw = path.read_bytes()
+        st = os.stat(path)
+        if stat.S_ISDIR(st.st_mode):
+            raise IsADirectoryError
+        if not stat.S_ISREG(st.st_mode):
+            raise TrialFormatError(path, f"is a {_file_kind(st.st_mode)}, not a regular trial file")
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except FileNotFoundError:
         raise TrialFormatError(path, "no such file") from None
     except IsADirectoryError:
         raise TrialFormatError(path, "is a directory, not a trial file") from None
     except OSError as e:
         raise TrialFormatError(path, f"cannot read the file: {e.strerror or e}") from None
-    nul = raw.find(b"\x00")
-    if nul >= 0:
-        raise TrialFormatError(path, "binary data (NUL byte), not CSV text", row=raw.count(b"\n", 0, nul) + 1)
     try:
-        return raw.decode("utf-8-sig")
-    except UnicodeDecodeError as e:
-        row = raw.count(b"\n", 0, e.start) + 1
-        raise TrialFormatError(path, f"not UTF-8 text (byte 0x{raw[e.start]:02x})", row=row) from None
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise TrialFormatError(path, f"is a {_file_kind(mode)}, not a regular trial file")
+        if hasattr(os, "set_blocking"):
+            os.set_blocking(fd, True)
+        return os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
+def _file_kind(mode: int) -> str:
+    for test, kind in ((stat.S_ISFIFO, "FIFO"), (stat.S_ISCHR, "character device"), (stat.S_ISBLK, "block device")):
+        if test(mode):
+            return kind
+    return "socket" if stat.S_ISSOCK(mode) else "special file"
+
+
+def _text_lines(path: Path, f: BinaryIO) -> Iterator[str]:
+    """The file's lines as text (UTF-8, optional BOM, line ends kept), checked while reading.
+
+    Raises a TrialFormatError for a NUL byte, invalid UTF-8, a line over MAX_LINE_BYTES or a file
+    over MAX_TRIAL_BYTES, naming the line. Only one line is held at a time.
+    """
+    total, line_no = 0, 0
+    while True:
+        raw = f.readline(MAX_LINE_BYTES + 1)
+        if not raw:
+            return
+        line_no += 1
+        total += len(raw)
+        if len(raw) > MAX_LINE_BYTES:
+            raise TrialFormatError(path, f"line longer than {MAX_LINE_BYTES} bytes: not a trial row", row=line_no)
+        if total > MAX_TRIAL_BYTES:
+            raise TrialFormatError(path, f"file larger than {MAX_TRIAL_BYTES} bytes", row=line_no)
+        if b"\x00" in raw:
+            raise TrialFormatError(path, "binary data (NUL byte), not CSV text", row=line_no)
+        try:
+            text = raw.decode("utf-8-sig" if line_no == 1 else "utf-8")
+        except UnicodeDecodeError as e:
+            raise TrialFormatError(path, f"not UTF-8 text (byte 0x{raw[e.start]:02x})", row=line_no) from None
+        yield text
 
 
 def _parse_header(path: Path, names: list[str], line: int) -> dict[str, tuple[int, str, float]]:
@@ -160,35 +216,50 @@ def read_trial(path: str | os.PathLike[str]) -> Trial:
 
     Column order is free, extra columns are ignored, whitespace around names and values
     is tolerated. Any bad input raises :class:`~limbmodel.errors.TrialFormatError` naming
-    the file, the row (file line number, header = 1) and the column.
+    the file, the row (file line number, header = 1) and the column: among them a file that is
+    not a regular file (FIFO, device), larger than MAX_TRIAL_BYTES, and |theta11| beyond
+    THETA11_LIMIT_RAD. The file is streamed: memory grows by 88 bytes per row, not with its text.
     """
     path = Path(path)
-    text = _read_text(path)
-    lines = _records(path, text)
+    with _open_regular(path) as f:
+        values = _read_values(path, _records(path, _text_lines(path, f)))
+    a = np.frombuffer(values, dtype=float).reshape(-1, len(TRIAL_QUANTITIES))
+    a.setflags(write=False)
+    return Trial(path=path, t_s=a[:, 0], r1_m=a[:, 1:4], theta11_rad=a[:, 4], Fd_N=a[:, 5:8], Td7_Nm=a[:, 8:11])
+
+
+def _read_values(path: Path, lines: Iterator[tuple[int, list[str]]]) -> array:
+    """The data rows in SI, TRIAL_QUANTITIES order, as one flat array of doubles (8 bytes a value)."""
     first = next(lines, None)
     if first is None:
         raise TrialFormatError(path, "empty file: no header, no data")
     header_line, header = first
     columns = _parse_header(path, header, header_line)
     names = [name for _, name, _ in columns.values()]
-    values: list[list[float]] = []
+    values = array("d")
+    first_row: list[float] | None = None
+    previous: list[float] = []
     for line, fields in lines:
         if len(fields) != len(header):
             raise TrialFormatError(path, f"{len(fields)} fields, but the header has {len(header)}", row=line)
         row = [_parse_value(path, fields[i], line, name) * factor for i, name, factor in columns.values()]
-        if values:
-            _check_row(path, row, values[-1], values[0], line, names)
-        values.append(row)
-    if not values:
+        if abs(row[4]) > THETA11_LIMIT_RAD:
+            message = f"|theta11| = {math.degrees(abs(row[4])):.6g} deg is beyond the 720 deg bound"
+            raise TrialFormatError(path, message, line, names[4])
+        if first_row is None:
+            first_row = row
+        else:
+            _check_row(path, row, previous, first_row, line, names)
+        values.extend(row)
+        previous = row
+    if first_row is None:
         raise TrialFormatError(path, "no data rows after the header")
-    a = np.array(values, dtype=float)
-    a.setflags(write=False)
-    return Trial(path=path, t_s=a[:, 0], r1_m=a[:, 1:4], theta11_rad=a[:, 4], Fd_N=a[:, 5:8], Td7_Nm=a[:, 8:11])
+    return values
 
 
-def _records(path: Path, text: str) -> Iterator[tuple[int, list[str]]]:
-    """(file line where it starts, stripped fields) of each non-blank CSV record of ``text``."""
-    reader = csv.reader(io.StringIO(text, newline=""))
+def _records(path: Path, lines: Iterable[str]) -> Iterator[tuple[int, list[str]]]:
+    """(file line where it starts, stripped fields) of each non-blank CSV record of ``lines``."""
+    reader = csv.reader(lines)
     start = 1
     try:
         for fields in reader:

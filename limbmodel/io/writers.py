@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import csv
-import io
 import os
+import re
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from limbmodel.io.atomic import atomic_write_text
+from limbmodel.io.atomic import atomic_writer
 from limbmodel.names import COORDINATES, MULTI_ACTUATOR_JOINTS, THREE_ACTUATOR_JOINTS, TRANSLATIONS
 
 if TYPE_CHECKING:  # type names only: writing results does not import Pinocchio
@@ -21,14 +20,32 @@ Column = tuple[str, np.ndarray, str]
 """One output column: (name, 1-D values, %-format such as '%.9f' or '%s')."""
 
 
+_ROWS_PER_CHUNK = 4096
+_NEEDS_QUOTING = re.compile(r'[,"\r\n]')
+
+
 def _write_columns(path: str | os.PathLike[str], columns: Sequence[Column]) -> None:
-    """Write the columns as one CSV (header first) with :func:`atomic_write_text`."""
-    cells = [[fmt % v for v in np.asarray(values).tolist()] for _, values, fmt in columns]
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow([name for name, _, _ in columns])
-    writer.writerows(zip(*cells, strict=True))
-    atomic_write_text(path, buf.getvalue())
+    """Write the columns as one CSV (header first) with :func:`atomic_writer`, streamed in row chunks.
+
+    Each row is one ``%``-format of a chunk's values (Python floats, as ``tolist`` gives them), so
+    memory stays bounded by the chunk size. No value or name may need CSV quoting (none of the
+    result files' do); a ValueError says so rather than writing a file ``csv`` would read wrongly.
+    """
+    names = [name for name, _, _ in columns]
+    arrays = [np.asarray(values) for _, values, _ in columns]
+    n = len(arrays[0]) if arrays else 0
+    if any(len(a) != n for a in arrays):
+        raise ValueError(f"columns of unequal length: {[len(a) for a in arrays]}")
+    for name, a, (_, _, fmt) in zip(names, arrays, columns, strict=True):
+        texts = [name] + ([fmt % v for v in np.unique(a).tolist()] if fmt == "%s" else [])
+        if any(_NEEDS_QUOTING.search(t) for t in texts):
+            raise ValueError(f"column {name!r} holds a value that would need CSV quoting")
+    row_format = ",".join(fmt for _, _, fmt in columns) + "\n"
+    with atomic_writer(path) as f:
+        f.write((",".join(names) + "\n").encode("utf-8"))
+        for start in range(0, n, _ROWS_PER_CHUNK):
+            chunk = [a[start : start + _ROWS_PER_CHUNK].tolist() for a in arrays]
+            f.write("".join(row_format % row for row in zip(*chunk, strict=True)).encode("utf-8"))
 
 
 def _wrench_columns(wrenches: JointWrenches, joints: Sequence[str]) -> list[Column]:

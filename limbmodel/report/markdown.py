@@ -52,25 +52,27 @@ def write_figures_and_report(
     result: TrialAnalysis,
     out: str | os.PathLike[str],
     with_report: bool,
-    before_each: Callable[[], None] | None = None,
+    before_each: Callable[[str], None] | None = None,
 ) -> list[Path]:
     """Write every figure as a PNG (and report.md if ``with_report``) into ``out``; return the paths.
 
-    Each file is written atomically (temporary file in ``out``, then os.replace).
-    ``before_each`` is called before each file (the CLI checks for Ctrl-C there).
+    Each file is written atomically (temporary file in ``out``, then os.replace); the CLI passes
+    a staging directory that it swaps in whole (:class:`limbmodel.io.files.ResultSet`).
+    ``before_each`` is called with each file's name before it is written (the CLI checks for
+    signals there).
     """
     out = Path(out)
     paths = []
     for name, build in analysis_figures(result).items():
         if before_each is not None:
-            before_each()
+            before_each(name)
         fig = build()
         save_figure(fig, out / name)
         fig.clear()
         paths.append(out / name)
     if with_report:
         if before_each is not None:
-            before_each()
+            before_each(REPORT_FILE)
         atomic_write_text(out / REPORT_FILE, render_report(result))
         paths.append(out / REPORT_FILE)
     return paths
