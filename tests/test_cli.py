@@ -256,6 +256,11 @@ def _directory_trial(tmp: Path) -> list[str]:
     return ["analyze", tmp / "adir.csv"]
 
 
+def _fifo(tmp: Path) -> list[str]:
+    os.mkfifo(tmp / "pipe.csv")  # no writer: opening it for reading would hang
+    return ["analyze", tmp / "pipe.csv"]
+
+
 def _non_increasing(d: list[list[str]]) -> None:
     d[5][COL["t_s"]] = d[3][COL["t_s"]]
 
@@ -320,6 +325,13 @@ BAD_FILES = [
     Case("trial_is_a_directory", _directory_trial, ("adir.csv", "directory")),
     Case("binary_file", _file("blob.bin", bytes(range(256)) * 8), ("blob.bin", "row 1", "binary")),
     Case("not_utf8", _file("latin1.csv", (",".join(HEADER) + "\n0,caf\xe9\n").encode("latin-1")), ("UTF-8",)),
+    Case("fifo_without_writer", _fifo, ("pipe.csv", "FIFO", "not a regular trial file")),
+    Case("character_device", lambda tmp: ["analyze", Path("/dev/zero")], ("/dev/zero", "character device")),
+    Case(
+        "theta11_beyond_720_deg",
+        _mutated("turns.csv", _set(4, "theta11_deg", "721")),
+        ("turns.csv", "row 6", "column 'theta11_deg'", "720 deg"),
+    ),
     Case("missing_trial_file", lambda tmp: ["analyze", tmp / "nowhere.csv"], ("nowhere.csv", "no such file")),
 ]
 BAD_OPTIONS = [

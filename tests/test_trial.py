@@ -578,3 +578,71 @@ def test_writer_with_inconsistent_lengths_writes_nothing(tmp_path):
     with pytest.raises(ValueError):
         write_displacement(tmp_path / "displacement.csv", motion)
     assert os.listdir(tmp_path) == []
+
+
+# --- streaming: bounded memory, no hangs -------------------------------------------------------------
+
+
+def test_line_longer_than_the_limit_is_refused(tmp_path, monkeypatch):
+    import limbmodel.io.trial as trial_module
+
+    monkeypatch.setattr(trial_module, "MAX_LINE_BYTES", 64)
+    path = write(tmp_path, good_text() + "1" * 200 + "\n")
+    with pytest.raises(TrialFormatError, match=r"row \d+: line longer than 64 bytes"):
+        read_trial(path)
+
+
+def test_file_larger_than_the_limit_is_refused_while_reading(tmp_path, monkeypatch):
+    import limbmodel.io.trial as trial_module
+
+    text = good_text()
+    monkeypatch.setattr(trial_module, "MAX_TRIAL_BYTES", len(text) - 1)
+    with pytest.raises(TrialFormatError, match="file larger than"):
+        read_trial(write(tmp_path, text))
+
+
+def test_theta11_at_720_deg_is_accepted_beyond_is_not(tmp_path):
+    header, _ = raw_demo()
+    i = header.index("theta11_deg")
+    for value, ok in (("720", True), ("-720", True), ("720.001", False), ("-1e300", False)):
+        rows = [r.split(",") for r in ROWS]
+        rows[1][i] = value
+        path = write(tmp_path, good_text(rows=[",".join(r) for r in rows]), f"t{value}.csv")
+        if ok:
+            assert math.isclose(abs(read_trial(path).theta11_rad[1]), 4 * math.pi)
+        else:
+            with pytest.raises(TrialFormatError, match=r"row 3, column 'theta11_deg': \|theta11\|"):
+                read_trial(path)
+
+
+def test_chunked_writer_is_byte_identical_to_the_csv_module(tmp_path):
+    """_write_columns streams in chunks of rows: same bytes as csv.writer over every cell, across chunks."""
+    import io
+
+    import limbmodel.io.writers as writers
+
+    n = 2 * writers._ROWS_PER_CHUNK + 17
+    rng = np.random.default_rng(3)
+    x = rng.normal(scale=1e3, size=n)
+    x[::7] = np.nan
+    columns = [
+        ("t_s", np.arange(n) * 0.01, "%.9f"),
+        ("x_N", x, "%.9f"),
+        ("cond", np.abs(x) * 1e9, "%.3e"),
+        ("status", np.where(np.isnan(x), "no_convergence", "ok"), "%s"),
+        ("iterations", rng.integers(0, 50, size=n), "%.0f"),
+    ]
+    writers._write_columns(tmp_path / "new.csv", columns)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow([c[0] for c in columns])
+    w.writerows(zip(*[[fmt % v for v in np.asarray(a).tolist()] for _, a, fmt in columns], strict=True))
+    assert (tmp_path / "new.csv").read_bytes() == buf.getvalue().encode("utf-8")
+
+
+def test_chunked_writer_refuses_values_needing_quotes(tmp_path):
+    import limbmodel.io.writers as writers
+
+    with pytest.raises(ValueError, match="quoting"):
+        writers._write_columns(tmp_path / "q.csv", [("status", np.array(["ok", "a,b"]), "%s")])
+    assert list(tmp_path.iterdir()) == []

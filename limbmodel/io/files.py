@@ -49,7 +49,7 @@ if TYPE_CHECKING:
 
 _RESULT_NAME = re.compile(
     r"(displacement|forces_(three|multi)_actuator(_k[0-9.e+-]+)?)\.csv|report\.md|run\.json"
-    r"|fig(1[3-9]|2[0-2])_[a-z0-9_]+\.png|compare_three_vs_multi\.png"
+    r"|fig(1[3-9]|2[0-2])_[A-Za-z0-9_]+\.png|compare_three_vs_multi\.png"
 )
 _LEFTOVER = ("stage", "ready", "old")
 
