@@ -306,3 +306,21 @@ def test_huge_s1_is_not_a_traceback(tmp_path: Path, capsys) -> None:
     assert res.code == 4, res
     assert res.err_lines[-1].startswith("limbmodel: internal error: OverflowError")
     assert not (tmp_path / "o").exists()
+
+
+def test_out_is_the_working_directory_is_updated_in_place(tmp_path: Path, capsys, monkeypatch) -> None:
+    """`--out .`: the folder is not swapped away from under the process (same inode), files replaced in it."""
+    trial = write_trial(tmp_path / "good.csv", rows())
+    out = tmp_path / "out"
+    before = populate_old_results(out)
+    (out / "report.md").write_text("old report\n")  # an old result file that the new set does not have
+    inode = out.stat().st_ino
+    monkeypatch.chdir(out)
+    res = run(["analyze", trial, "--out", ".", "--overwrite", "--quiet"], capsys)
+    assert res.code == 0, res.err
+    assert out.stat().st_ino == inode
+    after = snapshot(out)
+    assert sorted(after) == sorted(before)
+    assert after["notes.txt"] == before["notes.txt"] and after[".hidden"] == before[".hidden"]
+    assert all(len(read_result(out / n)[1]) == 12 for n in RESULT_FILES)
+    assert beside(out) == []

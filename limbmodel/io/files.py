@@ -23,6 +23,13 @@ exchange is unavailable (not Linux, or a filesystem without it), ``out`` is rena
 renames leaves ``out`` missing for an instant, and the next run rolls forward (ready → ``out``)
 or back (old → ``out``) before anything else.
 
+Two cases cannot swap the directory: ``out`` is a mount point, or this process works inside it
+(``--out .``: the swapped-out directory would be the process's working directory). There the
+staging directory is ``out/.limbmodel-stage-{id}`` and :meth:`ResultSet.commit` moves the files
+into place one ``os.replace`` at a time: every file is whole, but a kill during those renames
+(milliseconds) can leave old and new files side by side. A shell whose working directory is a
+swapped ``out`` sees the new set after ``cd .``.
+
 Old result files (any name :func:`is_result_file` recognises) are part of the old set: with
 ``--overwrite`` they are replaced or dropped, never left mixed with the new set. Every other
 entry of ``out`` (hidden files and folders included) is carried over untouched.
@@ -163,13 +170,14 @@ class ResultSet:
     """
 
     def __init__(self, out: str | os.PathLike[str], names: Sequence[str], overwrite: bool):
-        self.out = Path(out)
+        self.out = Path(os.path.abspath(out))
         self.names = list(names)
         self.overwrite = overwrite
         self.stage: Path | None = None
         self.cleaned: list[Path] = []
         self._lock_fd: int | None = None
         self._id = f"{os.getpid()}-{secrets.token_hex(4)}"
+        self.in_place = False
 
     def _beside(self, kind: str, run_id: str | None = None) -> Path:
         return self.out.with_name(f".{self.out.name}.limbmodel-{kind}" + (f"-{run_id}" if run_id else ""))
@@ -179,7 +187,9 @@ class ResultSet:
             self._acquire()
             self._recover()
             self._check()
-            self.stage = self._beside("stage", self._id)
+            cwd = Path(os.path.abspath(os.getcwd()))
+            self.in_place = self.out.is_dir() and (os.path.ismount(self.out) or self.out in (cwd, *cwd.parents))
+            self.stage = self.out / f".limbmodel-stage-{self._id}" if self.in_place else self._beside("stage", self._id)
             try:
                 os.mkdir(self.stage)
             except OSError as e:
@@ -203,6 +213,8 @@ class ResultSet:
 
         if self.out.exists() and not self.out.is_dir():
             raise OutputError(f"output '{self.out}' exists and is not a directory")
+        if not self.out.name:
+            raise OutputError(f"output '{self.out}': the root directory cannot be an output directory")
         lock = self._beside("lock")
         try:
             self.out.parent.mkdir(parents=True, exist_ok=True)
@@ -247,6 +259,8 @@ class ResultSet:
                 kind = entry.name[len(prefix) :].split("-", 1)[0] if entry.name.startswith(prefix) else ""
                 if kind in _LEFTOVER:
                     found.append(Path(entry.path))
+        with contextlib.suppress(OSError):  # in-place staging directories
+            found += [Path(e.path) for e in os.scandir(self.out) if e.name.startswith(".limbmodel-stage-")]
         return sorted(found)
 
     def _recover(self) -> None:
@@ -303,6 +317,8 @@ class ResultSet:
         missing = [n for n in self.names if not (self.stage / n).is_file()]
         if missing:
             raise RuntimeError(f"result set incomplete, not committed: {', '.join(missing)}")
+        if self.in_place:
+            return self._commit_in_place()
         try:
             if self.out.is_dir():
                 for entry in os.scandir(self.out):
@@ -326,6 +342,23 @@ class ResultSet:
             _fsync_dir(self.out.parent)
         except OSError as e:
             raise _error("cannot replace the results in", self.out, e) from e
+        return [self.out / n for n in self.names]
+
+    def _commit_in_place(self) -> list[Path]:
+        """Move the staged files into ``out`` one by one, then drop old result files not in the new set."""
+        assert self.stage is not None
+        try:
+            _fsync_dir(self.stage)
+            for name in os.listdir(self.stage):
+                os.replace(self.stage / name, self.out / name)
+            for entry in os.scandir(self.out):
+                if is_result_file(entry.name) and entry.name not in self.names and entry.is_file():
+                    os.unlink(entry.path)
+            _fsync_dir(self.out)
+        except OSError as e:
+            raise _error("cannot replace the results in", self.out, e) from e
+        _remove(self.stage)
+        self.stage = None
         return [self.out / n for n in self.names]
 
     def _carry_late_entries(self, old: Path) -> None:
