@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from limbmodel.errors import InvalidParameterError, LimbModelError, OutputError
+from limbmodel.errors import InvalidParameterError, LimbModelError, OutputError, ResultsExistError
 from limbmodel.io.atomic import atomic_write_text
 from limbmodel.io.demo import demo_trial_path
 from limbmodel.io.trial import Trial, read_trial
@@ -420,7 +420,7 @@ def _check_html_target(path: Path, overwrite: bool) -> None:
     if path.is_dir():
         raise OutputError(f"'{path}' is a directory; --html needs a file name")
     if path.exists() and not overwrite:
-        raise OutputError(f"'{path}' already exists; pass --overwrite to replace it")
+        raise ResultsExistError(f"'{path}' already exists; pass --overwrite to replace it")
     if not path.parent.is_dir():
         raise OutputError(f"cannot write '{path}': directory '{path.parent}' does not exist")
 
