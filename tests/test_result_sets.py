@@ -324,3 +324,12 @@ def test_out_is_the_working_directory_is_updated_in_place(tmp_path: Path, capsys
     assert after["notes.txt"] == before["notes.txt"] and after[".hidden"] == before[".hidden"]
     assert all(len(read_result(out / n)[1]) == 12 for n in RESULT_FILES)
     assert beside(out) == []
+
+
+def test_swapped_out_keeps_its_mode(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "out"
+    populate_old_results(out)
+    out.chmod(0o750)
+    res = run(["analyze", write_trial(tmp_path / "good.csv", rows()), "--out", out, "--overwrite", "--quiet"], capsys)
+    assert res.code == 0, res.err
+    assert out.stat().st_mode & 0o7777 == 0o750

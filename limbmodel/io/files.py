@@ -324,6 +324,10 @@ class ResultSet:
                 for entry in os.scandir(self.out):
                     if not is_result_file(entry.name):
                         _link_tree(Path(entry.path), self.stage / entry.name)
+                st = os.stat(self.out)  # the new folder keeps the old one's mode and owner
+                with contextlib.suppress(OSError):
+                    os.chmod(self.stage, st.st_mode & 0o7777)
+                    os.chown(self.stage, st.st_uid, st.st_gid)
             _fsync_dir(self.stage)
             ready = self._beside("ready", self._id)
             os.rename(self.stage, ready)
