@@ -45,3 +45,11 @@ class SubjectFormatError(LimbModelError, ValueError):
         self.path, self.key = str(path), key
         where = self.path if key is None else f"{self.path}, key '{key}'"
         super().__init__(f"{where}: {message}")
+
+
+class OutputBusyError(LimbModelError):
+    """Another run holds the lock on the output directory: nothing was changed."""
+
+
+class ResultsExistError(LimbModelError):
+    """The output directory already holds result files and replacing them was not asked for."""

@@ -326,38 +326,39 @@ def export_opensim(
 ) -> OpenSimExport:
     """Write ``out/model.osim`` and, with a trial, ``out/motion.mot`` (its solved displacement).
 
-    ``limb`` defaults to ``limbmodel.load(params)``; with a trial its r1z is set to the trial's.
+    ``limb`` defaults to ``limbmodel.load(params)``; with a trial, a copy of it at the trial's r1z is used.
     The model's default posture is the trial's first solved frame (else the natural posture).
     Frames that do not solve are left out of the motion, with a warning naming how many.
-    Raises :class:`~limbmodel.errors.OutputError` if a file exists and ``overwrite`` is false.
+    The files replace an earlier export as a set (:class:`limbmodel.io.files.ResultSet`); existing ones
+    raise :class:`~limbmodel.errors.ResultsExistError` unless ``overwrite``.
     """
-    from limbmodel.io.files import prepare_output_dir
+    from limbmodel.io.files import ResultSet
     from limbmodel.model.limb import load
     from limbmodel.physics.kinematics import solve_displacement
 
     out = Path(out)
     names = [MODEL_FILE] + ([MOTION_FILE] if trial is not None else [])
-    prepare_output_dir(out, names, overwrite)
-    limb = limb or load(params)
-    posture = None
-    motion_text, omitted = None, 0
-    if trial is not None:
-        limb.set_r1z(trial.r1z_m)
-        motion = solve_displacement(limb, trial.inputs, trial.t_s)
-        motion_text, omitted = motion_table(motion)
-        if motion.ok.any():
-            first = motion.q[np.flatnonzero(motion.ok)[0]]
-            posture = {c: float(first[limb.index(c)]) for c in COORDINATES}
-        if omitted:
-            warnings.warn(
-                f"{omitted} of {len(motion)} frames did not solve and are left out of {MOTION_FILE}",
-                stacklevel=2,
-            )
+    with ResultSet(out, names, overwrite) as result_set:
+        limb = limb or load(params)
+        posture = None
+        motion_text, omitted = None, 0
+        if trial is not None:
+            limb = limb.at_r1z(trial.r1z_m)
+            motion = solve_displacement(limb, trial.inputs, trial.t_s)
+            motion_text, omitted = motion_table(motion)
+            if motion.ok.any():
+                first = motion.q[np.flatnonzero(motion.ok)[0]]
+                posture = {c: float(first[limb.index(c)]) for c in COORDINATES}
+            if omitted:
+                warnings.warn(
+                    f"{omitted} of {len(motion)} frames did not solve and are left out of {MOTION_FILE}",
+                    stacklevel=2,
+                )
+        atomic_write_text(result_set.stage / MODEL_FILE, build_osim(limb=limb, default_posture=posture))
+        if motion_text is not None:
+            atomic_write_text(result_set.stage / MOTION_FILE, motion_text)
+        result_set.commit()
     model_path = out / MODEL_FILE
-    atomic_write_text(model_path, build_osim(limb=limb, default_posture=posture))
-    motion_path = None
-    if motion_text is not None:
-        motion_path = out / MOTION_FILE
-        atomic_write_text(motion_path, motion_text)
+    motion_path = out / MOTION_FILE if motion_text is not None else None
     written = 0 if trial is None else len(trial) - omitted
     return OpenSimExport(model_path, motion_path, written, omitted)
