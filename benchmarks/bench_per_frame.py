@@ -22,7 +22,7 @@ import pinocchio as pin
 
 import limbmodel
 from limbmodel.io.demo import demo_trial_path
-from limbmodel.physics.kinematics import DisplacementSolver
+from limbmodel.physics.kinematics import BranchTracker, DisplacementSolver
 from limbmodel.physics.sharing import LoadSharingSolver, SharingProblemBuilder
 from limbmodel.physics.statics import ThreeActuatorSolver
 
@@ -49,16 +49,13 @@ def run(repeat: int) -> dict[str, dict[str, float]]:
     for _ in range(repeat):
         times = np.zeros((3, n), dtype=np.int64)
         qs = np.zeros((n, limb.nq))
-        disp = DisplacementSolver(limb)
-        q, q_before = limb.natural_posture(*inputs[0]), None
+        tracker = BranchTracker(DisplacementSolver(limb), limb.natural_posture(*inputs[0]))
         for k in range(n):
             t0 = clock()
-            guess = q if q_before is None else 2.0 * q - q_before  # secant predictor, as solve_displacement
-            sol = disp.solve(guess, inputs[k])
+            sol = tracker.step(inputs[k])  # continuation along the branch, as solve_displacement
             times[0, k] = clock() - t0
             if sol.status != "ok":
                 raise RuntimeError(f"frame {k} did not converge: {sol.status}")
-            q_before, q = (q if k > 0 else None), sol.q
             qs[k] = sol.q
         three, wrenches = ThreeActuatorSolver(limb), np.zeros((5, 6))
         for k in range(n):

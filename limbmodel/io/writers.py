@@ -45,7 +45,11 @@ DISPLACEMENT_COORDINATES: tuple[str, ...] = tuple(c for c in COORDINATES if c no
 
 
 def write_displacement(path: str | os.PathLike[str], motion: Motion) -> None:
-    """Write displacement.csv: t_s, theta1_deg..theta12_deg, hD_mm, closure_residual, status, iterations."""
+    """Write displacement.csv: t_s, theta1_deg..theta12_deg, hD_mm, closure_residual, status, iterations, closure_cond.
+
+    ``closure_cond`` is the unit-free condition number of the closure's free Jacobian (see ``Motion``); it
+    comes last so the spec's leading columns (..., closure_residual, status) keep their places.
+    """
     cols: list[Column] = [("t_s", motion.t_s, "%.9f")]
     for c in DISPLACEMENT_COORDINATES:
         if c in TRANSLATIONS:
@@ -56,6 +60,7 @@ def write_displacement(path: str | os.PathLike[str], motion: Motion) -> None:
         ("closure_residual", motion.closure_residual, "%.3e"),
         ("status", motion.status, "%s"),
         ("iterations", motion.iterations, "%.0f"),
+        ("closure_cond", motion.closure_cond, "%.3e"),
     ]
     _write_columns(path, cols)
 
