@@ -204,10 +204,7 @@ def test_angles_are_continuous_over_full_turns_of_theta11(limb, demo_motion):
     values = np.tile(v0, (2 * turn + 1, 1))
     values[:, 2] = v0[2] + np.deg2rad(np.arange(2 * turn + 1))
     motion = solve_displacement(limb, values, q0=q)
-    if not motion.ok.all():  # the branch may end before a full turn: then it is flagged, not wound
-        first_bad = int(np.argmin(motion.ok))
-        assert first_bad > 0 and motion.status[first_bad] in FLAGGED | {Status.UNREACHABLE}
-        return
+    assert motion.ok.all()  # the anatomical branch goes all the way round at this wrist position
     free = limb.indices(FREE_ANGLES)
     assert np.max(np.abs(np.diff(motion.q[:, free], axis=0))) < np.deg2rad(180.0)
     np.testing.assert_allclose(wrapped_deg(motion.q[turn] - motion.q[0])[free], 0, atol=1e-6)

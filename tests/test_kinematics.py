@@ -5,6 +5,8 @@ Numbers are SI inside (m, rad); the reference file is in the paper's units (mm, 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -104,6 +106,14 @@ def test_demo_matches_reference_displacement(demo_motion, reference):
         assert err <= 1e-6, f"{name}: max deviation {err:.3g} deg from the reference"
     err = np.max(np.abs(demo_motion["hD"] * 1e3 - ref["hD_mm"]))
     assert err <= 1e-6, f"hD: max deviation {err:.3g} mm from the reference"
+
+
+def test_demo_matches_reference_to_solver_precision(demo_motion, reference):
+    """Branch tracking leaves the clean demo where it was: within 1e-8 deg / mm of the reference."""
+    ref = reference["displacement"]
+    for name in ANGLES:
+        assert np.max(np.abs(np.rad2deg(demo_motion[name]) - ref[f"{name}_deg"])) <= 1e-8, name
+    assert np.max(np.abs(demo_motion["hD"] * 1e3 - ref["hD_mm"])) <= 1e-8
 
 
 def test_demo_frames_all_ok_and_closed(limb, demo_trial, demo_motion):
@@ -330,8 +340,38 @@ def test_unreachable_frames_are_flagged_and_the_run_recovers(limb, demo_trial):
 def test_single_frame_out_of_reach(limb, demo_motion):
     q = demo_motion.q[0]
     sol = DisplacementSolver(limb).solve(q, [2.0, 0.3, np.deg2rad(-93.5)])
-    assert sol.status in FAILED
+    assert sol.status == Status.UNREACHABLE
     assert sol.residual > TOL
+
+
+@settings(max_examples=150, deadline=None)
+@given(seed=seeds, radius=st.floats(0.0, 1.3), angle=st.floats(-np.pi, np.pi), theta11=st.floats(-np.pi, np.pi))
+def test_unreachable_means_beyond_reach_and_nothing_else(limb, seed, radius, angle, theta11):
+    """'unreachable' is the reach test alone (wrist farther than humerus + radius); a Newton stall from a bad
+    guess at a reachable wrist is 'no_convergence'."""
+    solver = DisplacementSolver(limb)
+    reach = solver.length_m
+    inputs = np.array([radius * reach * np.cos(angle), radius * reach * np.sin(angle), theta11])
+    sol = solver.solve(random_q(limb, seed), inputs)
+    assert (sol.status == Status.UNREACHABLE) == (radius > 1.0)
+    assert sol.status in (Status.OK, Status.UNREACHABLE, Status.NO_CONVERGENCE)
+    if sol.status != Status.OK:
+        assert sol.residual > TOL
+
+
+@pytest.mark.parametrize(("fraction", "theta11"), [(0.98, 1.0), (0.995, 0.0)])
+def test_damped_step_stall_is_no_convergence(limb, demo_trial, demo_motion, fraction, theta11):
+    """A wrist within reach (98 %, 99.5 % of it) that no posture near the demo's attains: Newton stalls before
+    its iteration cap. That is 'no_convergence' (it used to be 'unreachable', a second meaning for the
+    workspace boundary, which the reach test alone decides)."""
+    solver = DisplacementSolver(limb)
+    direction = demo_trial.inputs[0, :2] / np.linalg.norm(demo_trial.inputs[0, :2])
+    inputs = np.r_[fraction * solver.length_m * direction, theta11]
+    assert solver.reachable(inputs)
+    sol = solver.solve(demo_motion.q[0], inputs)
+    assert sol.status == Status.NO_CONVERGENCE
+    assert sol.iterations < solver.settings.max_iterations  # the stall, not the cap
+    assert sol.residual > 1e-4
 
 
 @pytest.mark.parametrize("bad", ["elbow", "Theta1", "r1z", ""])
@@ -394,6 +434,53 @@ def test_invalid_solver_settings():
     for kwargs in ({"tolerance": 0.0}, {"tolerance": -1e-10}, {"max_iterations": 0}, {"max_backtracks": -1}):
         with pytest.raises(InvalidParameterError):
             SolverSettings(**kwargs)
+
+
+# --------------------------------------------------------------------------------------------
+# 4b. Conditioning of the closure
+# --------------------------------------------------------------------------------------------
+
+
+def scaled_free_jacobian(limb, q: np.ndarray, length_m: float) -> np.ndarray:
+    """Independent: finite-difference Jacobian, translational rows / L, length columns * L, free columns."""
+    jac = fd_residual_jacobian(limb, q)
+    rows = np.r_[0:3, 6:9]
+    jac[rows] /= length_m
+    for n in TRANSLATIONS:
+        jac[:, limb.index(n)] *= length_m
+    return jac[:, limb.other_indices(INPUTS)]
+
+
+@pytest.mark.parametrize("k", [0, 250, 494, N_DEMO - 1])
+def test_closure_cond_is_the_scaled_condition_number(limb, demo_motion, k):
+    length = DisplacementSolver(limb).length_m
+    want = np.linalg.cond(scaled_free_jacobian(limb, demo_motion.q[k], length), np.inf)
+    assert demo_motion.closure_cond[k] == pytest.approx(want, rel=1e-5)
+
+
+def test_closure_cond_per_frame_and_unit_free(demo_trial, demo_motion):
+    """Finite on every demo frame; and the same on a limb twice as large in every length (same angles)."""
+    cond = demo_motion.closure_cond
+    assert cond.shape == (N_DEMO,) and np.all(np.isfinite(cond)) and np.all(cond >= 1.0)
+    assert np.ptp(cond) > 1.0  # it varies with the posture
+    p = PAPER
+    big = replace(p, **{f: 2.0 * getattr(p, f) for f in ("r3_AB", "r3_AC", "r3_2m", "r7_BD", "r7_BE", "r7_3m")},
+                  r15_CD=2.0 * p.r15_CD, r15_4m=2.0 * p.r15_4m)  # fmt: skip
+    n = 50
+    inputs = demo_trial.inputs[:n] * np.array([2.0, 2.0, 1.0])
+    motion = solve_displacement(load(big), inputs)
+    assert motion.ok.all()
+    for name in ANGLES:
+        np.testing.assert_allclose(motion[name], demo_motion[name][:n], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(motion.closure_cond, cond[:n], rtol=1e-6)
+
+
+def test_closure_cond_is_nan_on_failed_frames(limb, demo_trial):
+    inputs = demo_trial.inputs[:6].copy()
+    inputs[2, 0] = 2.0
+    inputs[4, 2] = np.nan
+    motion = solve_displacement(limb, inputs)
+    assert np.isnan(motion.closure_cond[[2, 4]]).all() and np.isfinite(motion.closure_cond[[0, 1, 3, 5]]).all()
 
 
 # --------------------------------------------------------------------------------------------
