@@ -19,7 +19,7 @@ import limbmodel
 from limbmodel.cli import main
 from limbmodel.names import TRANSLATIONS
 from limbmodel.physics.closure import closure_residual
-from limbmodel.physics.kinematics import DisplacementSolver, SolverSettings, solve_displacement
+from limbmodel.physics.kinematics import DisplacementSolver, SolverSettings, natural_home, solve_displacement
 from limbmodel.status import Status
 
 ANGLES = tuple(f"theta{i}" for i in range(1, 13))
@@ -98,7 +98,23 @@ def test_corrupted_theta11_sample_stays_on_the_branch(limb, demo_trial, demo_mot
     assert_on_the_branch(limb, motion, demo_motion, k, inputs)
 
 
-@pytest.mark.parametrize("k", [100, 777])
+@pytest.mark.parametrize("kind", sorted(CORRUPTIONS))
+def test_corrupted_first_sample_does_not_choose_the_branch(limb, demo_trial, demo_motion, kind):
+    """The first frame too is reached from the natural posture by continuation (it used to be Newton from the
+    natural posture at the corrupted inputs: +90 deg put all 888 later frames on another branch)."""
+    inputs = demo_trial.inputs.copy()
+    inputs[0, 2] = CORRUPTIONS[kind](inputs[0, 2])
+    motion = solve_displacement(limb, inputs, demo_trial.t_s)
+    assert_same_frames(limb, motion, demo_motion, np.arange(len(inputs)) != 0)
+    q_home, v_home = natural_home(limb)
+    home = DisplacementSolver(limb).solve(q_home, v_home)
+    assert home.status == Status.OK
+    walked = fine_walk(limb, home.q, v_home, inputs[0])
+    assert motion.status[0] == Status.OK and walked is not None
+    assert np.max(np.abs(wrapped_deg(motion.q[0] - walked))) <= SAME_DEG
+
+
+@pytest.mark.parametrize("k", [0, 100, 777])
 @pytest.mark.parametrize("kind", sorted(HUGE))
 def test_huge_theta11_sample_is_flagged_and_leaves_no_trace(limb, demo_trial, demo_motion, k, kind):
     inputs = demo_trial.inputs.copy()

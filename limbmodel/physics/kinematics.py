@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from limbmodel.errors import InvalidParameterError, UnknownCoordinateError
-from limbmodel.model.limb import LimbModel
+from limbmodel.model.limb import NATURAL_POSTURE, LimbModel
 from limbmodel.names import COORDINATES, INPUTS, TRANSLATIONS
 from limbmodel.physics.closure import ClosureEvaluator
 from limbmodel.physics.linalg import LU
@@ -167,16 +167,20 @@ class DisplacementSolver:
 
     def solve(self, q_guess: np.ndarray, locked_values: np.ndarray) -> FrameSolution:
         """Solve one frame from ``q_guess`` with the locked coordinates set to ``locked_values``."""
-        s = self.settings
         if np.shape(locked_values) != (3,):
             raise InvalidParameterError(
                 f"locked_values must hold 3 values, for {', '.join(self.locked)}; got shape {np.shape(locked_values)}"
             )
         q = np.array(q_guess, dtype=float)
         q[self.locked_idx] = locked_values
-        r = self.evaluator.evaluate(q).copy()
         if not self.reachable(locked_values):
-            return FrameSolution(q, float(np.abs(r).max()), 0, Status.UNREACHABLE)
+            return FrameSolution(q, float(np.abs(self.evaluator.evaluate(q)).max()), 0, Status.UNREACHABLE)
+        return self._newton(q)
+
+    def _newton(self, q: np.ndarray) -> FrameSolution:
+        """Newton from q (owned, locked coordinates already set; the wrist within reach)."""
+        s = self.settings
+        r = self.evaluator.evaluate(q).copy()
         norm2 = float(r @ r)
         for it in range(s.max_iterations + 1):
             err = float(np.abs(r).max())
@@ -255,6 +259,22 @@ class BranchTracker:
         self.q0 = np.asarray(q0, dtype=float)
         self.anchor: _Anchor | None = None
 
+    def start_at(self, q_guess: np.ndarray, locked_values: np.ndarray) -> bool:
+        """Make the closed posture near ``q_guess`` at ``locked_values`` the first anchor (the *home* posture).
+
+        Every frame is then reached by continuation from home, the first one included, so a corrupted first
+        sample cannot put the whole trial on another branch. False (and no anchor) if it does not close.
+        """
+        v = np.array(locked_values, dtype=float)
+        sol = self.solver.solve(q_guess, v)
+        if sol.status != Status.OK:
+            self.anchor = None
+            return False
+        q = sol.q
+        q[self.solver.free_angle_idx] -= TWO_PI * np.round(q[self.solver.free_angle_idx] / TWO_PI)
+        self._set_anchor(q, v)
+        return True
+
     def step(self, locked_values: np.ndarray) -> FrameSolution:
         """Solve the next frame; on ``ok`` it becomes the anchor of the frames that follow."""
         v = np.array(locked_values, dtype=float)
@@ -316,7 +336,7 @@ class BranchTracker:
                 pred[s.free_idx] -= lu.solve(jl @ step_v)
             pred[s.locked_idx] = v_new
             s._lu, s._jf = lu, jf  # every attempt starts from the Newton matrix at q
-            sol = s.solve(pred, v_new)
+            sol = s._newton(pred)
             iterations += sol.iterations
             closed = sol.status == Status.OK
             if closed:
@@ -394,6 +414,19 @@ class Motion:
         return len(self.t_s)
 
 
+def natural_home(limb: LimbModel) -> tuple[np.ndarray, np.ndarray]:
+    """The natural posture (spec §4) and the inputs (r1x m, r1y m, theta11 rad) it nearly closes at.
+
+    The wrist inputs are where the natural posture puts J_E = J_B + R_0_7 ⁷r_BE; theta11 is the posture's own.
+    """
+    q = limb.natural_posture(0.0, 0.0, NATURAL_POSTURE["theta11"])
+    radius = limb.frame_placement(q, "radius")
+    j_e = radius.translation + radius.rotation @ limb.params.r7_BE
+    values = np.array([j_e[0], j_e[1], NATURAL_POSTURE["theta11"]])
+    q[limb.indices(INPUTS)] = values
+    return q, values
+
+
 def solve_displacement(
     limb: LimbModel,
     locked_values: np.ndarray,
@@ -406,20 +439,27 @@ def solve_displacement(
     """Solve the closure frame by frame, following one assembly branch (see :class:`BranchTracker`).
 
     ``locked_values`` is (N, 3): the values of the ``locked`` coordinates per frame
-    (m or rad; by default r1x, r1y, theta11). The first good frame is solved from ``q0``,
-    by default the spec's natural posture; each later frame is continued from the last good one.
+    (m or rad; by default r1x, r1y, theta11). By default (no ``q0``, the inputs locked) every frame is
+    continued from the closed natural posture (:func:`natural_home`) or the last good frame. With ``q0``,
+    or other locked coordinates, the first good frame is solved from ``q0`` (by default the natural
+    posture) by Newton alone, and each later frame is continued from the last good one.
     """
     solver = DisplacementSolver(limb, locked, settings)
     values = np.asarray(locked_values, dtype=float)
     if values.ndim != 2 or values.shape[1] != 3 or values.shape[0] == 0:
         raise InvalidParameterError(f"locked_values must be (N, 3) with N >= 1, got shape {values.shape}")
     n = values.shape[0]
+    home = None
     if q0 is None:
         guess_inputs = dict(zip(solver.locked, values[0], strict=True))
         q0 = limb.natural_posture(
             guess_inputs.get("r1x", 0.0), guess_inputs.get("r1y", 0.0), guess_inputs.get("theta11", np.deg2rad(-93.5))
         )
+        if solver.locked == INPUTS:
+            home = natural_home(limb)
     tracker = BranchTracker(solver, q0)
+    if home is not None:
+        tracker.start_at(*home)  # the anatomical branch is the one through the natural posture (spec §4)
     q_out = np.full((n, limb.nq), np.nan)
     res = np.full(n, np.nan)
     cond = np.full(n, np.nan)
