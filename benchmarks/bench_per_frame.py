@@ -22,7 +22,7 @@ import pinocchio as pin
 
 import limbmodel
 from limbmodel.io.demo import demo_trial_path
-from limbmodel.physics.kinematics import BranchTracker, DisplacementSolver
+from limbmodel.physics.kinematics import BranchTracker, DisplacementSolver, natural_home
 from limbmodel.physics.sharing import LoadSharingSolver, SharingProblemBuilder
 from limbmodel.physics.statics import ThreeActuatorSolver
 
@@ -50,6 +50,7 @@ def run(repeat: int) -> dict[str, dict[str, float]]:
         times = np.zeros((3, n), dtype=np.int64)
         qs = np.zeros((n, limb.nq))
         tracker = BranchTracker(DisplacementSolver(limb), limb.natural_posture(*inputs[0]))
+        tracker.start_at(*natural_home(limb))  # as solve_displacement
         for k in range(n):
             t0 = clock()
             sol = tracker.step(inputs[k])  # continuation along the branch, as solve_displacement

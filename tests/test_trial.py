@@ -491,7 +491,7 @@ def test_write_displacement_round_trip(tmp_path):
     write_displacement(path, motion)
     header, rows = read_back(path)
     angles = [f"theta{i}_deg" for i in range(1, 13)]
-    assert header == ["t_s", *angles, "hD_mm", "closure_residual", "status", "iterations"]
+    assert header == ["t_s", *angles, "hD_mm", "closure_residual", "status", "iterations", "closure_cond"]
     assert header[:14] == reference_header("displacement.csv")
     np.testing.assert_allclose(column(rows, "t_s"), motion.t_s, atol=1e-9)
     for i in range(1, 13):
