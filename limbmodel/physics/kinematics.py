@@ -265,33 +265,27 @@ class BranchTracker:
         Every frame is then reached by continuation from home, the first one included, so a corrupted first
         sample cannot put the whole trial on another branch. False (and no anchor) if it does not close.
         """
-        v = np.array(locked_values, dtype=float)
-        sol = self.solver.solve(q_guess, v)
-        if sol.status != Status.OK:
-            self.anchor = None
-            return False
-        q = sol.q
-        q[self.solver.free_angle_idx] -= TWO_PI * np.round(q[self.solver.free_angle_idx] / TWO_PI)
-        self._set_anchor(q, v)
-        return True
+        self.anchor = None
+        return self._first_anchor(q_guess, np.array(locked_values, dtype=float)).status == Status.OK
+
+    def _first_anchor(self, q_guess: np.ndarray, v: np.ndarray) -> FrameSolution:
+        """Newton alone from q_guess (no anchor yet); if it closes, the solution, angles in [-180°, 180°], anchors."""
+        s = self.solver
+        s._lu = s._jf = None
+        sol = s.solve(q_guess, v)
+        if sol.status == Status.OK:
+            sol.q[s.free_angle_idx] -= TWO_PI * np.round(sol.q[s.free_angle_idx] / TWO_PI)
+            self._set_anchor(sol.q, v)
+        return sol
 
     def step(self, locked_values: np.ndarray) -> FrameSolution:
         """Solve the next frame; on ``ok`` it becomes the anchor of the frames that follow."""
         v = np.array(locked_values, dtype=float)
         if v.shape != (3,):
             raise InvalidParameterError(f"locked_values must hold 3 values, got shape {v.shape}")
-        solver = self.solver
         if not math.isfinite(float(v.sum())):
             return self._failed(Status.NO_CONVERGENCE)
-        if self.anchor is None:
-            solver._lu = solver._jf = None
-            sol = solver.solve(self.q0, v)
-            if sol.status == Status.OK:
-                q = sol.q
-                q[solver.free_angle_idx] -= TWO_PI * np.round(q[solver.free_angle_idx] / TWO_PI)
-                self._set_anchor(q, v)
-        else:
-            sol = self._continue(v)
+        sol = self._first_anchor(self.q0, v) if self.anchor is None else self._continue(v)
         if sol.status != Status.OK:
             return self._failed(sol.status, sol.residual, sol.iterations)
         sol.cond = self.anchor.cond
