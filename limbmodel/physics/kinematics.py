@@ -84,9 +84,10 @@ class DisplacementSolver:
     singular. With r1x and r1y locked, a wrist beyond the reach of humerus plus
     radius is reported 'unreachable' at once; any other failure to close the loops
     is 'no_convergence'. The LU factors of the Newton matrix
-    are kept from step to step and from frame to frame while they still contract
-    the residual at least ``1 / REUSE_CONTRACTION`` times per step; otherwise the
-    exact Jacobian is recomputed. ``locked`` may be any 3 of :data:`limbmodel.model.limb.COORDINATES`.
+    are kept from step to step (and, when :class:`BranchTracker` hands them over, from
+    the last good frame) while they still contract the residual at least
+    ``1 / REUSE_CONTRACTION`` times per step; otherwise the exact Jacobian is recomputed.
+    ``locked`` may be any 3 of :data:`limbmodel.model.limb.COORDINATES`.
     """
 
     REUSE_CONTRACTION = 100.0
@@ -375,7 +376,8 @@ class Motion:
     ``q`` is (N, nq) in Pinocchio's order (see :meth:`LimbModel.index`); rows of
     frames whose status is not ``'ok'`` are NaN. ``motion['theta4']`` gives one
     coordinate (rad, or m for hD, r1x, r1y). ``closure_residual`` is the max-abs
-    residual (m / rad) reached on each frame; ``closure_cond`` the unit-free
+    residual (m / rad) reached on each frame (NaN for 'branch_jump'); ``iterations`` the
+    Newton iterations, summed over a frame's sub-steps; ``closure_cond`` the unit-free
     condition number of the closure's free Jacobian at the solution
     (:meth:`DisplacementSolver.conditioning`; NaN where not ok).
     """
