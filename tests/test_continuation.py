@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 import limbmodel
@@ -60,15 +60,14 @@ def fine_walk(limb, q_start: np.ndarray, v_start: np.ndarray, v_end: np.ndarray,
 
 
 def assert_on_the_branch(limb, motion, clean, k: int, inputs: np.ndarray) -> None:
-    """Frame k (corrupted) is ok, closed, continuous with frame k-1 and is the fine walk's posture."""
+    """Frame k (corrupted) is ok, closed, and is the fine walk's posture with the walk's continuous angles."""
     q = motion.q[k]
     assert motion.status[k] == Status.OK and np.all(np.isfinite(q))
     assert np.max(np.abs(closure_residual(limb, q))) <= TOL
-    free = limb.indices(FREE_ANGLES)
-    assert np.max(np.abs(np.rad2deg(q[free] - motion.q[k - 1][free]))) <= 180.0  # reported continuously
     walked = fine_walk(limb, clean.q[k - 1], inputs[k - 1], inputs[k])
     assert walked is not None
-    assert np.max(np.abs(wrapped_deg(q - walked))) <= SAME_DEG
+    ang = limb.indices(ANGLES)
+    assert np.max(np.abs(np.rad2deg(q[ang] - walked[ang]))) <= SAME_DEG  # not modulo 360: continuous
     assert abs(q[limb.index("hD")] - walked[limb.index("hD")]) * 1e3 <= SAME_DEG
 
 
@@ -111,7 +110,7 @@ def test_corrupted_first_sample_does_not_choose_the_branch(limb, demo_trial, dem
     assert home.status == Status.OK
     walked = fine_walk(limb, home.q, v_home, inputs[0])
     assert motion.status[0] == Status.OK and walked is not None
-    assert np.max(np.abs(wrapped_deg(motion.q[0] - walked))) <= SAME_DEG
+    assert np.max(np.abs(np.rad2deg(motion.q[0] - walked)[limb.indices(ANGLES)])) <= SAME_DEG
 
 
 @pytest.mark.parametrize("k", [0, 100, 777])
@@ -243,6 +242,9 @@ def test_angles_are_continuous_over_full_turns_of_theta11(limb, demo_motion):
     size=st.floats(0.2, 1.0),
     sign=st.sampled_from([-1.0, 1.0]),
 )
+# theta11 - 180 deg: theta9 moves by 181 deg there and back; re-wrapping to within 180 deg of the previous
+# frame used to report every later frame's theta9 360 deg off the clean trial's
+@example(start=7, amp_mm=0.0, amp_deg=20.0, freq_hz=1.0, phase=2.0, j=34, spike="theta11", size=1.0, sign=-1.0)
 def test_spikes_never_move_the_other_frames_to_another_branch(
     limb, demo_trial, start, amp_mm, amp_deg, freq_hz, phase, j, spike, size, sign
 ):

@@ -251,8 +251,12 @@ class BranchTracker:
     sub-step is halved; below ``min_input_step`` the frame is ``branch_jump`` (it closed, on another
     branch) or ``no_convergence`` (it did not close, e.g. past a fold of the branch). Input changes
     beyond ``max_input_path`` (or beyond ``max_substeps``) are not followed: ``no_convergence``.
-    Angles are reported continuously: each free angle within ±180° of the anchor's (the first good
-    frame's in (-180°, 180°]).
+    Angles are reported continuously: each sub-step's solution is taken as the 2π copy nearest its
+    prediction and never re-wrapped, so no angle winds by 360°, and a frame is within ±180° of the
+    previous good one whenever the posture itself moved less than 180° in every angle (always on a
+    smooth trial). The first anchor's angles are in [-180°, 180°]. Re-wrapping each frame against the
+    previous one instead would report the frames after a 180°-plus excursion 360° away from the clean
+    trial's.
     """
 
     def __init__(self, solver: DisplacementSolver, q0: np.ndarray):
@@ -322,7 +326,7 @@ class BranchTracker:
         q, v, lu, jf, jl = a.q, a.values, a.lu, a.jf, a.j_locked
         fa = s.free_angle_idx
         iterations = 0
-        for substep in range(st.max_substeps):
+        for _ in range(st.max_substeps):
             t_new = min(1.0, t + h)
             v_new = v_b if t_new == 1.0 else a.values + t_new * dv
             step_v = v_new - v
@@ -343,8 +347,6 @@ class BranchTracker:
                 if deviation <= allowed:
                     q, v, t = sol.q, v_new, t_new
                     if t == 1.0:
-                        if substep > 0:  # a long walk: report each angle within ±180° of the anchor's
-                            q[fa] += TWO_PI * np.round((a.q[fa] - q[fa]) / TWO_PI)
                         self._set_anchor(q, v_b)
                         return FrameSolution(q, sol.residual, iterations, Status.OK)
                     jf, jl = s.closed_jacobian(q)
