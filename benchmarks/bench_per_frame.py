@@ -25,7 +25,7 @@ import pinocchio as pin
 
 import limbmodel
 from limbmodel.io.demo import demo_trial_path
-from limbmodel.physics.kinematics import DisplacementSolver
+from limbmodel.physics.kinematics import BranchTracker, DisplacementSolver, natural_home
 from limbmodel.physics.rates import RatesSolver, input_rates
 from limbmodel.physics.sharing import LoadSharingSolver, SharingProblemBuilder
 from limbmodel.physics.statics import ThreeActuatorSolver
@@ -53,16 +53,14 @@ def run(repeat: int) -> dict[str, dict[str, float]]:
     for _ in range(repeat):
         times = np.zeros((3, n), dtype=np.int64)
         qs = np.zeros((n, limb.nq))
-        disp = DisplacementSolver(limb)
-        q, q_before = limb.natural_posture(*inputs[0]), None
+        tracker = BranchTracker(DisplacementSolver(limb), limb.natural_posture(*inputs[0]))
+        tracker.start_at(*natural_home(limb))  # as solve_displacement
         for k in range(n):
             t0 = clock()
-            guess = q if q_before is None else 2.0 * q - q_before  # secant predictor, as solve_displacement
-            sol = disp.solve(guess, inputs[k])
+            sol = tracker.step(inputs[k])  # continuation along the branch, as solve_displacement
             times[0, k] = clock() - t0
             if sol.status != "ok":
                 raise RuntimeError(f"frame {k} did not converge: {sol.status}")
-            q_before, q = (q if k > 0 else None), sol.q
             qs[k] = sol.q
         three, wrenches = ThreeActuatorSolver(limb), np.zeros((5, 6))
         for k in range(n):
@@ -82,10 +80,11 @@ def run(repeat: int) -> dict[str, dict[str, float]]:
         t0 = clock()
         qp.solve(problem)
         times[2] = np.diff(stamps) + (clock() - t0) // n
+        input_rates(trial.t_s[:8], inputs[:8])  # warm-up: SciPy's interpolate loads on first use, not timed
         t0 = clock()
         xd, xdd = input_rates(trial.t_s, inputs)  # one spline for the trial, shared among its frames
         spline_share = (clock() - t0) // n
-        rates = RatesSolver(limb, disp.locked)
+        rates = RatesSolver(limb, tracker.solver.locked)
         for k in range(n):
             t0 = clock()
             rates.solve(qs[k], xd[k], xdd[k])
