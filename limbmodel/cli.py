@@ -168,6 +168,22 @@ def _bound(text: str) -> tuple[str, tuple[float, float]]:
     return name.strip(), (lo, hi)
 
 
+def dynamics_options(p: argparse.ArgumentParser) -> None:
+    """--dynamics, --lowpass-hz and --damping: the dynamic analysis along the measured motion."""
+    g = p.add_argument_group("dynamics (Newton–Euler along the measured motion)")
+    g.add_argument("--dynamics", action="store_true",
+                   help="include the bones' inertia: joint rates from not-a-knot splines of r1x, r1y, θ11; "
+                   "also writes velocities.csv and accelerations.csv (and, with figures, a static vs dynamic "
+                   "comparison)")  # fmt: skip
+    g.add_argument("--lowpass-hz", type=float, default=None, metavar="F",
+                   help="low-pass the inputs before differentiating them: zero-lag 4th-order Butterworth, "
+                   "-3 dB at F Hz (0 < F < Nyquist; needs --dynamics and uniform sampling)")  # fmt: skip
+    g.add_argument("--damping", default=None, metavar="COORD=B,...",
+                   help="viscous joint damping tau = -b q', e.g. theta4=0.02,theta9=0.01; b in N·m·s/rad for "
+                   "angles, N·s/m for hD, r1x, r1y (needs --dynamics; enters the three-actuator frictionless "
+                   "conditions, not the multi-actuator analysis, whose joint wrenches include it)")  # fmt: skip
+
+
 def get_argument_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``limbmodel`` command."""
     parser = argparse.ArgumentParser(
@@ -197,6 +213,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
         p.add_argument("--quiet", action="store_true", help="no progress on stderr")
         p.add_argument("--subject", type=Path, default=None, help=SUBJECT_HELP)
         p.add_argument("--debug", action="store_true", help="on an internal error, print the full traceback")
+        dynamics_options(p)
 
     epilog = f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}"
     pa = sub.add_parser("analyze", help="analyze a trial CSV (spec §6 columns, units in the names)", epilog=epilog)
@@ -255,23 +272,25 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int
     w = args.weights or (1.0,) * 5
     weights = SharingWeights(args.s1, *w)
     bounds = dict(args.bound) or None
-    check_options(args.actuators, scales, bounds, args.singular_cond)
+    dynamics = {"dynamics": args.dynamics, "lowpass_hz": args.lowpass_hz, "damping": args.damping}
+    check_options(args.actuators, scales, bounds, args.singular_cond, **dynamics)
     trial = read_trial(trial_path)
     figures = args.command == "demo" or args.plots
     with_report = args.command == "demo"
-    names = files.planned_files(scales)
+    names = files.planned_files(scales, dynamics=args.dynamics)
     if figures:
         from limbmodel.report.markdown import planned_report_files
 
-        names += planned_report_files(scales, with_report=with_report)
+        names += planned_report_files(scales, with_report=with_report, dynamics=args.dynamics)
     interrupt.check()
     with files.ResultSet(args.out, names, args.overwrite) as result_set:
         if result_set.cleaned:
             print(f"limbmodel: removed {len(result_set.cleaned)} leftovers of an interrupted run", file=sys.stderr)
         progress = StderrProgress(quiet=args.quiet, interrupt=interrupt)
         result = analyze(
-            trial, args.actuators, scales, weights, bounds, args.singular_cond, params=params, progress=progress
-        )
+            trial, args.actuators, scales, weights, bounds, args.singular_cond, params=params, progress=progress,
+            compare_static=figures and args.dynamics, **dynamics,
+        )  # fmt: skip
         before_each = lambda name: interrupt.check()  # noqa: E731  (a signal is acted on between files)
         files.write_results(result, result_set.stage, before_each=before_each)
         if figures:

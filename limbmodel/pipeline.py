@@ -1,15 +1,29 @@
-"""The whole pipeline for one trial: displacement, then both force analyses."""
+"""The whole pipeline for one trial: displacement, then both force analyses.
+
+With ``dynamics=True`` the force analyses are Newton–Euler's along the measured motion: the
+closed-loop rates q̇, q̈ come from :func:`~limbmodel.physics.rates.solve_rates` (not-a-knot
+splines of the locked inputs, optionally low-passed), and each bone's inertial wrench enters
+both analyses. Optional viscous damping −b q̇ (:mod:`limbmodel.physics.damping`) replaces the
+zero of the three-actuator frictionless conditions. The multi-actuator analysis actuates every
+direction and its unknowns are the joints' total wrenches, so a damper inside a joint is part
+of that joint's wrench and adds no equation: damping does not change its results.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
+from limbmodel.errors import InvalidParameterError
 from limbmodel.io.trial import Trial
 from limbmodel.model.limb import LimbModel, load
 from limbmodel.model.params import PAPER, LimbParameters
 from limbmodel.names import DEFAULT_ACTUATORS, DEFAULT_SINGULAR_COND
+from limbmodel.physics.damping import DampingCoefficients, damping_torque
 from limbmodel.physics.kinematics import Motion, SolverSettings, solve_displacement, validate_coordinate_set
+from limbmodel.physics.rates import Rates, solve_rates
 from limbmodel.physics.results import MultiActuatorResult, ThreeActuatorResult
 from limbmodel.physics.sharing import SharingWeights, bounds_arrays, multi_actuator
 from limbmodel.physics.statics import check_load_scale, check_singular_cond, three_actuator
@@ -21,16 +35,33 @@ Progress = Callable[[str, int, int], None]
 
 @dataclass
 class TrialAnalysis:
-    """Displacement and force analyses of one trial; ``three``/``multi`` are keyed by load scale k."""
+    """Displacement and force analyses of one trial; ``three``/``multi`` are keyed by load scale k.
+
+    ``rates`` holds the closed-loop velocities and accelerations of a dynamic analysis (None:
+    static, and ``three``/``multi`` are quasi-static); ``damping`` its viscous coefficients
+    (None: frictionless). ``static_three``/``static_multi`` are the quasi-static analyses of
+    the same trial, kept beside dynamic ones when asked for (``compare_static``), else empty.
+    """
 
     trial: Trial
     motion: Motion
     three: dict[float, ThreeActuatorResult] = field(default_factory=dict)
     multi: dict[float, MultiActuatorResult] = field(default_factory=dict)
+    rates: Rates | None = None
+    damping: DampingCoefficients | None = None
+    static_three: dict[float, ThreeActuatorResult] = field(default_factory=dict)
+    static_multi: dict[float, MultiActuatorResult] = field(default_factory=dict)
+
+    @property
+    def dynamic(self) -> bool:
+        """Whether ``three`` and ``multi`` include the bones' inertia."""
+        return self.rates is not None
 
     def failed_frames(self, singular_is_failure: bool = True) -> int:
         """Number of frames with no valid result in some analysis ('singular' counted as failed or not)."""
         bad = ~self.motion.ok
+        if self.rates is not None:
+            bad |= ~self.rates.ok
         for r in self.three.values():
             s = r.status != Status.OK
             if not singular_is_failure:
@@ -46,13 +77,52 @@ def check_options(
     load_scales: Sequence[float],
     bounds: Mapping[str, tuple[float, float]] | None,
     singular_cond: float = DEFAULT_SINGULAR_COND,
+    dynamics: bool = False,
+    lowpass_hz: float | None = None,
+    damping: DampingCoefficients | Mapping[str, float] | None = None,
 ) -> tuple[str, str, str]:
-    """Reject bad analysis options before any work is done; return the actuators as a tuple."""
+    """Reject bad analysis options before any work is done; return the actuators as a tuple.
+
+    ``lowpass_hz`` and ``damping`` belong to the dynamic analysis and need ``dynamics``; the
+    cut-off is checked against the trial's Nyquist frequency later, in :func:`solve_rates`.
+    """
     for k in load_scales:
         check_load_scale(k)
     check_singular_cond(singular_cond)
     bounds_arrays(bounds)
+    check_dynamics_options(dynamics, lowpass_hz, damping)
     return validate_coordinate_set(actuators, "actuators")
+
+
+def check_dynamics_options(
+    dynamics: bool, lowpass_hz: float | None, damping: DampingCoefficients | Mapping[str, float] | None
+) -> DampingCoefficients | None:
+    """Reject a low-pass cut-off or damping without ``dynamics``; return the damping as coefficients."""
+    coefficients = None if damping is None else _as_damping(damping)
+    if not dynamics:
+        for given, what, flag in ((lowpass_hz is not None, "a low-pass cut-off", "--lowpass-hz"),
+                                  (coefficients is not None, "damping", "--damping")):  # fmt: skip
+            if given:
+                raise InvalidParameterError(
+                    f"{what} applies to the dynamic analysis only (joint rates are zero in statics); "
+                    f"pass dynamics=True (command line: add --dynamics to {flag}) or leave it out"
+                )
+    if lowpass_hz is not None:
+        try:
+            cutoff = float(lowpass_hz)
+        except (TypeError, ValueError):
+            cutoff = math.nan
+        if not (math.isfinite(cutoff) and cutoff > 0):
+            raise InvalidParameterError(f"lowpass_hz must be a cut-off frequency in Hz > 0, got {lowpass_hz!r}")
+    return coefficients
+
+
+def _as_damping(damping: DampingCoefficients | Mapping[str, float] | str) -> DampingCoefficients:
+    if isinstance(damping, DampingCoefficients):
+        return damping
+    if isinstance(damping, str):
+        return DampingCoefficients.parse(damping)
+    return DampingCoefficients(damping)
 
 
 def analyze(
@@ -66,12 +136,26 @@ def analyze(
     settings: SolverSettings | None = None,
     limb: LimbModel | None = None,
     progress: Progress | None = None,
+    dynamics: bool = False,
+    lowpass_hz: float | None = None,
+    damping: DampingCoefficients | Mapping[str, float] | None = None,
+    compare_static: bool = False,
 ) -> TrialAnalysis:
     """Run the displacement analysis, then the three- and multi-actuator analyses at each load scale.
 
     A given ``limb`` is not changed: the analyses run on a copy at the trial's r1z.
+
+    ``dynamics`` makes both force analyses Newton–Euler's with the rates of
+    :func:`~limbmodel.physics.rates.solve_rates` (``lowpass_hz``: optional zero-lag low-pass of
+    the inputs, Hz); frames whose rates are not 'ok' (e.g. 'short_run') keep that status in the
+    force results, with NaN numbers. ``damping`` (coordinate -> b ≥ 0, N·m·s/rad or N·s/m for
+    hD, r1x, r1y; needs ``dynamics``) makes the three-actuator frictionless conditions read
+    "generalized force along the axis = −b q̇"; the multi-actuator analysis solves for the
+    joints' total wrenches, damper included, so damping does not enter it. ``compare_static``
+    also runs the quasi-static analyses into ``static_three``/``static_multi``.
     """
     actuators = check_options(actuators, load_scales, bounds, singular_cond)
+    coefficients = check_dynamics_options(dynamics, lowpass_hz, damping)
     limb = (limb or load(params)).at_r1z(trial.r1z_m)
 
     def stage(name: str):
@@ -79,12 +163,50 @@ def analyze(
 
     motion = solve_displacement(limb, trial.inputs, trial.t_s, settings=settings, progress=stage("displacement"))
     out = TrialAnalysis(trial, motion)
-    for k in load_scales:
-        out.three[k] = three_actuator(
-            limb, motion, trial.Fd_N, trial.Td7_Nm, actuators, k, singular_cond,
-            progress=stage(f"three-actuator k={k:g}"),
-        )  # fmt: skip
-        out.multi[k] = multi_actuator(
-            limb, motion, trial.Fd_N, trial.Td7_Nm, weights, k, bounds, progress=stage(f"multi-actuator k={k:g}")
-        )
+    if not dynamics or compare_static:
+        static = _force_analyses(limb, trial, motion, actuators, load_scales, weights, bounds, singular_cond, stage)
+        out.three, out.multi = static
+        if dynamics:
+            out.static_three, out.static_multi = static
+    if not dynamics:
+        return out
+    rates = solve_rates(limb, motion, lowpass_hz)
+    moving = dataclasses.replace(motion, status=rates.status)  # the motion's statuses, or 'short_run'/'non_finite'
+    friction = damping_torque(limb, coefficients, rates.velocity) if coefficients else None
+    out.rates, out.damping = rates, coefficients
+    out.three, out.multi = _force_analyses(
+        limb, trial, moving, actuators, load_scales, weights, bounds, singular_cond, stage,
+        rates=rates, generalized_forces=friction, label="dynamic ",
+    )  # fmt: skip
     return out
+
+
+def _force_analyses(
+    limb: LimbModel,
+    trial: Trial,
+    motion: Motion,
+    actuators: tuple[str, str, str],
+    load_scales: Sequence[float],
+    weights: SharingWeights | None,
+    bounds: Mapping[str, tuple[float, float]] | None,
+    singular_cond: float,
+    stage: Callable[[str], Callable[[int, int], None] | None],
+    rates: Rates | None = None,
+    generalized_forces=None,
+    label: str = "",
+) -> tuple[dict[float, ThreeActuatorResult], dict[float, MultiActuatorResult]]:
+    """Both force analyses at each load scale; with ``rates``, Newton–Euler's along them."""
+    v = None if rates is None else rates.velocity
+    a = None if rates is None else rates.acceleration
+    three, multi = {}, {}
+    for k in load_scales:
+        three[k] = three_actuator(
+            limb, motion, trial.Fd_N, trial.Td7_Nm, actuators, k, singular_cond,
+            progress=stage(f"{label}three-actuator k={k:g}"), velocities=v, accelerations=a,
+            generalized_forces=generalized_forces,
+        )  # fmt: skip
+        multi[k] = multi_actuator(
+            limb, motion, trial.Fd_N, trial.Td7_Nm, weights, k, bounds,
+            progress=stage(f"{label}multi-actuator k={k:g}"), velocities=v, accelerations=a,
+        )  # fmt: skip
+    return three, multi

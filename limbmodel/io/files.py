@@ -57,7 +57,7 @@ if TYPE_CHECKING:
 _RESULT_NAME = re.compile(
     r"(displacement|velocities|accelerations|forces_(three|multi)_actuator(_k[0-9.e+-]+)?)\.csv|report\.md|run\.json"
     r"|model\.osim|motion\.mot"
-    r"|fig(1[3-9]|2[0-2])_[A-Za-z0-9_]+\.png|compare_three_vs_multi\.png"
+    r"|fig(1[3-9]|2[0-2])_[A-Za-z0-9_]+\.png|compare_three_vs_multi\.png|compare_static_vs_dynamic\.png"
 )
 _LEFTOVER = ("stage", "ready", "old")
 
@@ -68,18 +68,29 @@ def _scale_tag(k: float) -> str:
 
 def output_writers(result: TrialAnalysis) -> dict[str, Callable[[Path], None]]:
     """File name -> writer for every result file; load scales other than 1 get a ``_k{K}`` suffix."""
-    from limbmodel.io.writers import write_displacement, write_multi_actuator, write_three_actuator
+    from limbmodel.io.writers import (
+        write_accelerations,
+        write_displacement,
+        write_multi_actuator,
+        write_three_actuator,
+        write_velocities,
+    )
 
     writes: list[Callable[[Path], None]] = [lambda p: write_displacement(p, result.motion)]
+    rates = result.rates
+    if rates is not None:
+        writes += [lambda p: write_velocities(p, rates), lambda p: write_accelerations(p, rates)]
     writes += [lambda p, r=r: write_three_actuator(p, r) for r in result.three.values()]
     writes += [lambda p, r=r: write_multi_actuator(p, r) for r in result.multi.values()]
     # analyze() runs both force analyses at the same load scales, in the order planned_files names them.
-    return dict(zip(planned_files(list(result.three)), writes, strict=True))
+    return dict(zip(planned_files(list(result.three), dynamics=rates is not None), writes, strict=True))
 
 
-def planned_files(load_scales: Sequence[float]) -> list[str]:
-    """Names of the result files an analysis at these load scales writes."""
+def planned_files(load_scales: Sequence[float], dynamics: bool = False) -> list[str]:
+    """Names of the result files an analysis at these load scales writes (with the rates when ``dynamics``)."""
     names = ["displacement.csv"]
+    if dynamics:
+        names += ["velocities.csv", "accelerations.csv"]
     names += [f"forces_three_actuator{_scale_tag(k)}.csv" for k in load_scales]
     names += [f"forces_multi_actuator{_scale_tag(k)}.csv" for k in load_scales]
     return names

@@ -288,10 +288,14 @@ class ThreeActuatorSolver:
         wrenches: np.ndarray,
         velocity: np.ndarray | None = None,
         acceleration: np.ndarray | None = None,
+        generalized_force: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, float, float]:
         """Solve one frame; fill ``wrenches`` (5, 6). Return (efforts (3,), lambda (12,), cond, cond_si).
 
         ``velocity``, ``acceleration`` (nv, Pinocchio's order) default to zero (statics).
+        ``generalized_force`` (nv, N·m or N; None = 0) is what each frictionless joint carries
+        along its axis instead of 0, e.g. viscous damping −b q̇: its free rows are subtracted
+        from the right-hand side, so ``tau_free = generalized_force_free``.
         ``cond`` is the dimensionless singularity measure, ``cond_si`` the unscaled one; both
         are inf, with NaN efforts, loop wrenches and ``wrenches``, where ``J_f`` is exactly singular.
         """
@@ -304,7 +308,10 @@ class ThreeActuatorSolver:
             wrenches[:] = np.nan
             return np.full(3, np.nan), np.full(12, np.nan), np.inf, np.inf
         cond_si, cond = lu.cond_scaled(self._scale)
-        lam = lu.solve(rhs[self.free_idx])
+        rhs_free = rhs[self.free_idx]
+        if generalized_force is not None:
+            rhs_free = rhs_free - generalized_force[self.free_idx]
+        lam = lu.solve(rhs_free)
         tau = st.joint_wrenches(q, lam, wrenches)
         return tau[self.act_idx], lam, cond, cond_si
 
@@ -320,6 +327,7 @@ def three_actuator(
     progress: Callable[[int, int], None] | None = None,
     velocities: np.ndarray | None = None,
     accelerations: np.ndarray | None = None,
+    generalized_forces: np.ndarray | None = None,
 ) -> ThreeActuatorResult:
     """Three-actuator analysis of a solved motion; ``limb`` itself is not changed.
 
@@ -327,14 +335,18 @@ def three_actuator(
     its torque in frame-7 components (N·m); both are multiplied by ``load_scale``
     (gravity is not). ``velocities`` and ``accelerations`` (N, nv; Pinocchio's order,
     rad/s or m/s and rad/s² or m/s²) make the analysis dynamic (Newton–Euler); None is
-    statics. Singular frames get status 'singular' and NaN wrenches; frames whose numbers
-    are not finite, 'non_finite'.
+    statics. ``generalized_forces`` (N, nv; N·m or N; None = 0) replaces the frictionless
+    conditions' zero, e.g. viscous damping −b q̇ (:func:`limbmodel.physics.damping.damping_torque`);
+    on the actuated coordinates it is ignored, so ``efforts`` are the joints' total generalized
+    forces there (a damped actuator's own share is effort + b q̇). Singular frames get status
+    'singular' and NaN wrenches; frames whose numbers are not finite, 'non_finite'.
     """
     check_load_scale(load_scale)
     solver = ThreeActuatorSolver(limb.at_r1z(motion.r1z_m), actuators, singular_cond)
     n = len(motion)
     v = check_rates(velocities, n, solver.limb.model.nv, "velocities")
     a = check_rates(accelerations, n, solver.limb.model.nv, "accelerations")
+    g = check_rates(generalized_forces, n, solver.limb.model.nv, "generalized_forces")
     values = np.full((n, len(THREE_ACTUATOR_JOINTS), 6), np.nan)  # each frame filled in place
     efforts = np.full((n, 3), np.nan)
     cond = np.full(n, np.nan)
@@ -346,7 +358,8 @@ def three_actuator(
         if status[k] == Status.OK:
             vk = None if v is None else v[k]
             ak = None if a is None else a[k]
-            efforts[k], _, cond[k], cond_si[k] = solver.solve(motion.q[k], Fd[k], Td[k], values[k], vk, ak)
+            gk = None if g is None else g[k]
+            efforts[k], _, cond[k], cond_si[k] = solver.solve(motion.q[k], Fd[k], Td[k], values[k], vk, ak, gk)
             if not (np.isfinite(values[k]).all() and np.isfinite(efforts[k]).all()):
                 status[k] = Status.NON_FINITE
         if progress is not None:

@@ -19,12 +19,14 @@ from limbmodel.names import THREE_ACTUATOR_JOINTS
 from limbmodel.physics.results import MOMENT_POINTS, ThreeActuatorResult
 from limbmodel.pipeline import TrialAnalysis
 from limbmodel.report.plots import (
+    DYNAMICS_FIGURE_FILES,
     FIGURE_FILES,
     JOINT_WORDS,
     ZERO_TOLERANCE,
     analysis_figures,
     contiguous_runs,
     frame_masks,
+    has_dynamics_comparison,
     reference_scale,
     save_figure,
 )
@@ -39,13 +41,15 @@ NEAR_SINGULAR_S = 0.1
 """A three-actuator peak within this time (s) of a singular run is marked as next to it."""
 
 
-def planned_report_files(load_scales: Sequence[float], with_report: bool) -> list[str]:
+def planned_report_files(load_scales: Sequence[float], with_report: bool, dynamics: bool = False) -> list[str]:
     """Names (relative to the output directory) that :func:`write_figures_and_report` writes.
 
     The figure set does not depend on the load scales: the load-scale figures show however many
-    were analysed.
+    were analysed. ``dynamics`` adds the static vs dynamic comparison (the analysis must then keep
+    its static results: ``analyze(..., dynamics=True, compare_static=True)``).
     """
-    return [*FIGURE_FILES, *([REPORT_FILE] if with_report else [])]
+    dynamic = DYNAMICS_FIGURE_FILES if dynamics else ()
+    return [*FIGURE_FILES, *dynamic, *([REPORT_FILE] if with_report else [])]
 
 
 def write_figures_and_report(
@@ -175,6 +179,15 @@ def figure_captions(result: TrialAnalysis) -> dict[str, str]:
         "fig22_multi_T12.png": f"Fig. 22 — multi-actuator T12 about J_A, N·m, k = {scales}.",
         "compare_three_vs_multi.png": "Comparison — three- vs multi-actuator |F| and |T| at J_A, J_B, J_C, "
         f"k = {_k(k3)}; off-scale three-actuator peaks marked ▲.",
+        **(
+            dict.fromkeys(
+                DYNAMICS_FIGURE_FILES,
+                "Dynamics — quasi-static vs dynamic (Newton–Euler along the "
+                f"measured motion) |F| and |T| at J_A, J_B, J_C, both analyses, k = {_k(k3)}; max |Δ| per panel.",
+            )
+            if has_dynamics_comparison(result)
+            else {}
+        ),
     }
 
 

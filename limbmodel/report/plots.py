@@ -1,4 +1,5 @@
-"""Figures of a trial analysis: the paper's Figs. 13–22 and a three- vs multi-actuator comparison.
+"""Figures of a trial analysis: the paper's Figs. 13–22, a three- vs multi-actuator comparison and,
+for a dynamic analysis, a static vs dynamic comparison.
 
 Every ``plot_*`` function takes result objects and returns a :class:`matplotlib.figure.Figure`
 built without pyplot (no window, no global figure registry), so it displays in a notebook and is
@@ -94,6 +95,11 @@ FIGURE_FILES: tuple[str, ...] = (
     "compare_three_vs_multi.png",
 )
 """The PNG files :func:`analysis_figures` makes, whatever the load scales."""
+
+DYNAMICS_FIGURE_FILES: tuple[str, ...] = ("compare_static_vs_dynamic.png",)
+"""The PNG files :func:`analysis_figures` adds for a dynamic analysis kept beside its static one."""
+DYNAMIC_STYLE = {"ls": "--", "lw": 1.3}
+STATIC_STYLE = {"ls": "-", "lw": 2.6, "alpha": 0.45}
 
 
 # --- helpers ----------------------------------------------------------------------------------------------
@@ -407,6 +413,71 @@ def plot_comparison(
     return fig
 
 
+def plot_static_vs_dynamic(
+    static_three: ThreeActuatorResult,
+    dynamic_three: ThreeActuatorResult,
+    static_multi: MultiActuatorResult,
+    dynamic_multi: MultiActuatorResult,
+    joints: Sequence[str] = ("12", "32", "42"),
+    clip_quantile: float | None = 0.95,
+) -> Figure:
+    """Static vs dynamic |F_ij| (N) and |T_ij| (N·m) vs time, both analyses, one row per joint.
+
+    Static curves are wide and pale, dynamic ones dashed, in each analysis' colour; each panel
+    states the largest |dynamic − static| difference of the magnitude per analysis. Axes are
+    scaled and off-scale peaks marked as in :func:`plot_comparison`.
+    """
+    fig = _figure((12.0, 3.0 * len(joints) + 1.4))
+    axes = fig.subplots(len(joints), 2, sharex=True, squeeze=False)
+    t = dynamic_three.t_s
+    pairs = (
+        ("three-actuator", THREE_COLOR, static_three, dynamic_three),
+        ("multi-actuator", "tab:blue", static_multi, dynamic_multi),
+    )
+    for r, joint in enumerate(joints):
+        for c, kind in enumerate("FT"):
+            ax = axes[r, c]
+            unit = "N" if kind == "F" else "N·m"
+            curves, colors, notes = [], [], []
+            for name, color, static, dynamic in pairs:
+                mags = []
+                for res, style in ((static, STATIC_STYLE), (dynamic, DYNAMIC_STYLE)):
+                    w = res.wrenches.force_N[joint] if kind == "F" else res.wrenches.torque_Nm[joint]
+                    mags.append(np.linalg.norm(w, axis=1))
+                    ax.plot(res.t_s, mags[-1], color=color, **style)
+                curves += mags
+                colors += [color, color]
+                diff = np.abs(mags[1] - mags[0])
+                worst = f"{np.nanmax(diff):.3g} {unit}" if np.isfinite(diff).any() else "—"
+                notes.append(f"{name[:5]}: max |Δ| {worst}")
+            _limit_with_marks(ax, t, curves, colors, unit, clip_quantile)
+            ax.text(0.98, 0.96, "\n".join(notes), transform=ax.transAxes, ha="right", va="top",
+                    fontsize=SMALL_FONT_SIZE, bbox={"facecolor": "white", "edgecolor": "0.8", "alpha": 0.85}
+                    ).set_in_layout(False)  # fmt: skip
+            who, where = JOINT_WORDS[joint]
+            ax.set_title(f"|{kind}{joint}|: {who} ({where})", fontsize=FONT_SIZE)
+            ax.set_ylabel(f"|{kind}{joint}| ({unit})", fontsize=FONT_SIZE)
+            _style(ax)
+    for ax in axes[-1]:
+        ax.set_xlabel("time t (s)", fontsize=FONT_SIZE)
+    handles = _shade_invalid(axes.ravel(), t, [static_three, dynamic_three, static_multi, dynamic_multi])
+    acts = ", ".join(map(_symbol, dynamic_three.actuators))
+    lines = [
+        Line2D([], [], color=THREE_COLOR, **STATIC_STYLE, label=f"three-actuator ({acts}), static"),
+        Line2D([], [], color=THREE_COLOR, **DYNAMIC_STYLE, label="three-actuator, dynamic"),
+        Line2D([], [], color="tab:blue", **STATIC_STYLE, label="multi-actuator, static"),
+        Line2D([], [], color="tab:blue", **DYNAMIC_STYLE, label="multi-actuator, dynamic"),
+    ]
+    fig.legend(handles=lines + handles, loc="outside lower center", ncols=3, fontsize=SMALL_FONT_SIZE,
+               frameon=False)  # fmt: skip
+    fig.suptitle(
+        "Quasi-static vs dynamic (Newton–Euler along the measured motion) joint load magnitudes, "
+        f"load scale k = {dynamic_three.load_scale:g}",
+        fontsize=FONT_SIZE + 2,
+    )
+    return fig
+
+
 def _limit_with_marks(
     ax: Axes, t: np.ndarray, curves: Sequence[np.ndarray], colors: Sequence[str], unit: str, q: float | None
 ) -> None:
@@ -463,7 +534,22 @@ def analysis_figures(result) -> dict[str, Callable[[], Figure]]:
         "fig21_multi_F12.png": lambda: plot_wrench(multi, "12", "F", "Fig. 21"),
         "fig22_multi_T12.png": lambda: plot_wrench(multi, "12", "T", "Fig. 22"),
         "compare_three_vs_multi.png": lambda: plot_comparison(three_ref, multi_ref),
+        **(_dynamics_figures(result, k_ref) if has_dynamics_comparison(result) else {}),
     }
+
+
+def has_dynamics_comparison(result) -> bool:
+    """Whether a :class:`~limbmodel.pipeline.TrialAnalysis` is dynamic with its static analyses beside it."""
+    return result.rates is not None and bool(result.static_three) and bool(result.static_multi)
+
+
+def _dynamics_figures(result, k_ref: float) -> dict[str, Callable[[], Figure]]:
+    """The static vs dynamic comparison at load scale ``k_ref`` (:data:`DYNAMICS_FIGURE_FILES`)."""
+    km = k_ref if k_ref in result.multi else reference_scale(result.multi)
+    build = lambda: plot_static_vs_dynamic(  # noqa: E731
+        result.static_three[k_ref], result.three[k_ref], result.static_multi[km], result.multi[km]
+    )
+    return dict.fromkeys(DYNAMICS_FIGURE_FILES, build)
 
 
 def figure_png(fig: Figure, dpi: int = DPI) -> bytes:
