@@ -10,7 +10,11 @@ over all frames and repeats. The baseline, measured in the same run, is one
 ``pinocchio.computeJointJacobians`` call per frame on the same model and solved
 configurations. The ``rates`` stage (closed-loop q̇ and q̈, optional in the analysis and
 not part of ``pipeline``) times each frame's velocity and acceleration solve, plus an
-equal share of the trial-wide spline fit of the inputs.
+equal share of the trial-wide spline fit of the inputs. ``three_actuator_dynamic`` and
+``multi_actuator_dynamic`` are the same stages with those rates (Newton–Euler), and
+``dynamic_pipeline`` is displacement + rates + both dynamic stages, frame by frame: what
+``analyze(..., dynamics=True)`` costs next to ``pipeline`` (target: at most
+:data:`DYNAMIC_TARGET_RATIO` times it).
 """
 
 from __future__ import annotations
@@ -31,6 +35,9 @@ from limbmodel.physics.sharing import LoadSharingSolver, SharingProblemBuilder
 from limbmodel.physics.statics import ThreeActuatorSolver
 
 TARGETS_US = {"displacement": 60.0, "three_actuator": 40.0, "multi_actuator": 60.0, "pipeline": 150.0}
+DYNAMIC_TARGET_RATIO = 1.3
+"""Target of the dynamic pipeline's median per frame, relative to the static pipeline's (same run)."""
+DYNAMIC_STAGES = ("three_actuator_dynamic", "multi_actuator_dynamic", "dynamic_pipeline")
 
 
 def _stats(samples_ns: list[int]) -> dict[str, float]:
@@ -49,7 +56,8 @@ def run(repeat: int) -> dict[str, dict[str, float]]:
     clock = time.perf_counter_ns
     n = len(trial)
     inputs, Fd, Td = trial.inputs, trial.Fd_N, trial.Td7_Nm
-    samples: dict[str, list[int]] = {k: [] for k in ("baseline_computeJointJacobians", *TARGETS_US, "rates")}
+    stages = ("baseline_computeJointJacobians", *TARGETS_US, "rates", *DYNAMIC_STAGES)
+    samples: dict[str, list[int]] = {k: [] for k in stages}
     for _ in range(repeat):
         times = np.zeros((3, n), dtype=np.int64)
         qs = np.zeros((n, limb.nq))
@@ -85,10 +93,27 @@ def run(repeat: int) -> dict[str, dict[str, float]]:
         xd, xdd = input_rates(trial.t_s, inputs)  # one spline for the trial, shared among its frames
         spline_share = (clock() - t0) // n
         rates = RatesSolver(limb, tracker.solver.locked)
+        rate_times = np.zeros(n, dtype=np.int64)
+        v, a = np.zeros((n, limb.nq)), np.zeros((n, limb.nq))
         for k in range(n):
             t0 = clock()
-            rates.solve(qs[k], xd[k], xdd[k])
-            samples["rates"].append(clock() - t0 + spline_share)
+            fr = rates.solve(qs[k], xd[k], xdd[k])
+            rate_times[k] = clock() - t0 + spline_share
+            v[k], a[k] = fr.velocity, fr.acceleration
+        samples["rates"] += rate_times.tolist()
+        dynamic = np.zeros((2, n), dtype=np.int64)
+        for k in range(n):
+            t0 = clock()
+            three.solve(qs[k], Fd[k], Td[k], wrenches, v[k], a[k])
+            dynamic[0, k] = clock() - t0
+        stamps[0] = clock()
+        problem = builder.build_frames(qs, Fd, Td, v, a, progress=stamp)
+        t0 = clock()
+        qp.solve(problem)
+        dynamic[1] = np.diff(stamps) + (clock() - t0) // n
+        samples["three_actuator_dynamic"] += dynamic[0].tolist()
+        samples["multi_actuator_dynamic"] += dynamic[1].tolist()
+        samples["dynamic_pipeline"] += (times[0] + rate_times + dynamic.sum(axis=0)).tolist()
         for k in range(n):
             t0 = clock()
             pin.computeJointJacobians(limb.model, limb.data, qs[k])
@@ -114,6 +139,8 @@ def main(argv=None) -> None:
         target = TARGETS_US.get(name)
         tgt = f"{target:10.0f}" if target else f"{'':10s}"
         print(f"{name:34s} {s['median_us']:10.1f} {s['p95_us']:10.1f} {tgt} {s['median_us'] / base:11.1f}")
+    ratio = stats["dynamic_pipeline"]["median_us"] / stats["pipeline"]["median_us"]
+    print(f"dynamic_pipeline / pipeline (medians): {ratio:.2f} (target <= {DYNAMIC_TARGET_RATIO:g})")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(stats, f, indent=2)
