@@ -66,19 +66,11 @@ def brisk_damped(brisk_trial):
 
 
 @pytest.fixture(scope="module", params=["frictionless", "damped"])
-def case(request, brisk, brisk_damped):
+def case(request, limb, brisk, brisk_damped):
     """(analysis, damping coefficients as (nv,) in Pinocchio order)."""
     result = brisk if request.param == "frictionless" else brisk_damped
-    b = np.zeros(len(COORDINATES))
-    if result.damping is not None:
-        b = result.damping.vector(load_limb())
+    b = np.zeros(limb.model.nv) if result.damping is None else result.damping.vector(limb)
     return result, b
-
-
-def load_limb():
-    from limbmodel.model.limb import load
-
-    return load()
 
 
 def frame_wrenches(result, k: int) -> np.ndarray:
@@ -127,7 +119,7 @@ def test_inertia_changes_the_wrenches_on_the_brisk_trial(brisk):
 # --- forward dynamics -------------------------------------------------------------------------------------
 
 
-def test_constrained_forward_dynamics_gives_back_the_accelerations(case, brisk_trial):
+def test_constrained_forward_dynamics_gives_back_the_accelerations(limb, case, brisk_trial):
     """KKT forward dynamics of the closed loops, driven by the efforts (and −b q̇ on the free joints), gives q̈.
 
     M q̈ + h(q, q̇) = τ + τ_load + Jᵀ λ and J q̈ + J̇ q̇ = 0, with M from crba, h from
@@ -135,7 +127,6 @@ def test_constrained_forward_dynamics_gives_back_the_accelerations(case, brisk_t
     FrameAnchor loop-constraint models.
     """
     result, b = case
-    limb = load_limb()
     model, data = limb.model, limb.data
     three = result.three[1.0]
     act = limb.indices(three.actuators)
@@ -170,14 +161,13 @@ def test_constrained_forward_dynamics_gives_back_the_accelerations(case, brisk_t
 # --- energy -----------------------------------------------------------------------------------------------
 
 
-def test_power_balance_along_the_trial(case, brisk_trial):
+def test_power_balance_along_the_trial(limb, case, brisk_trial):
     """Σ τ·q̇ (actuators and dampers) + the load's power = d/dt (kinetic + potential energy).
 
     dE/dt by central differences with step h; the tolerance is the differentiation error,
     estimated by Richardson from the same difference with step 2h (|D_2h − D_h| ≈ 3× the error).
     """
     result, b = case
-    limb = load_limb()
     model, data = limb.model, limb.data
     three = result.three[1.0]
     q, v = result.motion.q, result.rates.velocity
@@ -226,9 +216,8 @@ def test_slowing_the_time_axis_gives_the_static_wrenches(trial):
 # --- damping ------------------------------------------------------------------------------------------------
 
 
-def test_damping_replaces_zero_in_the_frictionless_conditions(brisk_damped):
+def test_damping_replaces_zero_in_the_frictionless_conditions(limb, brisk_damped):
     """With coefficients, the joint wrenches' generalized force on each free coordinate is −b q̇ (spec eqs. 9-23)."""
-    limb = load_limb()
     three = brisk_damped.three[1.0]
     b = brisk_damped.damping.vector(limb)
     largest = 0.0
@@ -248,11 +237,8 @@ def test_damping_replaces_zero_in_the_frictionless_conditions(brisk_damped):
 
 def test_zero_damping_is_no_damping_exactly(brisk_trial, brisk):
     zero = analyze(brisk_trial, dynamics=True, damping={"theta4": 0.0, "hD": 0.0})
-    for name in ("three", "multi"):
-        for a, b in ((getattr(zero, name)[1.0], getattr(brisk, name)[1.0]),):
-            for j in a.wrenches.joints:
-                np.testing.assert_array_equal(a.wrenches.force_N[j], b.wrenches.force_N[j])
-                np.testing.assert_array_equal(a.wrenches.torque_Nm[j], b.wrenches.torque_Nm[j])
+    for a, b in ((zero.three[1.0], brisk.three[1.0]), (zero.multi[1.0], brisk.multi[1.0])):
+        np.testing.assert_array_equal(stacked(a), stacked(b))
     np.testing.assert_array_equal(zero.three[1.0].efforts, brisk.three[1.0].efforts)
 
 
@@ -356,12 +342,11 @@ class MujocoLimb:
 
 
 @pytest.mark.parametrize("damped", [False, True], ids=["frictionless", "damped"])
-def test_dynamic_three_actuator_agrees_with_mujoco(damped, brisk, brisk_damped, brisk_trial):
+def test_dynamic_three_actuator_agrees_with_mujoco(limb, damped, brisk, brisk_damped, brisk_trial):
+    """Every ok frame of the brisk trial: wrenches and efforts as MuJoCo's within 1e-5 (1e-6 relative when large)."""
     result = brisk_damped if damped else brisk
-    limb = load_limb()
     engine = MujocoLimb(limb.params.r7_BE, DAMPING if damped else {})
     three = result.three[1.0]
-    worst = 0.0
     for k in ok_frames(result):
         q = {n: result.motion.q[k, limb.index(n)] for n in COORDINATES}
         v = {n: result.rates.velocity[k, limb.index(n)] for n in COORDINATES}
@@ -372,16 +357,14 @@ def test_dynamic_three_actuator_agrees_with_mujoco(damped, brisk, brisk_damped, 
         tol = np.maximum(MUJOCO_ATOL, MUJOCO_RTOL * np.abs(theirs))
         assert np.all(np.abs(mine - theirs) <= tol), (k, np.abs(mine - theirs).max())
         assert np.all(np.abs(three.efforts[k] - efforts) <= np.maximum(MUJOCO_ATOL, MUJOCO_RTOL * np.abs(efforts)))
-        worst = max(worst, np.abs(mine - theirs).max())
     assert len(ok_frames(result)) > 0.95 * len(three.status)
 
 
 # --- multi-actuator Newton–Euler ----------------------------------------------------------------------------
 
 
-def test_dynamic_multi_actuator_satisfies_newton_euler(brisk, brisk_trial):
+def test_dynamic_multi_actuator_satisfies_newton_euler(limb, brisk, brisk_trial):
     """Each bone: Σ wrenches (joints, gravity, the robot's load) = its rate of momentum, to 1e-9 N and N·m."""
-    limb = load_limb()
     multi = brisk.multi[1.0]
     for k in np.flatnonzero(multi.status == Status.OK)[::3]:
         q, v, a = brisk.motion.q[k], brisk.rates.velocity[k], brisk.rates.acceleration[k]
@@ -432,13 +415,12 @@ def rate_columns(suffix: str) -> list[str]:
     return [f"{c}_{'mm' if c in TRANSLATIONS else 'deg'}_{suffix}" for c in COORDINATES]
 
 
-def test_cli_dynamics_writes_the_rates_files(small_trial, tmp_path, capsys):
+def test_cli_dynamics_writes_the_rates_files(limb, small_trial, tmp_path, capsys):
     out = tmp_path / "out"
     res = run(["analyze", small_trial, "--out", out, "--dynamics", "--quiet"], capsys)
     assert res.code == 0, res.err
     assert sorted(p.name for p in out.iterdir()) == sorted(planned_files([1.0], dynamics=True))
     expected = analyze(read_trial(small_trial), dynamics=True)
-    limb = load_limb()
     for name, suffix, residual, values in (
         ("velocities.csv", "s", "velocity_residual", expected.rates.velocity),
         ("accelerations.csv", "s2", "acceleration_residual", expected.rates.acceleration),
@@ -454,12 +436,12 @@ def test_cli_dynamics_writes_the_rates_files(small_trial, tmp_path, capsys):
         assert_status_consistent(out / "forces_three_actuator.csv")
 
 
-def test_cli_static_output_is_the_static_code_path_byte_for_byte(small_trial, tmp_path, capsys):
+def test_cli_static_output_is_the_static_code_path_byte_for_byte(limb, small_trial, tmp_path, capsys):
     """Without --dynamics the files are those of the static functions called directly, byte for byte."""
     out = tmp_path / "static"
     assert run(["analyze", small_trial, "--out", out, "--quiet"], capsys).code == 0
     trial = read_trial(small_trial)
-    limb = load_limb().at_r1z(trial.r1z_m)
+    limb = limb.at_r1z(trial.r1z_m)
     motion = solve_displacement(limb, trial.inputs, trial.t_s)
     direct = tmp_path / "direct"
     direct.mkdir()
