@@ -137,6 +137,10 @@ def summarize(result: TrialAnalysis, stream=None) -> None:
     n = len(m)
     line = f"displacement: {int(m.ok.sum())}/{n} frames ok, max closure residual {m.closure_residual.max():.1e}"
     print(line, file=stream)
+    rates = result.rates
+    if rates is not None:
+        filtered = f", inputs low-passed at {rates.lowpass_hz:g} Hz" if rates.lowpass_hz is not None else ""
+        print(f"rates: {int(rates.ok.sum())}/{n} frames ok{filtered}; force analyses are dynamic", file=stream)
     for k, r in result.three.items():
         sing = int(r.singular.sum())
         note = f", {sing} singular (actuators {','.join(r.actuators)}; forces not reported there)" if sing else ""
