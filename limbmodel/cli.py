@@ -216,6 +216,9 @@ def get_argument_parser() -> argparse.ArgumentParser:
     pv.add_argument("--fps", type=float, default=None,
                     help="animation frame rate in frames per second, Hz (default: the trial's)")  # fmt: skip
     pv.add_argument("--forces", action="store_true", help="draw the multi-actuator joint-force arrows")
+    pv.add_argument("--max-frames", type=int, default=None, metavar="N",
+                    help="show at most N frames, decimating longer trials to every k-th sample (default: 2000, "
+                    "which keeps the HTML under about 6 MB)")  # fmt: skip
     pv.add_argument("--overwrite", action="store_true", help="replace an existing --html file")
     pv.add_argument("--quiet", action="store_true", help="no progress on stderr")
     pv.add_argument("--subject", type=Path, default=None, help=SUBJECT_HELP)
@@ -361,7 +364,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             progress = StderrProgress(quiet=args.quiet)
             failed = view_trial(
                 args.trial, args.html, args.fps, args.forces, args.overwrite, args.quiet, progress,
-                params=_subject_params(args.subject),
+                params=_subject_params(args.subject), max_frames=args.max_frames,
             )  # fmt: skip
             return EXIT_FRAMES_FAILED if failed and args.html is not None else EXIT_OK
         if args.command == "export-opensim":

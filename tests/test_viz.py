@@ -11,6 +11,7 @@ import _thread
 import base64
 import builtins
 import csv
+import importlib.metadata
 import os
 import re
 import shutil
@@ -22,12 +23,14 @@ import urllib.request
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from limbmodel.cli import main
 from limbmodel.io.demo import demo_trial_path
 from limbmodel.io.trial import read_trial
 from limbmodel.viz import meshcat_view as viz
+from limbmodel.viz import meshes
 
 meshcat = pytest.importorskip("meshcat", reason="MeshCat is the optional [viz] extra")
 umsgpack = pytest.importorskip("umsgpack", reason="u-msgpack-python comes with MeshCat")
@@ -35,6 +38,8 @@ umsgpack = pytest.importorskip("umsgpack", reason="u-msgpack-python comes with M
 N_ROWS = 30
 BLOB = re.compile(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"\)')
 VISUALS = "/meshcat/limbmodel/limb/visuals"
+BONES = "/meshcat/limbmodel/bones"
+BONE_FRAMES = {"humerus": "humerus", "radius": "radius", "ulna": "ulna", "hand": "wrist_z_link"}
 FORCES = "/meshcat/limbmodel/forces"
 FRAME_OF_VISUAL = {"humerus_0": "humerus", "radius_0": "radius", "ulna_0": "ulna", "wrist_z_link_0": "wrist_z_link"}
 
@@ -69,6 +74,18 @@ def scene_commands(html: str) -> list[dict]:
     return [umsgpack.unpackb(base64.b64decode(b)) for b in BLOB.findall(html)]
 
 
+def mesh_vertices(commands: list[dict], path: str) -> np.ndarray:
+    """(V, 3) vertex positions of the object set at ``path`` (a TriangularMeshGeometry or a line), in its node frame."""
+    (cmd,) = [c for c in commands if c["type"] == "set_object" and c["path"] == path]
+    (geometry,) = cmd["object"]["geometries"]
+    return np.frombuffer(geometry["data"]["attributes"]["position"]["array"].data, dtype="<f4").reshape(-1, 3)
+
+
+def overlay_times(html: str) -> list[float]:
+    """The trial time (s) of each animation frame, as the HTML's time readout knows them."""
+    return [float(t) for t in re.search(r"var times = \[([^\]]*)\]", html).group(1).split(",")]
+
+
 def animation_tracks(commands: list[dict]) -> dict[str, dict[str, list]]:
     """path -> track name ('.position', '.quaternion', '.scale') -> values per frame, checking one key per frame."""
     (cmd,) = [c for c in commands if c["type"] == "set_animation"]
@@ -94,9 +111,13 @@ def test_html_export_is_self_contained_and_animates_the_solved_motion(short_tria
     assert "new MeshCat.Viewer(" in html and ".connect(" not in html.split("new MeshCat.Viewer(")[1]
     commands = scene_commands(html)
     objects = {c["path"] for c in commands if c["type"] == "set_object"}
-    assert {f"{VISUALS}/{v}" for v in ("humerus_1", "radius_1", "ulna_1", *FRAME_OF_VISUAL)} <= objects
-    assert {"/meshcat/limbmodel/wrist_path", "/meshcat/limbmodel/robot_plane"} <= objects
+    assert {f"{VISUALS}/{v}" for v in FRAME_OF_VISUAL} <= objects  # the joint spheres
+    # The bones are example-robot-data's meshes, in place of the URDF's cylinders.
+    assert {f"{BONES}/{b}" for b in BONE_FRAMES} <= objects
+    assert not {f"{VISUALS}/{v}" for v in ("humerus_1", "radius_1", "ulna_1")} & objects
+    assert {f"/meshcat/limbmodel/{v}" for v in ("wrist_path", "robot_plane", "torso", "floor")} <= objects
     assert not any(p.startswith(FORCES) for p in objects)  # no --forces
+    assert "not found" not in err  # no fallback notice
 
     # One frame per sample at the trial's rate; each joint sphere sits where Pinocchio puts the joint.
     (anim,) = [c for c in commands if c["type"] == "set_animation"]
@@ -112,6 +133,68 @@ def test_html_export_is_self_contained_and_animates_the_solved_motion(short_tria
             np.testing.assert_allclose(positions[k], limb.frame_placement(motion.q[k], frame).translation, atol=1e-12)
     # The wrist J_E follows the trial's r1 on the robot plane.
     np.testing.assert_allclose(np.array(tracks[f"{VISUALS}/wrist_z_link_0"][".position"]), trial.r1_m, atol=1e-9)
+    # Each bone mesh moves with its body: its node sits at the body frame, turned as the body is.
+    for bone, frame in BONE_FRAMES.items():
+        for k in (0, N_ROWS - 1):
+            placement = limb.frame_placement(motion.q[k], frame)
+            np.testing.assert_allclose(tracks[f"{BONES}/{bone}"][".position"][k], placement.translation, atol=1e-12)
+            x, y, z, w = tracks[f"{BONES}/{bone}"][".quaternion"][k]  # three.js order
+            np.testing.assert_allclose(pin.Quaternion(w, x, y, z).matrix(), placement.rotation, atol=1e-6)
+    # The floor lies under everything drawn, the torso included; the HTML carries the time readout and legend.
+    floor = mesh_vertices(commands, "/meshcat/limbmodel/floor")
+    torso = mesh_vertices(commands, "/meshcat/limbmodel/torso")
+    assert np.ptp(floor[:, 2]) == 0 and floor[0, 2] == pytest.approx(torso[:, 2].min() - 0.01, abs=1e-6)
+    assert 'id="limbmodel-time">t = 0.00 s<' in html and "viewer.animator.time" in html
+    assert "bones (example-robot-data human meshes)" in html and "F12 at J_A" not in html
+    assert overlay_times(html) == pytest.approx(trial.t_s, abs=5e-4)
+
+
+def test_a_bone_mesh_spans_its_bone_exactly():
+    """along() lays the mesh's long axis from p0 to p1 with the asked cross-section radius, without mirroring."""
+    mesh = meshes.read_stl(meshes.human_mesh_dir() / "lowerarm_mesh.STL")
+    p0, p1 = np.array([0.01, -0.02, 0.03]), np.array([0.03, 0.01, -0.25])
+    laid = meshes.along(mesh, p0, p1, width=np.array([0.0, 1.0, 0.0]), radius_m=0.015)
+    axis = (p1 - p0) / np.linalg.norm(p1 - p0)
+    s = (laid.vertices - p0) @ axis
+    assert s.min() == pytest.approx(0.0, abs=1e-9) and s.max() == pytest.approx(np.linalg.norm(p1 - p0), abs=1e-9)
+    radial = laid.vertices - p0 - np.outer(s, axis)
+    assert np.linalg.norm(radial, axis=1).max() == pytest.approx(0.015, rel=1e-9)  # the cross-section's radius
+    raw = mesh.vertices
+
+    # Orientation preserved: the signed volume keeps its sign (a mirrored mesh would turn inside out).
+    def volume(v):
+        a, b, c = (v[mesh.faces[:, i]] for i in range(3))
+        return np.einsum("ij,ij->", a, np.cross(b, c)) / 6
+
+    assert np.sign(volume(laid.vertices)) == np.sign(volume(raw)) != 0
+
+
+def test_human_mesh_dir_is_none_without_example_robot_data(monkeypatch):
+    assert meshes.human_mesh_dir() is not None and (meshes.human_mesh_dir() / "upperarm_mesh.STL").is_file()
+
+    def missing(name):
+        raise importlib.metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(meshes.importlib.metadata, "distribution", missing)
+    assert meshes.human_mesh_dir() is None
+
+
+def test_without_the_meshes_the_bones_are_primitives_with_a_notice(
+    short_trial: Path, tmp_path: Path, capsys, monkeypatch
+):
+    monkeypatch.setattr(viz, "human_mesh_dir", lambda: None)
+    html_path = tmp_path / "plain.html"
+    code, _, err = run(["view", short_trial, "--html", html_path], capsys)
+    assert code == 0, err
+    notice = [line for line in err.splitlines() if "not found" in line]
+    assert notice == ["view: example-robot-data's human meshes were not found (pip install example-robot-data); "
+                      "drawing primitive bones"]  # fmt: skip
+    html = html_path.read_text()
+    objects = {c["path"] for c in scene_commands(html) if c["type"] == "set_object"}
+    assert {f"{VISUALS}/{v}" for v in ("humerus_1", "radius_1", "ulna_1", *FRAME_OF_VISUAL)} <= objects
+    assert not any(p.startswith(BONES) for p in objects)
+    assert {"/meshcat/limbmodel/torso", "/meshcat/limbmodel/floor"} <= objects
+    assert "bones (primitive cylinders)" in html
 
 
 def test_forces_are_arrows_at_the_joints_2_mm_per_N(short_trial: Path, tmp_path: Path, capsys):

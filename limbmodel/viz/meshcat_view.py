@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import html as html_lib
 import io
 import subprocess
 import sys
 import tempfile
 import threading
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -39,6 +41,16 @@ from limbmodel.physics.kinematics import Motion, solve_displacement
 from limbmodel.physics.results import MultiActuatorResult
 from limbmodel.physics.sharing import multi_actuator
 from limbmodel.status import Status
+from limbmodel.viz.meshes import (
+    HUMAN_TO_FRAME0,
+    MESH_FILES,
+    MESH_PACKAGE,
+    TriangleMesh,
+    along,
+    human_mesh_dir,
+    placed,
+    read_stl,
+)
 
 MESHCAT_MISSING = "MeshCat is not installed: pip install 'limbmodel[viz]'"
 
@@ -56,8 +68,29 @@ FORCE_POINTS: dict[str, tuple[str, int]] = {
 }
 """Joint -> (model frame whose origin is the point the force acts at, arrow colour 0xRRGGBB)."""
 
+SCALE_BAR_N = 50.0
+"""The grey scale arrow drawn with the force arrows: 50 N (100 mm)."""
+
+DEFAULT_MAX_FRAMES = 2000
+"""Longer trials are decimated to at most this many animation frames (about 5.5 MB of HTML with forces)."""
+
+BONE_COLOR = 0xEDE3CC  # the URDF's "bone" material
+MESHES_MISSING = (
+    f"view: {MESH_PACKAGE}'s human meshes were not found (pip install {MESH_PACKAGE}); drawing primitive bones"
+)
+
 _ARROW_RADIUS_M = 0.004
-_PATH_COLOR, _PLANE_COLOR = 0xFF7F0E, 0x4C72B0
+_PATH_COLOR, _PLANE_COLOR, _JOINT_COLOR = 0xFF7F0E, 0x4C72B0, 0xBF4040
+_TORSO_COLOR, _HAND_COLOR, _SCALE_BAR_COLOR = 0x8A9BB0, 0xD9B8A0, 0x606060
+_JOINT_RADIUS_M = 0.0234  # the largest joint sphere of the URDF
+_FLOOR_GAP_M = 0.01
+_FLOOR_HALF_M, _FLOOR_STEP_M = 0.8, 0.1
+_HAND_PER_FOREARM = 0.68  # hand length / forearm length in human_description (0.195 m / 0.287 m)
+# human_description's placement of its torso mesh (its frame: X anterior, Y up, Z right), m:
+_HUMAN_HUMERUS_M = 0.276  # shoulder to elbow
+_HUMAN_RIGHT_SHOULDER_M = np.array([0.008, 0.101, 0.21])  # from the thorax frame
+_HUMAN_TORSO_OFFSET_M = np.array([0.0, -0.3596, 0.0])  # the torso visual's origin in the thorax frame
+_HUMAN_TORSO_SCALE = np.array([0.005783, 0.009093, 0.005783])  # m per mesh unit
 _HIDDEN_SCALE = [1e-9, 1e-9, 1e-9]  # an arrow with no valid force on a frame shrinks to nothing
 _SERVER_START_TIMEOUT_S = 30.0
 
@@ -123,8 +156,9 @@ class SceneRecorder:
         else:
             raise ViewerError(f"the HTML export cannot record a MeshCat '{kind}' command")
 
-    def get_scene(self) -> str:
-        """The recorded scene as one HTML page: MeshCat's viewer script plus every command, base64-inlined."""
+    def get_scene(self, overlay: str = "") -> str:
+        """The recorded scene as one HTML page: MeshCat's viewer script plus every command, base64-inlined,
+        and ``overlay`` (HTML, e.g. :func:`overlay_html`) over the view."""
         from meshcat.servers.tree import walk
 
         commands = []
@@ -132,7 +166,7 @@ class SceneRecorder:
             blobs = [node.object, *node.properties, node.transform, node.animation]
             commands += [_command_js(b) for b in blobs if b is not None]
         script = (Path(import_meshcat().__file__).parent / "viewer" / "dist" / "main.min.js").read_text("utf-8")
-        return _HTML_PAGE.format(script=script, commands="".join(commands))
+        return _HTML_PAGE.format(script=script, commands="".join(commands), overlay=overlay)
 
 
 def _command_js(blob: bytes) -> str:
@@ -156,6 +190,7 @@ _HTML_PAGE = """<!DOCTYPE html>
 var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
 {commands}
 </script>
+{overlay}
 <style>
 body {{ margin: 0; }}
 #meshcat-pane {{ width: 100vw; height: 100vh; overflow: hidden; }}
@@ -163,6 +198,63 @@ body {{ margin: 0; }}
 </body>
 </html>
 """
+
+
+FORCE_LABELS = {
+    "12": "F12 at J_A (ground on humerus)",
+    "32": "F32 at J_B (radius on humerus)",
+    "42": "F42 at J_C (ulna on humerus)",
+    "43": "F43 at J_Dr (ulna on radius)",
+}
+
+
+def legend_entries(info: SceneInfo) -> list[tuple[int, str]]:
+    """(colour 0xRRGGBB, label) of everything the scene draws, in legend order."""
+    bones = f"bones ({MESH_PACKAGE} human meshes)" if info.meshes else "bones (primitive cylinders)"
+    entries = [
+        (BONE_COLOR, bones),
+        (_JOINT_COLOR, "joint centres J_A, J_B, J_C, J_E, J_D"),
+        (_PATH_COLOR, "wrist path r1"),
+        (_PLANE_COLOR, "robot plane z = r1z"),
+        (_TORSO_COLOR, "torso (context only)"),
+    ]
+    if info.forces:
+        entries += [(color, FORCE_LABELS[joint]) for joint, (_, color) in FORCE_POINTS.items()]
+        per_mm = 1e-3 / FORCE_SCALE_M_PER_N
+        entries.append((_SCALE_BAR_COLOR, f"scale arrow: {SCALE_BAR_N:g} N (arrows {per_mm:g} N per mm)"))
+    return entries
+
+
+def overlay_html(info: SceneInfo) -> str:
+    """The HTML export's overlay: the trial time of the frame on show (from MeshCat's animation clock)
+    and the colour legend. Plain HTML and a few lines of script; nothing is fetched."""
+    rows = "".join(
+        f'<div><span style="background:#{color:06x}"></span>{html_lib.escape(label)}</div>'
+        for color, label in legend_entries(info)
+    )
+    times = ",".join(f"{t:.3f}" for t in info.times_s)
+    return f"""<div id="limbmodel-overlay">
+<div id="limbmodel-time">t = {info.times_s[0]:.2f} s</div>
+<div id="limbmodel-legend">{rows}</div>
+</div>
+<style>
+#limbmodel-overlay {{ position: fixed; left: 10px; top: 10px; font: 13px/1.45 sans-serif; color: #222;
+  background: rgba(255, 255, 255, 0.82); padding: 6px 10px; border-radius: 4px; pointer-events: none; }}
+#limbmodel-time {{ font-size: 16px; font-weight: bold; font-variant-numeric: tabular-nums; }}
+#limbmodel-legend span {{ display: inline-block; width: 12px; height: 12px; margin-right: 6px;
+  vertical-align: -1px; border: 1px solid #888; }}
+</style>
+<script>
+(function () {{
+  var times = [{times}], fps = {info.fps!r}, shown = document.getElementById("limbmodel-time");
+  function tick() {{
+    var k = Math.min(times.length - 1, Math.max(0, Math.round(viewer.animator.time * fps)));
+    shown.textContent = "t = " + times[k].toFixed(2) + " s";
+    requestAnimationFrame(tick);
+  }}
+  requestAnimationFrame(tick);
+}})();
+</script>"""
 
 
 class MeshcatServer:
@@ -310,8 +402,103 @@ def _centre_view(meshcat: ModuleType, vis: Any, centre_m: np.ndarray) -> None:
     vis[ROOT].set_transform(shift)
     vis[f"{ROOT}/frame0"].set_object(meshcat.geometry.triad(0.1))
     vis["/Axes"].set_property("visible", False)
-    offset = np.array([0.15, -0.4, 0.3])  # camera from the centre, m, frame 0 (Z up): front, right, above
+    offset = np.array([0.5, -0.45, 0.45])  # camera from the centre, m, frame 0 (Z up): lateral, behind, above
     vis["/Cameras/default/rotated/<object>"].set_property("position", [offset[0], offset[2], -offset[1]])
+
+
+def decimation_step(n_frames: int, max_frames: int) -> int:
+    """Show every step-th sample so that at most ``max_frames`` of ``n_frames`` are animated."""
+    if not (isinstance(max_frames, int) and max_frames >= 2):
+        raise InvalidParameterError(f"--max-frames must be a whole number of at least 2, got {max_frames!r}")
+    return max(1, -(-n_frames // max_frames))
+
+
+def body_meshes(limb: LimbModel, mesh_dir: Path) -> dict[str, tuple[str, TriangleMesh, int]]:
+    """The human_description meshes laid on the subject's bones: node name -> (model frame the mesh is
+    fixed to, mesh in that frame (m), colour 0xRRGGBB).
+
+    Humerus J_A -> midpoint of J_B and J_C; radius J_B -> J_E (its thick end distal); ulna J_C -> J_D
+    (thick end proximal); the hand from J_E along the forearm, its width along the handle (Y9, vertical).
+    """
+    p = limb.params
+    upper, lower, hand = (read_stl(mesh_dir / name) for name in MESH_FILES[:3])
+    zero, anterior = np.zeros(3), np.array([0.0, 1.0, 0.0])  # Y3, Y7, Y15 are anterior in the bone frames
+    elbow = (p.r3_AB + p.r3_AC) / 2
+    forearm_m = float(np.linalg.norm(p.r7_BE))
+    hand_m = _HAND_PER_FOREARM * forearm_m
+    return {
+        "humerus": ("humerus", along(upper, zero, elbow, anterior, 0.026), BONE_COLOR),
+        "radius": ("radius", along(lower, p.r7_BE, zero, anterior, 0.015), BONE_COLOR),
+        "ulna": ("ulna", along(lower, zero, p.r15_CD, anterior, 0.015), BONE_COLOR),
+        "hand": ("wrist_z_link", along(hand, zero, [0.0, 0.0, -hand_m], [1.0, 0.0, 0.0]), _HAND_COLOR),
+    }
+
+
+def torso_mesh(limb: LimbModel, mesh_dir: Path) -> TriangleMesh:
+    """The human_description torso in frame 0, medial to J_A, placed and scaled as in its own URDF
+    (scaled again by the subject's humerus length)."""
+    size = float(np.linalg.norm((limb.params.r3_AB + limb.params.r3_AC) / 2)) / _HUMAN_HUMERUS_M
+    torso = read_stl(mesh_dir / MESH_FILES[3])
+    origin = HUMAN_TO_FRAME0 @ (_HUMAN_TORSO_OFFSET_M - _HUMAN_RIGHT_SHOULDER_M) * size
+    return placed(torso, HUMAN_TO_FRAME0, _HUMAN_TORSO_SCALE * size, origin)
+
+
+def _add_mesh(meshcat: ModuleType, node: Any, mesh: TriangleMesh, color: int, opacity: float = 1.0) -> None:
+    material = meshcat.geometry.MeshLambertMaterial(color=color, opacity=opacity, transparent=opacity < 1.0)
+    node.set_object(meshcat.geometry.TriangularMeshGeometry(mesh.vertices, mesh.faces), material)
+
+
+def _add_context(meshcat: ModuleType, vis: Any, limb: LimbModel, mesh_dir: Path | None) -> float:
+    """The torso (mesh, or a box in the fallback) medial to J_A; returns its lowest point z (m, frame 0)."""
+    if mesh_dir is not None:
+        torso = torso_mesh(limb, mesh_dir)
+        _add_mesh(meshcat, vis[f"{ROOT}/torso"], torso, _TORSO_COLOR, opacity=0.45)
+        return float(torso.vertices[:, 2].min())
+    size = np.array([0.32, 0.2, 0.5])  # m: a box for the upper torso, its lateral face 5 cm medial to J_A
+    material = meshcat.geometry.MeshLambertMaterial(color=_TORSO_COLOR, opacity=0.45, transparent=True)
+    vis[f"{ROOT}/torso"].set_object(meshcat.geometry.Box(size), material)
+    pose = np.eye(4)
+    pose[:3, 3] = [-0.05 - size[0] / 2, 0.0, 0.05 - size[2] / 2]
+    vis[f"{ROOT}/torso"].set_transform(pose)
+    return float(pose[2, 3] - size[2] / 2)
+
+
+def _add_scale_bar(meshcat: ModuleType, vis: Any, trial: Trial) -> None:
+    """A grey arrow of SCALE_BAR_N along +X0 at the near corner of the robot plane (its length is in its geometry)."""
+    length = SCALE_BAR_N * FORCE_SCALE_M_PER_N
+    lo = trial.r1_m.min(axis=0) - 0.08
+    mg = meshcat.geometry
+    material = mg.MeshLambertMaterial(color=_SCALE_BAR_COLOR, transparent=True, opacity=0.95, depthTest=False)
+    node = vis[f"{ROOT}/forces/scale_bar"]
+    node.set_object(mg.Cylinder(length, _ARROW_RADIUS_M), material)
+    pose = np.eye(4)
+    pose[:3, :3] = [[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]  # the cylinder's Y axis along +X0
+    pose[:3, 3] = [lo[0] + length / 2, lo[1], trial.r1z_m]
+    node.set_transform(pose)
+
+
+def _add_floor(meshcat: ModuleType, vis: Any, centre_xy_m: np.ndarray, z_m: float) -> None:
+    """A floor grid of 0.1 m squares, 1.6 m wide, at height ``z_m`` (m, frame 0) under the scene; it replaces
+    MeshCat's own grid, which lies at the origin of MeshCat's world (the shifted limb's centre)."""
+    ticks = np.arange(-_FLOOR_HALF_M, _FLOOR_HALF_M + 1e-9, _FLOOR_STEP_M)
+    h = _FLOOR_HALF_M
+    segments = [p for t in ticks for p in ((t, -h), (t, h), (-h, t), (h, t))]  # a line along Y and one along X
+    xy = np.array(segments) + np.asarray(centre_xy_m)
+    points = np.column_stack([xy, np.full(len(xy), z_m)]).astype(np.float32).T
+    mg = meshcat.geometry
+    vis[f"{ROOT}/floor"].set_object(mg.LineSegments(mg.PointsGeometry(points), mg.LineBasicMaterial(color=0x707070)))
+    vis["/Grid"].set_property("visible", False)
+
+
+@dataclass(frozen=True)
+class SceneInfo:
+    """What a built scene shows: the trial time (s) of each animation frame, the playback rate (frames/s),
+    whether the bones are meshes, and whether force arrows are drawn."""
+
+    times_s: np.ndarray
+    fps: float
+    meshes: bool
+    forces: bool
 
 
 def build_scene(
@@ -322,48 +509,73 @@ def build_scene(
     forces: MultiActuatorResult | None = None,
     fps: float = 30.0,
     progress: Callable[[str, int, int], None] | None = None,
-) -> None:
-    """Load the bones, the robot plane and the wrist path into ``vis`` and animate the motion.
+    max_frames: int | None = None,
+    mesh_dir: Path | None = None,
+) -> SceneInfo:
+    """Load the bones, the torso, the robot plane and the wrist path into ``vis`` and animate the motion.
 
-    One animation frame per sample, played at ``fps`` (frames/s). With ``forces`` the joint
-    forces F12, F32, F42, F43 (N) are drawn as arrows at J_A, J_B, J_C, J_Dr.
+    The bones are ``mesh_dir``'s human_description meshes (:func:`body_meshes`) or, with ``mesh_dir``
+    None, the URDF's primitive cylinders. One animation frame per sample, or per step-th sample when
+    the trial has more than ``max_frames`` (:func:`decimation_step`), played at ``fps`` (frames/s).
+    With ``forces`` the joint forces F12, F32, F42, F43 (N) are drawn as arrows at J_A, J_B, J_C,
+    J_Dr, with a grey SCALE_BAR_N arrow for scale. MeshCat's floor grid is moved under the lowest
+    point of the scene.
     """
     meshcat = import_meshcat()
     from pinocchio.visualize import MeshcatVisualizer
 
-    # The bones are the primitive visuals of the URDF the model was built from.
+    # The joints are the primitive visuals of the URDF the model was built from; the bones too, without meshes.
     visual_model = pin.buildGeomFromUrdfString(limb.model, limb.urdf_text, pin.GeometryType.VISUAL)
+    bodies = body_meshes(limb, mesh_dir) if mesh_dir is not None else {}
+    if bodies:
+        for g in list(visual_model.geometryObjects):
+            if type(g.geometry).__name__ == "Cylinder":
+                visual_model.removeGeometryObject(g.name)
     viz = MeshcatVisualizer(limb.model, None, visual_model)
     viz.initViewer(viewer=vis)
     viz.loadViewerModel(rootNodeName=f"{ROOT}/limb")
+    for name, (_, mesh, color) in bodies.items():
+        _add_mesh(meshcat, vis[f"{ROOT}/bones/{name}"], mesh, color)
     poses = held_poses(motion)
+    step = decimation_step(len(poses), max_frames if max_frames is not None else DEFAULT_MAX_FRAMES)
+    shown = np.arange(0, len(poses), step)
     viz.display(poses[0])
     _add_robot_plane(meshcat, vis, trial)
+    lowest_z = min(_add_context(meshcat, vis, limb, mesh_dir), trial.r1z_m)
     if forces is not None:
         for joint, (_, color) in FORCE_POINTS.items():
             _add_arrow(meshcat, vis[f"{ROOT}/forces/F{joint}"], color)
+        _add_scale_bar(meshcat, vis, trial)
     model, data, gdata = viz.model, viz.data, viz.visual_data
     nodes = [viz.getViewerNodeName(g, pin.GeometryType.VISUAL) for g in visual_model.geometryObjects]
     frame_ids = {joint: model.getFrameId(frame) for joint, (frame, _) in FORCE_POINTS.items()}
+    body_ids = {name: model.getFrameId(frame) for name, (frame, _, _) in bodies.items()}
     anim = meshcat.animation.Animation(default_framerate=fps)
-    n = len(poses)
-    for k, q in enumerate(poses):
-        pin.framesForwardKinematics(model, data, q)
+    for i, k in enumerate(shown):
+        pin.framesForwardKinematics(model, data, poses[k])
         pin.updateGeometryPlacements(model, data, visual_model, gdata)
-        frame = anim.at_frame(vis, k)
+        frame = anim.at_frame(vis, i)
         for node, placement in zip(nodes, gdata.oMg, strict=True):
             frame[node].set_transform(placement.homogeneous)
+            lowest_z = min(lowest_z, placement.translation[2] - _JOINT_RADIUS_M)
+        for name, fid in body_ids.items():
+            oMf = data.oMf[fid]
+            frame[f"{ROOT}/bones/{name}"].set_transform(oMf.homogeneous)
+            lowest_z = min(lowest_z, float((bodies[name][1].vertices @ oMf.rotation[2] + oMf.translation[2]).min()))
         if forces is not None:
             for joint, fid in frame_ids.items():
                 pose, scale = _arrow_pose(data.oMf[fid].translation, forces.wrenches.force_N[joint][k])
                 frame[f"{ROOT}/forces/F{joint}"].set_transform(pose)
                 frame[f"{ROOT}/forces/F{joint}"].set_property("scale", "vector3", scale)
         if progress is not None:
-            progress("animation", k + 1, n)
+            progress("animation", i + 1, len(shown))
     pin.framesForwardKinematics(model, data, poses[0])
     points = np.vstack([trial.r1_m, *(data.oMf[fid].translation for fid in frame_ids.values())])
-    _centre_view(meshcat, vis, (points.min(axis=0) + points.max(axis=0)) / 2)
+    centre = (points.min(axis=0) + points.max(axis=0)) / 2
+    _centre_view(meshcat, vis, centre)
+    _add_floor(meshcat, vis, centre[:2], lowest_z - _FLOOR_GAP_M)
     vis.set_animation(anim, play=True, repetitions=1)
+    return SceneInfo(trial.t_s[shown], fps, bool(bodies), forces is not None)
 
 
 def solve_trial(
@@ -410,11 +622,12 @@ def _frames_without_result(motion: Motion, forces: MultiActuatorResult | None) -
     return int(bad.sum())
 
 
-def animation_fps(trial: Trial, fps: float | None) -> float:
-    """Frame rate (frames/s): ``fps`` if given, else one frame per sample at the trial's median time step."""
+def animation_fps(trial: Trial, fps: float | None, step: int = 1) -> float:
+    """Frame rate (frames/s): ``fps`` if given, else real time: one frame per ``step`` samples at the
+    trial's median time step."""
     if fps is None:
         dt = np.diff(trial.t_s)
-        return float(1.0 / np.median(dt)) if dt.size else 30.0
+        return float(1.0 / (np.median(dt) * step)) if dt.size else 30.0
     if not (np.isfinite(fps) and fps > 0):
         raise InvalidParameterError(f"--fps must be a positive number of frames per second, got {fps:g}")
     return float(fps)
@@ -439,33 +652,50 @@ def view_trial(
     quiet: bool = False,
     progress: Callable[[str, int, int], None] | None = None,
     params: LimbParameters = PAPER,
+    max_frames: int | None = None,
 ) -> int:
     """Animate a trial's solved motion, live in MeshCat or exported to a self-contained ``html`` file.
 
-    ``trial_path`` defaults to the demo trial; ``fps`` (frames/s) to the trial's sample rate;
-    ``forces`` adds the multi-actuator joint-force arrows; ``params`` is the subject's limb (default
-    the paper's, see :func:`limbmodel.model.subject.read_subject`). Returns the number of frames shown
-    without a result (held pose or no arrows). The live viewer prints its URL on stdout and
-    serves until Ctrl-C.
+    ``trial_path`` defaults to the demo trial; ``params`` is the subject's limb (default the paper's,
+    see :func:`limbmodel.model.subject.read_subject`). A trial of more than ``max_frames`` samples is
+    decimated to every step-th sample (:func:`decimation_step`; None: :data:`DEFAULT_MAX_FRAMES`);
+    ``fps`` (frames/s) defaults to real time. ``forces`` adds the multi-actuator joint-force arrows.
+    The bones are example-robot-data's human meshes, or primitives with a notice when those are not
+    installed. The HTML export carries a time readout and a colour legend. Returns the number of
+    frames shown without a result (held pose or no arrows), counted over all samples. The live
+    viewer prints its URL on stdout and serves until Ctrl-C.
     """
     meshcat = import_meshcat()
     if html is not None:
         _check_html_target(html, overwrite)
     trial = read_trial(trial_path if trial_path is not None else demo_trial_path())
-    fps = animation_fps(trial, fps)
+    max_frames = DEFAULT_MAX_FRAMES if max_frames is None else max_frames
+    step = decimation_step(len(trial.t_s), max_frames)
+    fps = animation_fps(trial, fps, step)
+    mesh_dir = human_mesh_dir()
     limb, motion, force_result = solve_trial(trial, forces, progress, params)
     failed = _frames_without_result(motion, force_result)
-    if force_result is not None and not quiet:
-        print(f"view: force arrows are {FORCE_SCALE_M_PER_N * 1e3:g} mm per N", file=sys.stderr)
+    if not quiet:
+        if mesh_dir is None:
+            print(MESHES_MISSING, file=sys.stderr)
+        if step > 1:
+            print(
+                f"view: showing one sample in {step} of {len(trial.t_s)} (at most {max_frames} frames; "
+                "see --max-frames)",
+                file=sys.stderr,
+            )
+        if force_result is not None:
+            print(f"view: force arrows are {FORCE_SCALE_M_PER_N * 1e3:g} mm per N", file=sys.stderr)
     if html is not None:
-        vis = meshcat.Visualizer(window=SceneRecorder())
-        build_scene(vis, limb, trial, motion, force_result, fps, progress)
-        atomic_write_text(html, vis.static_html())
+        recorder = SceneRecorder()
+        vis = meshcat.Visualizer(window=recorder)
+        info = build_scene(vis, limb, trial, motion, force_result, fps, progress, max_frames, mesh_dir)
+        atomic_write_text(html, recorder.get_scene(overlay_html(info)))
         if not quiet:
             print(f"wrote {html}", file=sys.stderr)
         return failed
     with MeshcatServer() as server:
-        build_scene(server.visualizer, limb, trial, motion, force_result, fps, progress)
+        build_scene(server.visualizer, limb, trial, motion, force_result, fps, progress, max_frames, mesh_dir)
         print(server.web_url, flush=True)
         if not quiet:
             print("view: serving the animation; press Ctrl-C to stop", file=sys.stderr)
