@@ -51,9 +51,9 @@ def write_rows(path: Path, rows: list[list[str]]) -> Path:
     return path
 
 
-def demo_rows(n: int = N_ROWS) -> list[list[str]]:
+def demo_rows(n: int | None = N_ROWS) -> list[list[str]]:
     with demo_trial_path().open(encoding="utf-8") as f:
-        return list(csv.reader(f))[1 : n + 1]
+        return list(csv.reader(f))[1:] if n is None else list(csv.reader(f))[1 : n + 1]
 
 
 @pytest.fixture
@@ -399,18 +399,14 @@ def _chromium() -> str | None:
     return next((p for p in map(shutil.which, ("chromium", "chromium-browser", "google-chrome")) if p), None)
 
 
-@pytest.mark.skipif(_chromium() is None, reason="Chromium is not installed (apt-get install chromium)")
-def test_exported_html_renders_the_arm_in_headless_chromium(short_trial: Path, tmp_path: Path, capsys):
+def _screenshot(html_path: Path, shot: Path, profile: Path) -> np.ndarray:
+    """Render ``html_path`` in headless Chromium into ``shot`` (800 x 600); its pixels (N, 3), RGB 0..255."""
     from PIL import Image
 
-    html_path = tmp_path / "arm.html"
-    code, _, err = run(["view", short_trial, "--html", html_path, "--forces", "--quiet"], capsys)
-    assert code == 0, err
-    shot = tmp_path / "shot.png"
     argv = [
         _chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-quic",
         "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync",
-        f"--user-data-dir={tmp_path / 'profile'}", f"--screenshot={shot}", "--window-size=800,600",
+        f"--user-data-dir={profile}", f"--screenshot={shot}", "--window-size=800,600",
         "--virtual-time-budget=3000", html_path.as_uri(),
     ]  # fmt: skip
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
@@ -421,8 +417,74 @@ def test_exported_html_renders_the_arm_in_headless_chromium(short_trial: Path, t
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     assert shot.exists(), log.decode("utf-8", "replace")[-2000:]
-    pixels = np.asarray(Image.open(shot).convert("RGB")).astype(int).reshape(-1, 3)
+    return np.asarray(Image.open(shot).convert("RGB")).astype(int).reshape(-1, 3)
+
+
+def _bone_pixels(pixels: np.ndarray) -> int:
+    """Pixels of the lit bone colour (cream: red > green > blue, red 15 to 70 above blue); MeshCat's background
+    is blue, the joints red (far more red than blue), the torso grey-blue."""
+    r, g, b = pixels.T
+    return int(((r > 120) & (r >= g) & (g > b) & (r - b >= 15) & (r - b <= 70)).sum())
+
+
+@pytest.mark.skipif(_chromium() is None, reason="Chromium is not installed (apt-get install chromium)")
+def test_exported_html_renders_the_arm_meshes_in_headless_chromium(
+    short_trial: Path, tmp_path: Path, capsys, monkeypatch
+):
+    with_meshes, plain = tmp_path / "arm.html", tmp_path / "plain.html"
+    code, _, err = run(["view", short_trial, "--html", with_meshes, "--forces", "--quiet"], capsys)
+    assert code == 0, err
+    pixels = _screenshot(with_meshes, tmp_path / "arm.png", tmp_path / "profile")
     assert len(np.unique(pixels, axis=0)) > 100  # not blank
     # MeshCat's background is a blue gradient (red < blue); the bones (cream) and joints (red) are warm.
     warm = (pixels[:, 0] > 150) & (pixels[:, 0] > pixels[:, 2] + 20)
-    assert warm.sum() > 2000, f"only {warm.sum()} arm-coloured pixels in {shot}"
+    assert warm.sum() > 2000, f"only {warm.sum()} arm-coloured pixels in {tmp_path / 'arm.png'}"
+    # The same view with primitive bones: the meshes, thicker than the cylinders, show far more bone.
+    monkeypatch.setattr(viz, "human_mesh_dir", lambda: None)
+    code, _, err = run(["view", short_trial, "--html", plain, "--forces", "--quiet"], capsys)
+    assert code == 0, err
+    plain_pixels = _screenshot(plain, tmp_path / "plain.png", tmp_path / "profile")
+    bone, plain_bone = _bone_pixels(pixels), _bone_pixels(plain_pixels)
+    assert bone > 1.5 * plain_bone > 0, f"{bone} bone pixels with meshes, {plain_bone} without"
+
+
+def tiled_trial(path: Path, repeats: int) -> Path:
+    """The demo trial played forwards, backwards, forwards ... ``repeats`` times (a continuous path), at 100 Hz."""
+    rows = demo_rows(n=None)
+    played = [r for i in range(repeats) for r in (rows if i % 2 == 0 else rows[::-1])]
+    for k, row in enumerate(played):
+        played[k] = [f"{0.01 * k:.4f}", *row[1:]]
+    return write_rows(path, played)
+
+
+@pytest.mark.slow
+def test_a_long_trial_is_decimated_and_its_html_stays_under_10_MB(tmp_path: Path, capsys):
+    trial_path = tiled_trial(tmp_path / "long.csv", repeats=12)  # 10 668 samples, 107 s
+    html_path = tmp_path / "long.html"
+    code, _, err = run(["view", trial_path, "--html", html_path, "--forces"], capsys)
+    assert code == 0, err
+    assert "showing one sample in 6 of 10668 (at most 2000 frames; see --max-frames)" in err
+    html = html_path.read_text()
+    assert html_path.stat().st_size < 10e6
+    commands = scene_commands(html)
+    (anim,) = [c for c in commands if c["type"] == "set_animation"]
+    fps = [a["clip"]["fps"] for a in anim["animations"]]
+    assert fps == pytest.approx([100.0 / 6] * len(fps))  # still real time
+    tracks = animation_tracks(commands)
+    trial = read_trial(trial_path)
+    assert len(tracks[f"{BONES}/humerus"][".position"]) == len(range(0, 10668, 6)) == 1778
+    assert overlay_times(html) == pytest.approx(trial.t_s[::6], abs=5e-4)
+    # The shown frames are the samples 0, 6, 12 ...: the wrist sits at their r1.
+    np.testing.assert_allclose(np.array(tracks[f"{VISUALS}/wrist_z_link_0"][".position"]), trial.r1_m[::6], atol=1e-9)
+
+
+def test_max_frames_decimates_and_a_bad_value_exits_2(short_trial: Path, tmp_path: Path, capsys):
+    code, _, err = run(["view", short_trial, "--html", tmp_path / "a.html", "--max-frames", "10"], capsys)
+    assert code == 0, err
+    assert "showing one sample in 3 of 30" in err
+    html = (tmp_path / "a.html").read_text()
+    assert len(animation_tracks(scene_commands(html))[f"{BONES}/ulna"][".position"]) == 10
+    assert overlay_times(html) == pytest.approx(read_trial(short_trial).t_s[::3], abs=5e-4)
+    code, _, err = run(["view", short_trial, "--html", tmp_path / "b.html", "--max-frames", "1"], capsys)
+    assert code == 2 and "--max-frames must be a whole number of at least 2, got 1" in err
+    assert not (tmp_path / "b.html").exists()

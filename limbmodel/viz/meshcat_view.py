@@ -402,7 +402,7 @@ def _centre_view(meshcat: ModuleType, vis: Any, centre_m: np.ndarray) -> None:
     vis[ROOT].set_transform(shift)
     vis[f"{ROOT}/frame0"].set_object(meshcat.geometry.triad(0.1))
     vis["/Axes"].set_property("visible", False)
-    offset = np.array([0.5, -0.45, 0.45])  # camera from the centre, m, frame 0 (Z up): lateral, behind, above
+    offset = np.array([0.36, -0.33, 0.33])  # camera from the centre, m, frame 0 (Z up): lateral, behind, above
     vis["/Cameras/default/rotated/<object>"].set_property("position", [offset[0], offset[2], -offset[1]])
 
 
