@@ -11,6 +11,7 @@ import _thread
 import base64
 import builtins
 import csv
+import dataclasses
 import importlib.metadata
 import os
 import re
@@ -29,6 +30,8 @@ import pytest
 from limbmodel.cli import main
 from limbmodel.io.demo import demo_trial_path
 from limbmodel.io.trial import read_trial
+from limbmodel.model.limb import load
+from limbmodel.model.params import PAPER
 from limbmodel.viz import meshcat_view as viz
 from limbmodel.viz import meshes
 
@@ -167,6 +170,36 @@ def test_a_bone_mesh_spans_its_bone_exactly():
         return np.einsum("ij,ij->", a, np.cross(b, c)) / 6
 
     assert np.sign(volume(laid.vertices)) == np.sign(volume(raw)) != 0
+
+
+def test_the_bone_meshes_follow_the_subjects_bones():
+    """Each mesh spans its own bone of the subject: humerus J_A to the elbow midpoint, radius J_B -> J_E,
+    ulna J_C -> J_D, in its body's frame; a longer forearm gives longer forearm meshes."""
+    longer = dataclasses.replace(PAPER, r7_BE=PAPER.r7_BE * 1.2, r7_BD=PAPER.r7_BD * 1.2, r15_CD=PAPER.r15_CD * 1.2)
+    for params in (PAPER, longer):
+        limb = load(params)
+        bodies = viz.body_meshes(limb, meshes.human_mesh_dir())
+        assert {name: frame for name, (frame, _, _) in bodies.items()} == BONE_FRAMES
+        bones = {"humerus": (params.r3_AB + params.r3_AC) / 2, "radius": params.r7_BE, "ulna": params.r15_CD}
+        for name, bone in bones.items():
+            s = bodies[name][1].vertices @ (bone / np.linalg.norm(bone))
+            assert (s.min(), s.max()) == pytest.approx((0.0, np.linalg.norm(bone)), abs=1e-9)
+    torso = viz.torso_mesh(load(PAPER), meshes.human_mesh_dir()).vertices
+    assert torso[:, 0].max() < 0.0  # medial (-X0) to J_A, the right shoulder
+    assert torso[:, 2].min() < -0.25 < 0.0 < 0.2 < torso[:, 2].max()  # from well below the shoulder to above it
+
+
+def test_a_damaged_mesh_file_is_no_mesh(tmp_path: Path, monkeypatch):
+    stl = tmp_path / "bad.STL"
+    stl.write_bytes(b"solid ascii\nendsolid\n" + bytes(80))
+    with pytest.raises(ValueError, match="not a binary STL file"):
+        meshes.read_stl(stl)
+
+    def damaged(path):
+        raise ValueError(f"'{path}' is not a binary STL file")
+
+    monkeypatch.setattr(meshes, "read_stl", damaged)
+    assert meshes.human_mesh_dir() is None
 
 
 def test_human_mesh_dir_is_none_without_example_robot_data(monkeypatch):
@@ -358,7 +391,7 @@ def test_scene_recorder_matches_the_meshcat_server(short_trial: Path):
     recorder = viz.SceneRecorder()
     with viz.MeshcatServer() as server:
         tee = meshcat.Visualizer(window=Tee(recorder, server.visualizer.window))
-        viz.build_scene(tee, limb, trial, motion, forces, fps=100.0)
+        viz.build_scene(tee, limb, trial, motion, forces, fps=100.0, mesh_dir=meshes.human_mesh_dir())
         served = server.visualizer.static_html()
     assert server.process.poll() is not None
     assert scene_commands(recorder.get_scene()) == scene_commands(served)

@@ -1,10 +1,13 @@
 """MeshCat animation of a trial's solved motion: ``limbmodel view`` and ``limbmodel view --html``.
 
-The bones are the primitive visuals of the shipped URDF (``limbmodel/data/fr_sucr_s.urdf``),
-placed by Pinocchio at every solved frame of the displacement analysis. The scene also shows
-the wrist path r1 on the robot plane and, optionally, the multi-actuator joint forces as
-arrows at J_A, J_B, J_C and J_Dr (:data:`FORCE_SCALE_M_PER_N`). A frame that did not solve
-holds the last solved pose and is reported on stderr.
+The bones are example-robot-data's human arm meshes laid on the subject's segments
+(:func:`body_meshes`, :mod:`limbmodel.viz.meshes`), or, when those are not installed, the
+primitive cylinders of the limb's URDF; the joints are the URDF's spheres. Pinocchio places them
+at every shown frame of the displacement analysis. The scene also shows the torso medial to J_A,
+a floor grid under the lowest point, the wrist path r1 on the robot plane and, optionally, the
+multi-actuator joint forces as arrows at J_A, J_B, J_C and J_Dr (:data:`FORCE_SCALE_M_PER_N`)
+with a :data:`SCALE_BAR_N` arrow for scale. A frame that did not solve holds the last solved pose
+and is reported on stderr. Long trials are decimated to at most :data:`DEFAULT_MAX_FRAMES` frames.
 
 MeshCat is an optional extra (``pip install "limbmodel[viz]"``), imported only when a viewer
 is made. The HTML export needs no server: :class:`SceneRecorder` keeps the scene in memory
@@ -695,9 +698,11 @@ def view_trial(
             print(f"wrote {html}", file=sys.stderr)
         return failed
     with MeshcatServer() as server:
-        build_scene(server.visualizer, limb, trial, motion, force_result, fps, progress, max_frames, mesh_dir)
+        info = build_scene(server.visualizer, limb, trial, motion, force_result, fps, progress, max_frames, mesh_dir)
         print(server.web_url, flush=True)
-        if not quiet:
+        if not quiet:  # the live page is MeshCat's own: the legend goes to stderr
+            legend = "; ".join(f"#{color:06x} {label}" for color, label in legend_entries(info))
+            print(f"view: colours: {legend}", file=sys.stderr)
             print("view: serving the animation; press Ctrl-C to stop", file=sys.stderr)
         serve_until_interrupted(server)
     return 0

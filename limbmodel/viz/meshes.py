@@ -35,7 +35,8 @@ class TriangleMesh:
 
 
 def human_mesh_dir() -> Path | None:
-    """The installed human_description mesh folder, or None if example-robot-data or a needed mesh is missing."""
+    """The installed human_description mesh folder, or None if example-robot-data is missing or a needed mesh
+    is missing or not a readable binary STL file."""
     try:
         dist = importlib.metadata.distribution(MESH_PACKAGE)
     except importlib.metadata.PackageNotFoundError:
@@ -43,8 +44,12 @@ def human_mesh_dir() -> Path | None:
     for f in dist.files or ():
         if f.name == MESH_FILES[0] and f.parent.as_posix().endswith(MESH_DIR_SUFFIX):
             folder = Path(str(dist.locate_file(f))).parent
-            if all((folder / name).is_file() for name in MESH_FILES):
-                return folder
+            try:
+                for name in MESH_FILES:
+                    read_stl(folder / name)
+            except (OSError, ValueError):
+                return None
+            return folder
     return None
 
 
