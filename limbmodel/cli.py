@@ -214,7 +214,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
     pv.add_argument("trial", type=Path, nargs="?", default=None, help="trial CSV file (default: the demo trial)")
     pv.add_argument("--html", type=Path, default=None, help="write a self-contained HTML animation here and exit")
     pv.add_argument("--fps", type=float, default=None,
-                    help="animation frame rate in frames per second, Hz (default: the trial's)")  # fmt: skip
+                    help="playback rate of the shown frames in frames per second, Hz (default: real time)")  # fmt: skip
     pv.add_argument("--forces", action="store_true", help="draw the multi-actuator joint-force arrows")
     pv.add_argument("--max-frames", type=int, default=None, metavar="N",
                     help="show at most N frames, decimating longer trials to every k-th sample (default: 2000, "
