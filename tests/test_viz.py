@@ -11,6 +11,8 @@ import _thread
 import base64
 import builtins
 import csv
+import dataclasses
+import importlib.metadata
 import os
 import re
 import shutil
@@ -22,12 +24,16 @@ import urllib.request
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from limbmodel.cli import main
 from limbmodel.io.demo import demo_trial_path
 from limbmodel.io.trial import read_trial
+from limbmodel.model.limb import load
+from limbmodel.model.params import PAPER
 from limbmodel.viz import meshcat_view as viz
+from limbmodel.viz import meshes
 
 meshcat = pytest.importorskip("meshcat", reason="MeshCat is the optional [viz] extra")
 umsgpack = pytest.importorskip("umsgpack", reason="u-msgpack-python comes with MeshCat")
@@ -35,6 +41,8 @@ umsgpack = pytest.importorskip("umsgpack", reason="u-msgpack-python comes with M
 N_ROWS = 30
 BLOB = re.compile(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"\)')
 VISUALS = "/meshcat/limbmodel/limb/visuals"
+BONES = "/meshcat/limbmodel/bones"
+BONE_FRAMES = {"humerus": "humerus", "radius": "radius", "ulna": "ulna", "hand": "wrist_z_link"}
 FORCES = "/meshcat/limbmodel/forces"
 FRAME_OF_VISUAL = {"humerus_0": "humerus", "radius_0": "radius", "ulna_0": "ulna", "wrist_z_link_0": "wrist_z_link"}
 
@@ -46,9 +54,9 @@ def write_rows(path: Path, rows: list[list[str]]) -> Path:
     return path
 
 
-def demo_rows(n: int = N_ROWS) -> list[list[str]]:
+def demo_rows(n: int | None = N_ROWS) -> list[list[str]]:
     with demo_trial_path().open(encoding="utf-8") as f:
-        return list(csv.reader(f))[1 : n + 1]
+        return list(csv.reader(f))[1:] if n is None else list(csv.reader(f))[1 : n + 1]
 
 
 @pytest.fixture
@@ -67,6 +75,18 @@ def run(argv: list, capsys) -> tuple[int, str, str]:
 def scene_commands(html: str) -> list[dict]:
     """The MeshCat commands inlined in an exported page, decoded."""
     return [umsgpack.unpackb(base64.b64decode(b)) for b in BLOB.findall(html)]
+
+
+def mesh_vertices(commands: list[dict], path: str) -> np.ndarray:
+    """(V, 3) vertex positions of the object set at ``path`` (a TriangularMeshGeometry or a line), in its node frame."""
+    (cmd,) = [c for c in commands if c["type"] == "set_object" and c["path"] == path]
+    (geometry,) = cmd["object"]["geometries"]
+    return np.frombuffer(geometry["data"]["attributes"]["position"]["array"].data, dtype="<f4").reshape(-1, 3)
+
+
+def overlay_times(html: str) -> list[float]:
+    """The trial time (s) of each animation frame, as the HTML's time readout knows them."""
+    return [float(t) for t in re.search(r"var times = \[([^\]]*)\]", html).group(1).split(",")]
 
 
 def animation_tracks(commands: list[dict]) -> dict[str, dict[str, list]]:
@@ -94,9 +114,13 @@ def test_html_export_is_self_contained_and_animates_the_solved_motion(short_tria
     assert "new MeshCat.Viewer(" in html and ".connect(" not in html.split("new MeshCat.Viewer(")[1]
     commands = scene_commands(html)
     objects = {c["path"] for c in commands if c["type"] == "set_object"}
-    assert {f"{VISUALS}/{v}" for v in ("humerus_1", "radius_1", "ulna_1", *FRAME_OF_VISUAL)} <= objects
-    assert {"/meshcat/limbmodel/wrist_path", "/meshcat/limbmodel/robot_plane"} <= objects
+    assert {f"{VISUALS}/{v}" for v in FRAME_OF_VISUAL} <= objects  # the joint spheres
+    # The bones are example-robot-data's meshes, in place of the URDF's cylinders.
+    assert {f"{BONES}/{b}" for b in BONE_FRAMES} <= objects
+    assert not {f"{VISUALS}/{v}" for v in ("humerus_1", "radius_1", "ulna_1")} & objects
+    assert {f"/meshcat/limbmodel/{v}" for v in ("wrist_path", "robot_plane", "torso", "floor")} <= objects
     assert not any(p.startswith(FORCES) for p in objects)  # no --forces
+    assert "not found" not in err  # no fallback notice
 
     # One frame per sample at the trial's rate; each joint sphere sits where Pinocchio puts the joint.
     (anim,) = [c for c in commands if c["type"] == "set_animation"]
@@ -112,6 +136,98 @@ def test_html_export_is_self_contained_and_animates_the_solved_motion(short_tria
             np.testing.assert_allclose(positions[k], limb.frame_placement(motion.q[k], frame).translation, atol=1e-12)
     # The wrist J_E follows the trial's r1 on the robot plane.
     np.testing.assert_allclose(np.array(tracks[f"{VISUALS}/wrist_z_link_0"][".position"]), trial.r1_m, atol=1e-9)
+    # Each bone mesh moves with its body: its node sits at the body frame, turned as the body is.
+    for bone, frame in BONE_FRAMES.items():
+        for k in (0, N_ROWS - 1):
+            placement = limb.frame_placement(motion.q[k], frame)
+            np.testing.assert_allclose(tracks[f"{BONES}/{bone}"][".position"][k], placement.translation, atol=1e-12)
+            x, y, z, w = tracks[f"{BONES}/{bone}"][".quaternion"][k]  # three.js order
+            np.testing.assert_allclose(pin.Quaternion(w, x, y, z).matrix(), placement.rotation, atol=1e-6)
+    # The floor lies under everything drawn, the torso included; the HTML carries the time readout and legend.
+    floor = mesh_vertices(commands, "/meshcat/limbmodel/floor")
+    torso = mesh_vertices(commands, "/meshcat/limbmodel/torso")
+    assert np.ptp(floor[:, 2]) == 0 and floor[0, 2] == pytest.approx(torso[:, 2].min() - 0.01, abs=1e-6)
+    assert 'id="limbmodel-time">t = 0.00 s<' in html and "viewer.animator.time" in html
+    assert "bones (example-robot-data human meshes)" in html and "F12 at J_A" not in html
+    assert overlay_times(html) == pytest.approx(trial.t_s, abs=5e-4)
+
+
+def test_a_bone_mesh_spans_its_bone_exactly():
+    """along() lays the mesh's long axis from p0 to p1 with the asked cross-section radius, without mirroring."""
+    mesh = meshes.read_stl(meshes.human_mesh_dir() / "lowerarm_mesh.STL")
+    p0, p1 = np.array([0.01, -0.02, 0.03]), np.array([0.03, 0.01, -0.25])
+    laid = meshes.along(mesh, p0, p1, width=np.array([0.0, 1.0, 0.0]), radius_m=0.015)
+    axis = (p1 - p0) / np.linalg.norm(p1 - p0)
+    s = (laid.vertices - p0) @ axis
+    assert s.min() == pytest.approx(0.0, abs=1e-9) and s.max() == pytest.approx(np.linalg.norm(p1 - p0), abs=1e-9)
+    radial = laid.vertices - p0 - np.outer(s, axis)
+    assert np.linalg.norm(radial, axis=1).max() == pytest.approx(0.015, rel=1e-9)  # the cross-section's radius
+    raw = mesh.vertices
+
+    # Orientation preserved: the signed volume keeps its sign (a mirrored mesh would turn inside out).
+    def volume(v):
+        a, b, c = (v[mesh.faces[:, i]] for i in range(3))
+        return np.einsum("ij,ij->", a, np.cross(b, c)) / 6
+
+    assert np.sign(volume(laid.vertices)) == np.sign(volume(raw)) != 0
+
+
+def test_the_bone_meshes_follow_the_subjects_bones():
+    """Each mesh spans its own bone of the subject: humerus J_A to the elbow midpoint, radius J_B -> J_E,
+    ulna J_C -> J_D, in its body's frame; a longer forearm gives longer forearm meshes."""
+    longer = dataclasses.replace(PAPER, r7_BE=PAPER.r7_BE * 1.2, r7_BD=PAPER.r7_BD * 1.2, r15_CD=PAPER.r15_CD * 1.2)
+    for params in (PAPER, longer):
+        limb = load(params)
+        bodies = viz.body_meshes(limb, meshes.human_mesh_dir())
+        assert {name: frame for name, (frame, _, _) in bodies.items()} == BONE_FRAMES
+        bones = {"humerus": (params.r3_AB + params.r3_AC) / 2, "radius": params.r7_BE, "ulna": params.r15_CD}
+        for name, bone in bones.items():
+            s = bodies[name][1].vertices @ (bone / np.linalg.norm(bone))
+            assert (s.min(), s.max()) == pytest.approx((0.0, np.linalg.norm(bone)), abs=1e-9)
+    torso = viz.torso_mesh(load(PAPER), meshes.human_mesh_dir()).vertices
+    assert torso[:, 0].max() < 0.0  # medial (-X0) to J_A, the right shoulder
+    assert torso[:, 2].min() < -0.25 < 0.0 < 0.2 < torso[:, 2].max()  # from well below the shoulder to above it
+
+
+def test_a_damaged_mesh_file_is_no_mesh(tmp_path: Path, monkeypatch):
+    stl = tmp_path / "bad.STL"
+    stl.write_bytes(b"solid ascii\nendsolid\n" + bytes(80))
+    with pytest.raises(ValueError, match="not a binary STL file"):
+        meshes.read_stl(stl)
+
+    def damaged(path):
+        raise ValueError(f"'{path}' is not a binary STL file")
+
+    monkeypatch.setattr(meshes, "read_stl", damaged)
+    assert meshes.human_mesh_dir() is None
+
+
+def test_human_mesh_dir_is_none_without_example_robot_data(monkeypatch):
+    assert meshes.human_mesh_dir() is not None and (meshes.human_mesh_dir() / "upperarm_mesh.STL").is_file()
+
+    def missing(name):
+        raise importlib.metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(meshes.importlib.metadata, "distribution", missing)
+    assert meshes.human_mesh_dir() is None
+
+
+def test_without_the_meshes_the_bones_are_primitives_with_a_notice(
+    short_trial: Path, tmp_path: Path, capsys, monkeypatch
+):
+    monkeypatch.setattr(viz, "human_mesh_dir", lambda: None)
+    html_path = tmp_path / "plain.html"
+    code, _, err = run(["view", short_trial, "--html", html_path], capsys)
+    assert code == 0, err
+    notice = [line for line in err.splitlines() if "not found" in line]
+    assert notice == ["view: example-robot-data's human meshes were not found (pip install example-robot-data); "
+                      "drawing primitive bones"]  # fmt: skip
+    html = html_path.read_text()
+    objects = {c["path"] for c in scene_commands(html) if c["type"] == "set_object"}
+    assert {f"{VISUALS}/{v}" for v in ("humerus_1", "radius_1", "ulna_1", *FRAME_OF_VISUAL)} <= objects
+    assert not any(p.startswith(BONES) for p in objects)
+    assert {"/meshcat/limbmodel/torso", "/meshcat/limbmodel/floor"} <= objects
+    assert "bones (primitive cylinders)" in html
 
 
 def test_forces_are_arrows_at_the_joints_2_mm_per_N(short_trial: Path, tmp_path: Path, capsys):
@@ -275,7 +391,7 @@ def test_scene_recorder_matches_the_meshcat_server(short_trial: Path):
     recorder = viz.SceneRecorder()
     with viz.MeshcatServer() as server:
         tee = meshcat.Visualizer(window=Tee(recorder, server.visualizer.window))
-        viz.build_scene(tee, limb, trial, motion, forces, fps=100.0)
+        viz.build_scene(tee, limb, trial, motion, forces, fps=100.0, mesh_dir=meshes.human_mesh_dir())
         served = server.visualizer.static_html()
     assert server.process.poll() is not None
     assert scene_commands(recorder.get_scene()) == scene_commands(served)
@@ -316,18 +432,14 @@ def _chromium() -> str | None:
     return next((p for p in map(shutil.which, ("chromium", "chromium-browser", "google-chrome")) if p), None)
 
 
-@pytest.mark.skipif(_chromium() is None, reason="Chromium is not installed (apt-get install chromium)")
-def test_exported_html_renders_the_arm_in_headless_chromium(short_trial: Path, tmp_path: Path, capsys):
+def _screenshot(html_path: Path, shot: Path, profile: Path) -> np.ndarray:
+    """Render ``html_path`` in headless Chromium into ``shot`` (800 x 600); its pixels (N, 3), RGB 0..255."""
     from PIL import Image
 
-    html_path = tmp_path / "arm.html"
-    code, _, err = run(["view", short_trial, "--html", html_path, "--forces", "--quiet"], capsys)
-    assert code == 0, err
-    shot = tmp_path / "shot.png"
     argv = [
         _chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-quic",
         "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync",
-        f"--user-data-dir={tmp_path / 'profile'}", f"--screenshot={shot}", "--window-size=800,600",
+        f"--user-data-dir={profile}", f"--screenshot={shot}", "--window-size=800,600",
         "--virtual-time-budget=3000", html_path.as_uri(),
     ]  # fmt: skip
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
@@ -338,8 +450,74 @@ def test_exported_html_renders_the_arm_in_headless_chromium(short_trial: Path, t
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     assert shot.exists(), log.decode("utf-8", "replace")[-2000:]
-    pixels = np.asarray(Image.open(shot).convert("RGB")).astype(int).reshape(-1, 3)
+    return np.asarray(Image.open(shot).convert("RGB")).astype(int).reshape(-1, 3)
+
+
+def _bone_pixels(pixels: np.ndarray) -> int:
+    """Pixels of the lit bone colour (cream: red > green > blue, red 15 to 70 above blue); MeshCat's background
+    is blue, the joints red (far more red than blue), the torso grey-blue."""
+    r, g, b = pixels.T
+    return int(((r > 120) & (r >= g) & (g > b) & (r - b >= 15) & (r - b <= 70)).sum())
+
+
+@pytest.mark.skipif(_chromium() is None, reason="Chromium is not installed (apt-get install chromium)")
+def test_exported_html_renders_the_arm_meshes_in_headless_chromium(
+    short_trial: Path, tmp_path: Path, capsys, monkeypatch
+):
+    with_meshes, plain = tmp_path / "arm.html", tmp_path / "plain.html"
+    code, _, err = run(["view", short_trial, "--html", with_meshes, "--forces", "--quiet"], capsys)
+    assert code == 0, err
+    pixels = _screenshot(with_meshes, tmp_path / "arm.png", tmp_path / "profile")
     assert len(np.unique(pixels, axis=0)) > 100  # not blank
     # MeshCat's background is a blue gradient (red < blue); the bones (cream) and joints (red) are warm.
     warm = (pixels[:, 0] > 150) & (pixels[:, 0] > pixels[:, 2] + 20)
-    assert warm.sum() > 2000, f"only {warm.sum()} arm-coloured pixels in {shot}"
+    assert warm.sum() > 2000, f"only {warm.sum()} arm-coloured pixels in {tmp_path / 'arm.png'}"
+    # The same view with primitive bones: the meshes, thicker than the cylinders, show far more bone.
+    monkeypatch.setattr(viz, "human_mesh_dir", lambda: None)
+    code, _, err = run(["view", short_trial, "--html", plain, "--forces", "--quiet"], capsys)
+    assert code == 0, err
+    plain_pixels = _screenshot(plain, tmp_path / "plain.png", tmp_path / "profile")
+    bone, plain_bone = _bone_pixels(pixels), _bone_pixels(plain_pixels)
+    assert bone > 1.5 * plain_bone > 0, f"{bone} bone pixels with meshes, {plain_bone} without"
+
+
+def tiled_trial(path: Path, repeats: int) -> Path:
+    """The demo trial played forwards, backwards, forwards ... ``repeats`` times (a continuous path), at 100 Hz."""
+    rows = demo_rows(n=None)
+    played = [r for i in range(repeats) for r in (rows if i % 2 == 0 else rows[::-1])]
+    for k, row in enumerate(played):
+        played[k] = [f"{0.01 * k:.4f}", *row[1:]]
+    return write_rows(path, played)
+
+
+@pytest.mark.slow
+def test_a_long_trial_is_decimated_and_its_html_stays_under_10_MB(tmp_path: Path, capsys):
+    trial_path = tiled_trial(tmp_path / "long.csv", repeats=12)  # 10 668 samples, 107 s
+    html_path = tmp_path / "long.html"
+    code, _, err = run(["view", trial_path, "--html", html_path, "--forces"], capsys)
+    assert code == 0, err
+    assert "showing one sample in 6 of 10668 (at most 2000 frames; see --max-frames)" in err
+    html = html_path.read_text()
+    assert html_path.stat().st_size < 10e6
+    commands = scene_commands(html)
+    (anim,) = [c for c in commands if c["type"] == "set_animation"]
+    fps = [a["clip"]["fps"] for a in anim["animations"]]
+    assert fps == pytest.approx([100.0 / 6] * len(fps))  # still real time
+    tracks = animation_tracks(commands)
+    trial = read_trial(trial_path)
+    assert len(tracks[f"{BONES}/humerus"][".position"]) == len(range(0, 10668, 6)) == 1778
+    assert overlay_times(html) == pytest.approx(trial.t_s[::6], abs=5e-4)
+    # The shown frames are the samples 0, 6, 12 ...: the wrist sits at their r1.
+    np.testing.assert_allclose(np.array(tracks[f"{VISUALS}/wrist_z_link_0"][".position"]), trial.r1_m[::6], atol=1e-9)
+
+
+def test_max_frames_decimates_and_a_bad_value_exits_2(short_trial: Path, tmp_path: Path, capsys):
+    code, _, err = run(["view", short_trial, "--html", tmp_path / "a.html", "--max-frames", "10"], capsys)
+    assert code == 0, err
+    assert "showing one sample in 3 of 30" in err
+    html = (tmp_path / "a.html").read_text()
+    assert len(animation_tracks(scene_commands(html))[f"{BONES}/ulna"][".position"]) == 10
+    assert overlay_times(html) == pytest.approx(read_trial(short_trial).t_s[::3], abs=5e-4)
+    code, _, err = run(["view", short_trial, "--html", tmp_path / "b.html", "--max-frames", "1"], capsys)
+    assert code == 2 and "--max-frames must be a whole number of at least 2, got 1" in err
+    assert not (tmp_path / "b.html").exists()
