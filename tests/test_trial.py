@@ -251,7 +251,8 @@ def test_error_row_counts_file_lines_including_blank_lines(tmp_path):
     [
         (b"t_s,r1x_mm\x00\x01\x02\n", 1, ["binary"]),
         (good_text().encode() + b"\x89PNG\x00", 5, ["binary"]),
-        (good_text().encode("utf-16"), 1, ["binary"]),
+        (good_text().encode("utf-16"), 1, ["UTF-16", "save it as UTF-8"]),
+        (good_text().encode("utf-16-le"), 1, ["UTF-16", "save it as UTF-8"]),
         (HEADER.encode() + b"\n0.0,\xff\xfe,1\n", 2, ["UTF-8", "0xff"]),
         (good_text().encode() + "é".encode("latin-1"), 5, ["UTF-8", "0xe9"]),
     ],

@@ -17,8 +17,8 @@ import math
 import os
 import stat
 from array import array
-from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
@@ -57,7 +57,8 @@ class Trial:
 
     ``t_s`` (N,) s; ``r1_m`` (N, 3) wrist position J_E in frame 0, m; ``theta11_rad`` (N,);
     ``Fd_N`` (N, 3) robot force on the wrist, frame 0; ``Td7_Nm`` (N, 3) robot torque in
-    frame-7 components.
+    frame-7 components. ``units`` maps each quantity to the unit its column had in the file
+    (``{'r1x': 'mm', 'theta11': 'deg', ...}``; empty for a trial built in memory).
     """
 
     path: Path | None
@@ -66,6 +67,12 @@ class Trial:
     theta11_rad: np.ndarray
     Fd_N: np.ndarray
     Td7_Nm: np.ndarray
+    units: Mapping[str, str] = field(default_factory=dict)
+
+    def __repr__(self) -> str:
+        name = self.path.name if self.path is not None else "in memory"
+        span = f", t = {self.t_s[0]:g}..{self.t_s[-1]:g} s" if len(self) else ""
+        return f"Trial({name!r}, {len(self)} frames{span}, r1z = {self.r1z_m * 1e3:g} mm)"
 
     @property
     def inputs(self) -> np.ndarray:
@@ -89,6 +96,13 @@ MAX_LINE_BYTES = 1 << 20
 
 THETA11_LIMIT_RAD = 4.0 * math.pi
 """Largest |theta11| accepted, rad (720 deg: two turns of the forearm either way)."""
+
+R1_LIMIT_M = 10.0
+"""Largest |r1x|, |r1y|, |r1z| accepted from a column in metres, m: no wrist is 10 m from the shoulder, so such
+values are millimetres under an ``_m`` name (the error says so)."""
+
+_UTF16_BOMS = (b"\xff\xfe", b"\xfe\xff")
+_DELIMITERS = {";": "';'", "\t": "a tab", "|": "'|'"}
 
 
 def _open_regular(path: Path) -> BinaryIO:
@@ -142,11 +156,19 @@ def _text_lines(path: Path, f: BinaryIO) -> Iterator[str]:
             return
         line_no += 1
         total += len(raw)
+        if line_no == 1 and raw.startswith(_UTF16_BOMS):
+            raise TrialFormatError(
+                path, "UTF-16 text (it starts with a UTF-16 byte-order mark); save it as UTF-8", row=line_no
+            )
         if len(raw) > MAX_LINE_BYTES:
             raise TrialFormatError(path, f"line longer than {MAX_LINE_BYTES} bytes: not a trial row", row=line_no)
         if total > MAX_TRIAL_BYTES:
             raise TrialFormatError(path, f"file larger than {MAX_TRIAL_BYTES} bytes", row=line_no)
         if b"\x00" in raw:
+            if 2 * raw.count(0) >= len(raw) - 2:  # ASCII as UTF-16: every other byte is NUL
+                raise TrialFormatError(
+                    path, "UTF-16 text (NUL bytes between the characters); save it as UTF-8", line_no
+                )
             raise TrialFormatError(path, "binary data (NUL byte), not CSV text", row=line_no)
         try:
             text = raw.decode("utf-8-sig" if line_no == 1 else "utf-8")
@@ -157,6 +179,7 @@ def _text_lines(path: Path, f: BinaryIO) -> Iterator[str]:
 
 def _parse_header(path: Path, names: list[str], line: int) -> dict[str, tuple[int, str, float]]:
     """Map each required quantity, in TRIAL_QUANTITIES order, to (field index, column name, factor to SI)."""
+    _check_layout(path, names, line)
     if all(_is_number(n) for n in names):
         raise TrialFormatError(path, f"no header: the first row holds numbers; expected columns {_EXPECTED}", row=line)
     found: dict[str, tuple[int, str, float]] = {}
@@ -185,6 +208,40 @@ def _parse_header(path: Path, names: list[str], line: int) -> dict[str, tuple[in
     if missing:
         raise TrialFormatError(path, f"missing column {', '.join(missing)}; expected columns {_EXPECTED}", row=line)
     return {q: found[q] for q in TRIAL_QUANTITIES}
+
+
+def _check_layout(path: Path, names: list[str], line: int) -> None:
+    """A TrialFormatError that names the likely mistake for a header that is a comment, an Excel ``sep=`` line,
+    or a single field split by another delimiter."""
+    _check_comment(path, names, line, header=True)
+    first = names[0]
+    if first.lower().startswith("sep="):
+        delimiter = first[4:] or ","
+        if delimiter == ",":
+            raise TrialFormatError(path, "'sep=,' is Excel's delimiter line, not the header: remove that line", line)
+        shown = _DELIMITERS.get(delimiter, repr(delimiter))
+        raise TrialFormatError(
+            path, f"Excel's 'sep={delimiter}' line: this file seems to use {shown} as the delimiter; limbmodel reads "
+            "comma-separated files (save as CSV with ',' between the fields and no 'sep=' line)", line,
+        )  # fmt: skip
+    if len(names) == 1:
+        for delimiter, shown in _DELIMITERS.items():
+            if delimiter in first:
+                raise TrialFormatError(
+                    path, f"this file seems to use {shown} as the delimiter; limbmodel reads comma-separated files "
+                    "(save as CSV with ',' between the fields)", line,
+                )  # fmt: skip
+
+
+def _check_comment(path: Path, fields: list[str], line: int, header: bool = False) -> None:
+    """A TrialFormatError naming a comment line (first field starting with '#')."""
+    if fields and fields[0].startswith("#"):
+        text = ",".join(fields)
+        shown = text if len(text) <= 40 else text[:37] + "..."
+        where = " (the header must be the first line)" if header else ""
+        raise TrialFormatError(
+            path, f"comment line {shown!r}: limbmodel does not skip comments; remove it{where}", line
+        )
 
 
 def _is_number(text: str) -> bool:
@@ -222,13 +279,13 @@ def read_trial(path: str | os.PathLike[str]) -> Trial:
     """
     path = Path(path)
     with _open_regular(path) as f:
-        values = _read_values(path, _records(path, _text_lines(path, f)))
+        values, units = _read_values(path, _records(path, _text_lines(path, f)))
     a = np.frombuffer(values, dtype=float).reshape(-1, len(TRIAL_QUANTITIES))
     a.setflags(write=False)
-    return Trial(path=path, t_s=a[:, 0], r1_m=a[:, 1:4], theta11_rad=a[:, 4], Fd_N=a[:, 5:8], Td7_Nm=a[:, 8:11])
+    return Trial(path, a[:, 0], a[:, 1:4], a[:, 4], a[:, 5:8], a[:, 8:11], units=units)
 
 
-def _read_values(path: Path, lines: Iterator[tuple[int, list[str]]]) -> array:
+def _read_values(path: Path, lines: Iterator[tuple[int, list[str]]]) -> tuple[array, dict[str, str]]:
     """The data rows in SI, TRIAL_QUANTITIES order, as one flat array of doubles (8 bytes a value)."""
     first = next(lines, None)
     if first is None:
@@ -236,16 +293,29 @@ def _read_values(path: Path, lines: Iterator[tuple[int, list[str]]]) -> array:
     header_line, header = first
     columns = _parse_header(path, header, header_line)
     names = [name for _, name, _ in columns.values()]
+    units = {q: name[len(q) + 1 :] for q, (_, name, _) in columns.items()}
+    metres = [i for i, q in enumerate(TRIAL_QUANTITIES) if q.startswith("r1") and units[q] == "m"]
     values = array("d")
     first_row: list[float] | None = None
     previous: list[float] = []
     for line, fields in lines:
+        _check_comment(path, fields, line)
         if len(fields) != len(header):
             raise TrialFormatError(path, f"{len(fields)} fields, but the header has {len(header)}", row=line)
         row = [_parse_value(path, fields[i], line, name) * factor for i, name, factor in columns.values()]
         if abs(row[4]) > THETA11_LIMIT_RAD:
             message = f"|theta11| = {math.degrees(abs(row[4])):.6g} deg is beyond the 720 deg bound"
+            if units["theta11"] == "rad":
+                message += f" ({abs(row[4]):.6g} rad): theta11_rad values look like degrees; did you mean theta11_deg?"
             raise TrialFormatError(path, message, line, names[4])
+        for i in metres:
+            if abs(row[i]) > R1_LIMIT_M:
+                q = names[i][:-2]
+                message = (
+                    f"|{q}| = {abs(row[i]):.6g} m is beyond {R1_LIMIT_M:g} m from the shoulder: {names[i]} values "
+                    f"look like millimetres; did you mean {q}_mm?"
+                )
+                raise TrialFormatError(path, message, line, names[i])
         if first_row is None:
             first_row = row
         else:
@@ -254,7 +324,7 @@ def _read_values(path: Path, lines: Iterator[tuple[int, list[str]]]) -> array:
         previous = row
     if first_row is None:
         raise TrialFormatError(path, "no data rows after the header")
-    return values
+    return values, units
 
 
 def _records(path: Path, lines: Iterable[str]) -> Iterator[tuple[int, list[str]]]:
@@ -283,3 +353,31 @@ def _check_row(
     if abs(r1z - first[3]) > R1Z_TOLERANCE_M:
         message = f"r1z must be constant over the trial: {r1z!r} m differs from the first row's {first[3]!r} m"
         raise TrialFormatError(path, message, line, names[3])
+
+
+METRES_UNDER_MM = 5e-3
+"""Wrist coordinates all within this (m) of the shoulder under ``_mm`` names look like metres: no arm folds so far."""
+
+
+def unit_hints(trial: Trial) -> list[str]:
+    """Likely unit mistakes in a trial whose displacement mostly failed (values plausible in another unit).
+
+    The unambiguous cases (``_m`` values beyond :data:`R1_LIMIT_M`, ``_rad`` values beyond
+    :data:`THETA11_LIMIT_RAD`) are already refused by :func:`read_trial`; these are the ones that only the
+    failing frames make suspicious: r1x, r1y under ``_mm`` all within :data:`METRES_UNDER_MM` of the shoulder
+    (metres), theta11 under ``_rad`` beyond 2π (degrees), theta11 under ``_deg`` all within ±2π deg (radians).
+    """
+    hints = []
+    u = trial.units
+    if not u or not len(trial):
+        return hints
+    r_mm = float(np.abs(trial.r1_m[:, :2]).max()) * 1e3
+    if u.get("r1x") == "mm" and u.get("r1y") == "mm" and r_mm < METRES_UNDER_MM * 1e3:
+        hints.append(f"r1x_mm, r1y_mm values look like metres (all within {r_mm:.3g} mm); did you mean r1x_m, r1y_m?")
+    th = float(np.abs(trial.theta11_rad).max())
+    if u.get("theta11") == "rad" and th > 2.0 * math.pi:
+        hints.append(f"theta11_rad values look like degrees (up to {th:.4g}); did you mean theta11_deg?")
+    if u.get("theta11") == "deg" and math.degrees(th) <= 2.0 * math.pi:
+        hints.append(f"theta11_deg values look like radians (all within {math.degrees(th):.3g}); did you mean "
+                     "theta11_rad?")  # fmt: skip
+    return hints
