@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+import textwrap
 import threading
 import time
 import traceback
@@ -145,6 +146,64 @@ def summarize(result: TrialAnalysis, stream=None) -> None:
         print(f"multi-actuator k={k:g}: {int((r.status == 'ok').sum())}/{n} frames ok", file=stream)
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """argparse's formatter, but lines break only at spaces: never inside a name such as ``theta11_deg``,
+    ``--singular-cond`` or a comma list like ``theta1,theta2,theta3``."""
+
+    def _split_lines(self, text: str, width: int) -> list[str]:
+        text = self._whitespace_matcher.sub(" ", text).strip()
+        return textwrap.wrap(text, width, break_on_hyphens=False, break_long_words=False)
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        text = self._whitespace_matcher.sub(" ", text).strip()
+        return textwrap.fill(text, width, initial_indent=indent, subsequent_indent=indent, break_on_hyphens=False,
+                             break_long_words=False)  # fmt: skip
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """An ArgumentParser whose help uses :class:`HelpFormatter`; sub-commands inherit it."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+
+class VersionAction(argparse.Action):
+    """``--version``: limbmodel's version and the Pinocchio and ProxSuite it runs on (imported only then)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(version_text())
+        parser.exit()
+
+
+def version_text() -> str:
+    """'limbmodel X.Y.Z (Pinocchio A.B.C, ProxSuite D.E.F, Python G.H.I)'."""
+    import platform
+
+    from limbmodel import __version__
+
+    parts = []
+    for label, module in (("Pinocchio", "pinocchio"), ("ProxSuite", "proxsuite")):
+        try:
+            parts.append(f"{label} {__import__(module).__version__}")
+        except Exception:  # noqa: BLE001  (a broken install is reported, not raised)
+            parts.append(f"{label} not importable")
+    return f"limbmodel {__version__} ({', '.join(parts)}, Python {platform.python_version()})"
+
+
+def _load_scales(text: str) -> tuple[float, ...]:
+    """``--load-scale 1,1.5,2``: comma-separated numbers (their range and distinctness: ``check_options``)."""
+    try:
+        return tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"load scales are comma-separated numbers such as 1,1.5,2; got '{text}'"
+        ) from None
+
+
 def _actuators(text: str) -> tuple[str, ...]:
     return tuple(a.strip() for a in text.split(",") if a.strip())
 
@@ -170,11 +229,14 @@ def _bound(text: str) -> tuple[str, tuple[float, float]]:
 
 def get_argument_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``limbmodel`` command."""
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="limbmodel",
         description="Displacement and force analyses of the F_R-SUCr-S upper-limb model (Chiou et al., J. CSME 2018). "
         "SI inside (m, rad, N, N·m); units are part of every file column's name.",
         epilog=EXIT_CODES_HELP,
+    )
+    parser.add_argument(
+        "--version", action=VersionAction, help="print limbmodel's version (and Pinocchio's, ProxSuite's)"
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -183,26 +245,33 @@ def get_argument_parser() -> argparse.ArgumentParser:
         p.add_argument("--overwrite", action="store_true", help="replace result files already in --out")
         p.add_argument("--actuators", type=_actuators, default=DEFAULT_ACTUATORS,
                        help=f"3 actuated coordinates, comma-separated (default {','.join(DEFAULT_ACTUATORS)}); "
-                       f"any of {','.join(COORDINATES)}")  # fmt: skip
+                       f"any of {', '.join(COORDINATES)}")  # fmt: skip
         p.add_argument("--s1", type=float, default=PAPER_S1_M,
                        help=f"F43 scale factor s1 of the QP, m (default {PAPER_S1_M:g}, the paper's)")  # fmt: skip
         p.add_argument("--weights", type=_weights, default=None, help="QP weights w1,w2,w3,w4,w5 (default 1,1,1,1,1)")
         p.add_argument("--bound", type=_bound, action="append", default=[], metavar="NAME=LOW:HIGH",
                        help="bound a QP variable (SI), e.g. T32x_Nm=-5:5; repeatable. Variables: "
-                       + ",".join(QP_VARIABLES))  # fmt: skip
+                       + ", ".join(QP_VARIABLES))  # fmt: skip
         p.add_argument("--singular-cond", type=float, default=DEFAULT_SINGULAR_COND,
                        help="threshold on the three-actuator singularity measure `cond`: the dimensionless "
                        "condition number of the 12x12 frictionless-closure matrix, lengths in humerus lengths; "
                        f"frames above it are singular (default {DEFAULT_SINGULAR_COND:g})")  # fmt: skip
-        p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+        p.add_argument(
+            "--quiet",
+            action="store_true",
+            help="print nothing but errors and the reason for exit 1 (no progress, no summary)",
+        )
         p.add_argument("--subject", type=Path, default=None, help=SUBJECT_HELP)
         p.add_argument("--debug", action="store_true", help="on an internal error, print the full traceback")
 
     epilog = f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}"
     pa = sub.add_parser("analyze", help="analyze a trial CSV (spec §6 columns, units in the names)", epilog=epilog)
     pa.add_argument("trial", type=Path, help="trial CSV file")
-    pa.add_argument("--load-scale", type=float, default=1.0, help="factor k on the robot load F_d, T_d (default 1)")
+    pa.add_argument("--load-scale", type=_load_scales, default=(1.0,), metavar="K[,K...]",
+                    help="factor k on the robot load F_d, T_d (default 1); several, comma-separated (1,1.5,2), "
+                    "analyse each: forces_*_actuator_k{K}.csv, no suffix for k = 1")  # fmt: skip
     pa.add_argument("--plots", action="store_true", help="also write the PNG figures (off by default)")
+    pa.add_argument("--report", action="store_true", help="also write report.md, with the figures (as demo does)")
     common(pa)
     pd = sub.add_parser(
         "demo", help=f"analyze the bundled paper-like trial at k = {', '.join(map(str, DEMO_LOAD_SCALES))}, "
@@ -217,7 +286,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
                     help="animation frame rate in frames per second, Hz (default: the trial's)")  # fmt: skip
     pv.add_argument("--forces", action="store_true", help="draw the multi-actuator joint-force arrows")
     pv.add_argument("--overwrite", action="store_true", help="replace an existing --html file")
-    pv.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    pv.add_argument("--quiet", action="store_true", help="print nothing but errors (no progress)")
     pv.add_argument("--subject", type=Path, default=None, help=SUBJECT_HELP)
     pm = sub.add_parser("model", help="a subject's limb: print its masses and bone lengths, write its URDF",
                         epilog=EXIT_CODES_HELP)  # fmt: skip
@@ -234,6 +303,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
     po.add_argument("trial", type=Path, nargs="?", default=None, help="trial CSV file (optional)")
     po.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created if missing)")
     po.add_argument("--overwrite", action="store_true", help="replace model.osim / motion.mot already in DIR")
+    po.add_argument("--quiet", action="store_true", help="print nothing but errors")
     pv.add_argument("--debug", action="store_true", help="on an internal error, print the full traceback")
     return parser
 
@@ -251,14 +321,14 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int
     if args.command == "demo":
         trial_path, scales = demo_trial_path(), DEMO_LOAD_SCALES
     else:
-        trial_path, scales = args.trial, (args.load_scale,)
+        trial_path, scales = args.trial, args.load_scale
     w = args.weights or (1.0,) * 5
     weights = SharingWeights(args.s1, *w)
     bounds = dict(args.bound) or None
     check_options(args.actuators, scales, bounds, args.singular_cond)
     trial = read_trial(trial_path)
-    figures = args.command == "demo" or args.plots
-    with_report = args.command == "demo"
+    with_report = args.command == "demo" or args.report
+    figures = with_report or args.plots
     names = files.planned_files(scales)
     if figures:
         from limbmodel.report.markdown import planned_report_files
@@ -266,7 +336,7 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int
         names += planned_report_files(scales, with_report=with_report)
     interrupt.check()
     with files.ResultSet(args.out, names, args.overwrite) as result_set:
-        if result_set.cleaned:
+        if result_set.cleaned and not args.quiet:
             print(f"limbmodel: removed {len(result_set.cleaned)} leftovers of an interrupted run", file=sys.stderr)
         progress = StderrProgress(quiet=args.quiet, interrupt=interrupt)
         result = analyze(
@@ -280,11 +350,17 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int
             write_figures_and_report(result, result_set.stage, with_report=with_report, before_each=before_each)
         interrupt.check()
         paths = result_set.commit()
-    summarize(result)
-    print(f"wrote {len(paths)} files to {args.out}", file=sys.stderr)
+    if not args.quiet:
+        summarize(result)
+        print(f"wrote {len(paths)} files to {args.out}", file=sys.stderr)
+    if 2 * int((~result.motion.ok).sum()) > len(result.motion):  # most frames failed: a unit mix-up?
+        from limbmodel.io.trial import unit_hints
+
+        for hint in unit_hints(trial):
+            print(f"limbmodel: hint: {hint}", file=sys.stderr)
     # The demo crosses a three-actuator singularity on purpose: flagged there, not failed.
     failed = result.failed_frames(singular_is_failure=args.command != "demo")
-    if failed:
+    if failed:  # the reason for exit 1: printed even with --quiet
         print(f"{failed} frames have no valid result; see the status columns", file=sys.stderr)
         return EXIT_FRAMES_FAILED
     return EXIT_OK
@@ -303,10 +379,11 @@ def _export_opensim_command(args: argparse.Namespace, interrupt: InterruptGuard)
         warnings.simplefilter("ignore")  # the omitted frames are reported below
         result = export_opensim(args.out, trial, overwrite=args.overwrite)
     interrupt.check()
-    print(f"wrote {result.model_path}", file=sys.stderr)
-    if result.motion_path is not None:
-        print(f"wrote {result.motion_path} ({result.frames_written} frames)", file=sys.stderr)
-    if result.frames_omitted:
+    if not args.quiet:
+        print(f"wrote {result.model_path}", file=sys.stderr)
+        if result.motion_path is not None:
+            print(f"wrote {result.motion_path} ({result.frames_written} frames)", file=sys.stderr)
+    if result.frames_omitted:  # the reason for exit 1: printed even with --quiet
         print(f"{result.frames_omitted} frames did not solve and are not in the motion", file=sys.stderr)
         return EXIT_FRAMES_FAILED
     return EXIT_OK

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
+from limbmodel.errors import InvalidParameterError
 from limbmodel.io.trial import Trial
 from limbmodel.model.limb import LimbModel, load
 from limbmodel.model.params import PAPER, LimbParameters
@@ -47,9 +48,14 @@ def check_options(
     bounds: Mapping[str, tuple[float, float]] | None,
     singular_cond: float = DEFAULT_SINGULAR_COND,
 ) -> tuple[str, str, str]:
-    """Reject bad analysis options before any work is done; return the actuators as a tuple."""
+    """Reject bad analysis options before any work is done; return the actuators as a tuple.
+
+    Load scales must be finite, >= 0 and distinct (each one keys its results).
+    """
     for k in load_scales:
         check_load_scale(k)
+    if len(set(load_scales)) != len(load_scales):
+        raise InvalidParameterError(f"load scales must be distinct, got {', '.join(f'{k:g}' for k in load_scales)}")
     check_singular_cond(singular_cond)
     bounds_arrays(bounds)
     return validate_coordinate_set(actuators, "actuators")

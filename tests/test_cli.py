@@ -521,8 +521,7 @@ def test_analyze_slice_exit_0_with_spec_headers(tmp_path: Path, capsys) -> None:
     res = run(["analyze", trial, "--out", out, "--quiet"], capsys)
     assert res.code == 0, res.err
     assert res.out == ""
-    assert_no_traceback(res.err)
-    assert "wrote 3 files" in res.err
+    assert res.err == "", "--quiet prints nothing but errors"
     assert sorted(p.name for p in out.iterdir()) == sorted(RESULT_FILES)
     assert_complete_results(out, 50)
     for name in RESULT_FILES:
