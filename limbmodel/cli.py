@@ -336,7 +336,7 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int
         names += planned_report_files(scales, with_report=with_report)
     interrupt.check()
     with files.ResultSet(args.out, names, args.overwrite) as result_set:
-        if result_set.cleaned and not args.quiet:
+        if result_set.cleaned:  # files were deleted: said even with --quiet
             print(f"limbmodel: removed {len(result_set.cleaned)} leftovers of an interrupted run", file=sys.stderr)
         progress = StderrProgress(quiet=args.quiet, interrupt=interrupt)
         result = analyze(

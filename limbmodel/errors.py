@@ -53,3 +53,7 @@ class OutputBusyError(LimbModelError):
 
 class ResultsExistError(LimbModelError):
     """The output directory already holds result files and replacing them was not asked for."""
+
+
+class MissingDependencyError(LimbModelError, ImportError):
+    """An optional dependency that a call needs is not installed; the message gives the install command."""

@@ -68,6 +68,11 @@ def write_displacement(path: str | os.PathLike[str], motion: Motion) -> None:
     ``closure_cond`` is the unit-free condition number of the closure's free Jacobian (see ``Motion``); it
     comes last so the spec's leading columns (..., closure_residual, status) keep their places.
     """
+    _write_columns(path, displacement_columns(motion))
+
+
+def displacement_columns(motion: Motion) -> list[Column]:
+    """The columns of displacement.csv, in the file's units (deg, mm)."""
     cols: list[Column] = [("t_s", motion.t_s, "%.9f")]
     for c in DISPLACEMENT_COORDINATES:
         if c in TRANSLATIONS:
@@ -80,7 +85,7 @@ def write_displacement(path: str | os.PathLike[str], motion: Motion) -> None:
         ("iterations", motion.iterations, "%.0f"),
         ("closure_cond", motion.closure_cond, "%.3e"),
     ]
-    _write_columns(path, cols)
+    return cols
 
 
 def write_three_actuator(path: str | os.PathLike[str], result: ThreeActuatorResult) -> None:
@@ -88,6 +93,11 @@ def write_three_actuator(path: str | os.PathLike[str], result: ThreeActuatorResu
 
     ``cond`` is the dimensionless singularity measure, ``cond_si`` the raw SI condition number (a diagnostic).
     """
+    _write_columns(path, three_actuator_columns(result))
+
+
+def three_actuator_columns(result: ThreeActuatorResult) -> list[Column]:
+    """The columns of forces_three_actuator.csv (N, N·m; ``singular`` as 'true'/'false')."""
     cols = [("t_s", result.t_s, "%.9f"), *_wrench_columns(result.wrenches, THREE_ACTUATOR_JOINTS)]
     for k, c in enumerate(result.actuators):
         cols.append((f"tau_{c}_{'N' if c in TRANSLATIONS else 'Nm'}", result.efforts[:, k], "%.9f"))
@@ -97,11 +107,16 @@ def write_three_actuator(path: str | os.PathLike[str], result: ThreeActuatorResu
         ("status", result.status, "%s"),
         ("cond_si", result.cond_si, "%.3e"),  # after the spec's columns: an extra diagnostic
     ]
-    _write_columns(path, cols)
+    return cols
 
 
 def write_multi_actuator(path: str | os.PathLike[str], result: MultiActuatorResult) -> None:
     """Write forces_multi_actuator.csv: t_s, wrenches (N, N·m), objective, status, QP residuals, iterations."""
+    _write_columns(path, multi_actuator_columns(result))
+
+
+def multi_actuator_columns(result: MultiActuatorResult) -> list[Column]:
+    """The columns of forces_multi_actuator.csv (N, N·m)."""
     cols = [("t_s", result.t_s, "%.9f"), *_wrench_columns(result.wrenches, MULTI_ACTUATOR_JOINTS)]
     cols += [
         ("objective", result.objective, "%.9e"),
@@ -110,7 +125,14 @@ def write_multi_actuator(path: str | os.PathLike[str], result: MultiActuatorResu
         ("dual_residual", result.dual_residual, "%.3e"),
         ("iterations", result.iterations, "%.0f"),
     ]
-    _write_columns(path, cols)
+    return cols
+
+
+def rates_columns(rates: Rates, order: int) -> list[Column]:
+    """The columns of velocities.csv (``order`` 1) or accelerations.csv (2), in deg or mm per s or s²."""
+    if order == 1:
+        return _rates_columns(rates, 1, "s", "velocity_residual")
+    return _rates_columns(rates, 2, "s2", "acceleration_residual")
 
 
 def _rates_columns(rates: Rates, order: int, per: str, residual: str) -> list[Column]:
@@ -130,10 +152,10 @@ def _rates_columns(rates: Rates, order: int, per: str, residual: str) -> list[Co
 def write_velocities(path: str | os.PathLike[str], rates: Rates) -> None:
     """Write velocities.csv: t_s, theta1_deg_s..theta12_deg_s, hD_mm_s, r1x_mm_s, r1y_mm_s, velocity_residual,
     status."""
-    _write_columns(path, _rates_columns(rates, 1, "s", "velocity_residual"))
+    _write_columns(path, rates_columns(rates, 1))
 
 
 def write_accelerations(path: str | os.PathLike[str], rates: Rates) -> None:
     """Write accelerations.csv: t_s, theta1_deg_s2..theta12_deg_s2, hD_mm_s2, r1x_mm_s2, r1y_mm_s2,
     acceleration_residual, status."""
-    _write_columns(path, _rates_columns(rates, 2, "s2", "acceleration_residual"))
+    _write_columns(path, rates_columns(rates, 2))
