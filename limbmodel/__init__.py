@@ -19,6 +19,8 @@ __version__ = "0.1.0"
 _EXPORTS: dict[str, str] = {
     "TrialAnalysis": "pipeline",
     "analyze": "pipeline",
+    "write_results": "pipeline",
+    "MissingDependencyError": "errors",
     "InvalidParameterError": "errors",
     "LimbModelError": "errors",
     "OutputError": "errors",
@@ -66,6 +68,7 @@ __all__ = [
     "LimbModel",
     "LimbModelError",
     "LimbParameters",
+    "MissingDependencyError",
     "Motion",
     "MultiActuatorResult",
     "OutputError",
@@ -92,6 +95,7 @@ __all__ = [
     "solve_displacement",
     "solve_rates",
     "three_actuator",
+    "write_results",
 ]
 
 
@@ -112,6 +116,7 @@ if TYPE_CHECKING:
     from limbmodel.errors import (
         InvalidParameterError,
         LimbModelError,
+        MissingDependencyError,
         OutputError,
         SubjectFormatError,
         TrialFormatError,
@@ -129,4 +134,4 @@ if TYPE_CHECKING:
     from limbmodel.physics.results import JointWrenches, MultiActuatorResult, ThreeActuatorResult
     from limbmodel.physics.sharing import SharingWeights, multi_actuator
     from limbmodel.physics.statics import three_actuator
-    from limbmodel.pipeline import TrialAnalysis, analyze
+    from limbmodel.pipeline import TrialAnalysis, analyze, write_results

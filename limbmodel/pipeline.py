@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from limbmodel.errors import InvalidParameterError
 from limbmodel.io.trial import Trial
@@ -20,7 +22,7 @@ Progress = Callable[[str, int, int], None]
 """progress(stage, done, total), called once per frame of each stage."""
 
 
-@dataclass
+@dataclass(repr=False)
 class TrialAnalysis:
     """Displacement and force analyses of one trial; ``three``/``multi`` are keyed by load scale k."""
 
@@ -40,6 +42,30 @@ class TrialAnalysis:
         for r in self.multi.values():
             bad |= r.status != Status.OK
         return int(bad.sum())
+
+    def __repr__(self) -> str:
+        lines = [
+            f"TrialAnalysis({self.trial!r}, k = {', '.join(f'{k:g}' for k in self.three)})",
+            f"  motion: {self.motion!r}",
+        ]
+        lines += [f"  three[{k:g}]: {r!r}" for k, r in self.three.items()]
+        lines += [f"  multi[{k:g}]: {r!r}" for k, r in self.multi.items()]
+        return "\n".join(lines)
+
+    def to_dataframe(self):
+        """Every result file's columns in one pandas DataFrame with two column levels: (file, column).
+
+        The file level is the CSV name without ``.csv`` (``displacement``, ``forces_three_actuator``,
+        ``forces_multi_actuator_k1.5``...), so ``df["displacement"]`` equals ``motion.to_dataframe()``; units
+        are the files' (deg, mm, N, N·m).
+        """
+        from limbmodel.io.dataframes import import_pandas
+        from limbmodel.io.files import planned_files
+
+        pd = import_pandas()
+        parts = [self.motion, *self.three.values(), *self.multi.values()]
+        names = [n.removesuffix(".csv") for n in planned_files(list(self.three))]
+        return pd.concat([p.to_dataframe() for p in parts], axis=1, keys=names)
 
 
 def check_options(
@@ -94,3 +120,32 @@ def analyze(
             limb, motion, trial.Fd_N, trial.Td7_Nm, weights, k, bounds, progress=stage(f"multi-actuator k={k:g}")
         )
     return out
+
+
+def write_results(
+    result: TrialAnalysis,
+    out_dir: str | os.PathLike[str],
+    overwrite: bool = False,
+    figures: bool = False,
+    report: bool = False,
+) -> list[Path]:
+    """Write an analysis's result files into ``out_dir``, all or nothing, as ``limbmodel analyze`` does.
+
+    The CSVs (``displacement.csv``, ``forces_three_actuator{_kK}.csv``, ``forces_multi_actuator{_kK}.csv``), with
+    ``figures`` the PNG figures, with ``report`` report.md and the figures. The set is staged beside ``out_dir`` and
+    swapped in whole (:class:`limbmodel.io.files.ResultSet`): on any error ``out_dir`` is left as it was. Existing
+    result files are replaced only with ``overwrite`` (else :class:`~limbmodel.errors.ResultsExistError`); other
+    files in ``out_dir`` are kept. Returns the paths written.
+    """
+    from limbmodel.io import files
+
+    names = files.planned_files(list(result.three))
+    if figures or report:
+        from limbmodel.report.markdown import planned_report_files, write_figures_and_report
+
+        names += planned_report_files(list(result.three), with_report=report)
+    with files.ResultSet(out_dir, names, overwrite) as result_set:
+        files.write_results(result, result_set.stage)
+        if figures or report:
+            write_figures_and_report(result, result_set.stage, with_report=report)
+        return result_set.commit()

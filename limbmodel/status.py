@@ -43,3 +43,11 @@ STATUS_MEANINGS: dict[Status, str] = {
     Status.NON_FINITE: "the numbers overflowed or were not finite (an absurd load)",
     Status.SHORT_RUN: "rates: too few consecutive solved frames here to differentiate (4, more with a low-pass)",
 }
+
+
+def status_counts(statuses) -> str:
+    """'ok 880, singular 9': how many frames have each status, most frequent first (for reprs and summaries)."""
+    counts: dict[str, int] = {}
+    for s in statuses:
+        counts[str(s)] = counts.get(str(s), 0) + 1
+    return ", ".join(f"{name} {n}" for name, n in sorted(counts.items(), key=lambda item: (-item[1], item[0])))

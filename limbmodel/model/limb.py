@@ -83,6 +83,18 @@ class LimbModel:
         """Size of the configuration vector (15)."""
         return self.model.nq
 
+    def __repr__(self) -> str:
+        p = self.params
+        length = p.segment_lengths_m
+        bones = "; ".join(
+            f"{bone} {mass:.3g} kg, {length[bone] * 1e3:.4g} mm"
+            for bone, mass in (("humerus", p.m2_kg), ("radius", p.m3_kg), ("ulna", p.m4_kg))
+        )
+        return (
+            f"LimbModel(subject {p.operator_mass_kg:g} kg: {bones}; nq {self.nq}, {self.model.njoints - 1} joints, "
+            f"{len(self.closures)} loop closures, r1z {self.r1z_m * 1e3:g} mm)"
+        )
+
     def index(self, name: str) -> int:
         """Index of a paper coordinate (e.g. ``'theta4'``, ``'hD'``) in Pinocchio's q."""
         try:

@@ -19,7 +19,7 @@ from limbmodel.model.limb import NATURAL_POSTURE, LimbModel
 from limbmodel.names import COORDINATES, INPUTS, TRANSLATIONS
 from limbmodel.physics.closure import ClosureEvaluator
 from limbmodel.physics.linalg import LU
-from limbmodel.status import Status
+from limbmodel.status import Status, status_counts
 
 TWO_PI = 2.0 * np.pi
 
@@ -361,7 +361,9 @@ class BranchTracker:
 
 
 def validate_coordinate_set(names: Sequence[str], what: str) -> tuple[str, str, str]:
-    """Check that ``names`` are 3 distinct coordinates of the model; return them as a tuple."""
+    """Check that ``names`` (a sequence, or one comma-separated string) are 3 distinct coordinates; return a tuple."""
+    if isinstance(names, str):  # "theta1,theta2,theta3", as on the command line
+        names = names.split(",")
     names = tuple(str(n).strip() for n in names)
     for n in names:
         if n not in COORDINATES:
@@ -371,7 +373,7 @@ def validate_coordinate_set(names: Sequence[str], what: str) -> tuple[str, str, 
     return names  # type: ignore[return-value]
 
 
-@dataclass
+@dataclass(repr=False)
 class Motion:
     """The displacement analysis of a trial: per-frame coordinates in SI.
 
@@ -410,6 +412,19 @@ class Motion:
 
     def __len__(self) -> int:
         return len(self.t_s)
+
+    def __repr__(self) -> str:
+        res = self.closure_residual[self.ok]
+        worst = f", max closure residual {res.max():.1e}" if res.size else ""
+        span = f", t = {self.t_s[0]:g}..{self.t_s[-1]:g} s" if len(self) else ""
+        return f"Motion({len(self)} frames{span}, locked {', '.join(self.locked)}; {status_counts(self.status)}{worst})"
+
+    def to_dataframe(self):
+        """The frames as a pandas DataFrame: the columns of displacement.csv, in its units (deg, mm)."""
+        from limbmodel.io.dataframes import columns_to_dataframe
+        from limbmodel.io.writers import displacement_columns
+
+        return columns_to_dataframe(displacement_columns(self))
 
 
 def natural_home(limb: LimbModel) -> tuple[np.ndarray, np.ndarray]:

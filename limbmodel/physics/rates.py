@@ -58,7 +58,7 @@ from limbmodel.names import COORDINATES
 from limbmodel.physics.closure import ClosureEvaluator
 from limbmodel.physics.kinematics import Motion
 from limbmodel.physics.linalg import LU
-from limbmodel.status import Status
+from limbmodel.status import Status, status_counts
 
 MIN_SPLINE_FRAMES = 4
 """Fewest consecutive samples the not-a-knot spline is fitted to (with 4 it is one cubic)."""
@@ -232,7 +232,7 @@ class RatesSolver:
         return FrameRates(v, a, float(np.abs(errors[0]).max()), float(np.abs(errors[1]).max()))
 
 
-@dataclass
+@dataclass(repr=False)
 class Rates:
     """Closed-loop velocities and accelerations along a motion, SI, Pinocchio order.
 
@@ -267,6 +267,21 @@ class Rates:
 
     def __len__(self) -> int:
         return len(self.t_s)
+
+    def __repr__(self) -> str:
+        lowpass = "unfiltered" if self.lowpass_hz is None else f"low-pass {self.lowpass_hz:g} Hz"
+        return f"Rates({len(self)} frames, {lowpass}; {status_counts(self.status)})"
+
+    def to_dataframe(self):
+        """The frames as a pandas DataFrame: velocities.csv's columns then accelerations.csv's (deg, mm per s, s²).
+
+        ``t_s`` and ``status`` appear once (the two files share them).
+        """
+        from limbmodel.io.dataframes import columns_to_dataframe
+        from limbmodel.io.writers import rates_columns
+
+        velocity, acceleration = rates_columns(self, 1), rates_columns(self, 2)
+        return columns_to_dataframe(velocity + [c for c in acceleration if c[0] not in ("t_s", "status")])
 
 
 def ok_runs(ok: np.ndarray) -> list[tuple[int, int]]:

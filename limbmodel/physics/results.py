@@ -12,12 +12,13 @@ import numpy as np
 
 from limbmodel.names import MULTI_ACTUATOR_JOINTS as MULTI_ACTUATOR_JOINTS
 from limbmodel.names import THREE_ACTUATOR_JOINTS as THREE_ACTUATOR_JOINTS
+from limbmodel.status import status_counts
 
 MOMENT_POINTS: dict[str, str] = {"12": "J_A", "32": "J_B", "42": "J_C", "43": "J_Dr", "13": "J_E"}
 """The point each joint torque is taken about (spec §5)."""
 
 
-@dataclass
+@dataclass(repr=False)
 class JointWrenches:
     """Per-frame joint wrenches: ``force_N['32']`` and ``torque_Nm['32']`` are (N, 3), frame 0."""
 
@@ -40,8 +41,12 @@ class JointWrenches:
             self.force_N[j][mask] = np.nan
             self.torque_Nm[j][mask] = np.nan
 
+    def __repr__(self) -> str:
+        n = len(next(iter(self.force_N.values()))) if self.force_N else 0
+        return f"JointWrenches({n} frames, joints {', '.join(self.joints)}; N, N·m, frame 0)"
 
-@dataclass
+
+@dataclass(repr=False)
 class ThreeActuatorResult:
     """Three-actuator force analysis of a trial.
 
@@ -68,8 +73,24 @@ class ThreeActuatorResult:
     load_scale: float
     singular_cond: float
 
+    def __len__(self) -> int:
+        return len(self.t_s)
 
-@dataclass
+    def __repr__(self) -> str:
+        return (
+            f"ThreeActuatorResult({len(self)} frames, actuators {', '.join(self.actuators)}, k = {self.load_scale:g}, "
+            f"singular_cond {self.singular_cond:g}; {status_counts(self.status)})"
+        )
+
+    def to_dataframe(self):
+        """The frames as a pandas DataFrame: the columns of forces_three_actuator.csv, in its units (N, N·m)."""
+        from limbmodel.io.dataframes import columns_to_dataframe
+        from limbmodel.io.writers import three_actuator_columns
+
+        return columns_to_dataframe(three_actuator_columns(self))
+
+
+@dataclass(repr=False)
 class MultiActuatorResult:
     """Multi-actuator (load-sharing QP) force analysis of a trial.
 
@@ -90,3 +111,16 @@ class MultiActuatorResult:
     iterations: np.ndarray
     status: np.ndarray
     load_scale: float
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def __repr__(self) -> str:
+        return f"MultiActuatorResult({len(self)} frames, k = {self.load_scale:g}; {status_counts(self.status)})"
+
+    def to_dataframe(self):
+        """The frames as a pandas DataFrame: the columns of forces_multi_actuator.csv, in its units (N, N·m)."""
+        from limbmodel.io.dataframes import columns_to_dataframe
+        from limbmodel.io.writers import multi_actuator_columns
+
+        return columns_to_dataframe(multi_actuator_columns(self))
