@@ -161,16 +161,24 @@ def test_report_peak_tables_match_the_results(result, written, kind):
                 assert cells[1].split()[0] == f"{three.t_s[i]:.2f}"
             else:  # three-actuator T32 with the shoulder actuated: identically zero
                 assert (kind, joint) == ("T", "32") and "≡ 0" in cells[1]
+            # away from singular runs: outside [first singular t - 0.1 s, last + 0.1 s], recomputed by hand
+            t = three.t_s
+            far = (t < t[SINGULAR_FRAMES[0]] - 0.1 - 1e-6) | (t > t[SINGULAR_FRAMES[-1]] + 0.1 + 1e-6)
+            j = int(np.flatnonzero(far)[np.argmax(mag[far])])
+            assert cells[2] == f"{mag[j]:.4g}" and mag[j] <= mag[i]
+            if mag[i] > 1e-9:
+                assert cells[3] == f"{t[j]:.2f}" and abs(t[j] - t[SINGULAR_FRAMES]).min() > 0.1
             if joint == "13":
-                assert cells[2:] == ["—", "—"]
+                assert cells[4:] == ["—", "—"]
             else:
                 wm = (multi.wrenches.torque_Nm if kind == "T" else multi.wrenches.force_N)[joint]
                 p = peak_magnitude(wm, multi.t_s)
                 assert p.value == pytest.approx(np.linalg.norm(wm, axis=1).max())
-                assert cells[2:] == [f"{p.value:.4g}", f"{p.t_s:.2f}"]
-    # next to the singularity the three-actuator shoulder torque dwarfs the multi-actuator one
+                assert cells[4:] == [f"{p.value:.4g}", f"{p.t_s:.2f}"]
+    # next to the singularity the three-actuator shoulder torque dwarfs the multi-actuator one; away from it, not
     t12 = rows[("T12", "1")] if kind == "T" else rows[("F12", "1")]
-    assert float(t12[0]) > 5 * float(t12[2]) and t12[1].endswith("*")
+    assert float(t12[0]) > 5 * float(t12[4]) and t12[1].endswith("*")
+    assert float(t12[2]) < float(t12[0]) / 3
 
 
 # --- the figures themselves ---------------------------------------------------------------------------------
@@ -259,6 +267,40 @@ def test_comparison_marks_peaks_left_off_the_scale(result):
     assert any("off scale" in t.get_text() and f"{np.nanmax(three_mag):.3g}" in t.get_text() for t in ax.texts)
     multi_mag = np.linalg.norm(result.multi[1.0].wrenches.force_N["12"], axis=1)
     assert ax.get_ylim()[1] >= multi_mag.max()  # the whole multi-actuator curve stays on the scale
+
+
+@pytest.mark.parametrize(("joint", "kind"), [("12", "T"), ("12", "F"), ("32", "F")])
+def test_wrench_axes_are_set_away_from_singular_runs(result, joint, kind):
+    fig = plot_wrench(result.three, joint, kind)
+    t = result.three[1.0].t_s
+    far = (t < t[SINGULAR_FRAMES[0]] - 0.1 - 1e-6) | (t > t[SINGULAR_FRAMES[-1]] + 0.1 + 1e-6)
+    clipped = 0
+    for a, ax in enumerate(fig.axes):
+        values = np.stack([(r.wrenches.torque_Nm if kind == "T" else r.wrenches.force_N)[joint][:, a]
+                           for r in result.three.values()])  # fmt: skip
+        lo, hi = np.nanmin(values[:, far]), np.nanmax(values[:, far])
+        bottom, top = ax.get_ylim()
+        assert bottom <= lo and top >= hi  # every frame away from the run is on the scale
+        beyond = np.isfinite(values) & ((values > top) | (values < bottom))
+        markers = [line for line in ax.lines if line.get_marker() in ("^", "v")]
+        if beyond.any():  # the frames just below the threshold: clipped and marked, the extreme written out
+            clipped += 1
+            assert top - bottom < (np.nanmax(values) - np.nanmin(values)) and markers
+            extreme = values[beyond][np.argmax(np.abs(values[beyond]))]
+            assert any("off scale" in x.get_text() and f"{extreme:.3g}" in x.get_text() for x in ax.texts)
+            assert not far[np.flatnonzero(beyond.any(axis=0))].any()
+        else:
+            assert not markers
+    assert clipped >= 1
+
+
+def test_multi_actuator_wrench_axes_are_not_clipped(result):
+    fig = plot_wrench(result.multi, "12", "F")
+    for a, ax in enumerate(fig.axes):
+        values = np.stack([r.wrenches.force_N["12"][:, a] for r in result.multi.values()])
+        bottom, top = ax.get_ylim()
+        assert bottom <= values.min() and top >= values.max()
+        assert not [line for line in ax.lines if line.get_marker() in ("^", "v")]
 
 
 def test_contiguous_runs():

@@ -21,10 +21,12 @@ from limbmodel.pipeline import TrialAnalysis
 from limbmodel.report.plots import (
     FIGURE_FILES,
     JOINT_WORDS,
+    NEAR_SINGULAR_S,
     ZERO_TOLERANCE,
     analysis_figures,
     contiguous_runs,
     frame_masks,
+    near_singular,
     reference_scale,
     save_figure,
 )
@@ -35,8 +37,6 @@ CITATION = (
     "Driving a Rehabilitation Robot Using F_R-SUCr-U Model”, *Journal of the Chinese Society of Mechanical "
     "Engineers* (J. CSME) 39(3), 2018."
 )
-NEAR_SINGULAR_S = 0.1
-"""A three-actuator peak within this time (s) of a singular run is marked as next to it."""
 
 
 def planned_report_files(load_scales: Sequence[float], with_report: bool) -> list[str]:
@@ -187,19 +187,23 @@ def _peak_table(result: TrialAnalysis, kind: str, runs_by_k: dict[float, list[Si
     unit = "N" if kind == "F" else "N·m"
     lines = [
         f"| joint | k | three-actuator peak \\|{kind}\\| ({unit}) | t (s) | "
+        f"three-actuator peak away from singular runs ({unit}) | t (s) | "
         f"multi-actuator peak \\|{kind}\\| ({unit}) | t (s) |",
-        "|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for joint in THREE_ACTUATOR_JOINTS:
         for k in sorted(result.three):
             three = result.three[k]
             w3 = three.wrenches.force_N[joint] if kind == "F" else three.wrenches.torque_Nm[joint]
             p3 = peak_magnitude(w3, three.t_s)
+            away = ~near_singular(three.t_s, frame_masks(three)[0])
+            pa = peak_magnitude(np.where(away[:, None], w3, np.nan), three.t_s)
             if p3.value < ZERO_TOLERANCE:  # identically zero: the time of a rounding-noise peak means nothing
-                cells3 = [f"{p3.value:.4g}", "— (≡ 0)"]
+                cells3 = [f"{p3.value:.4g}", "— (≡ 0)", f"{pa.value:.4g}", "— (≡ 0)"]
             else:
                 mark = " *" if _near_singular(p3.t_s, runs_by_k[k]) else ""
-                cells3 = [f"{p3.value:.4g}", f"{p3.t_s:.2f}{mark}"]
+                away_cells = [f"{pa.value:.4g}", f"{pa.t_s:.2f}"] if pa.index >= 0 else ["—", "—"]
+                cells3 = [f"{p3.value:.4g}", f"{p3.t_s:.2f}{mark}", *away_cells]
             multi = result.multi.get(k)
             if multi is not None and joint in multi.wrenches.joints:
                 wm = multi.wrenches.force_N[joint] if kind == "F" else multi.wrenches.torque_Nm[joint]
@@ -287,7 +291,10 @@ def render_report(result: TrialAnalysis) -> str:
              "time it occurs. Each torque is taken about its joint's point "
              f"({', '.join(f'{j}: {p}' for j, p in MOMENT_POINTS.items())}). The multi-actuator analysis has no "
              f"F13, T13 (the robot acts through F_d, T_d). * marks a three-actuator peak within {NEAR_SINGULAR_S:g} s "
-             "of a singular run, where the three-actuator loads grow without bound.")  # fmt: skip
+             "of a singular run, where the three-actuator loads grow without bound; the peak *away from singular "
+             f"runs* leaves out every frame within {NEAR_SINGULAR_S:g} s of one (t from the run's first singular "
+             f"frame − {NEAR_SINGULAR_S:g} s to its last + {NEAR_SINGULAR_S:g} s), the frames just below the "
+             "singularity threshold that also set no figure's axis range.")  # fmt: skip
     L += ["", "### Peak |joint torque|", "", *_peak_table(result, "T", runs_by_k)]
     L += ["", "### Peak |joint force|", "", *_peak_table(result, "F", runs_by_k), ""]
 

@@ -39,6 +39,11 @@ SPAN_ALPHA = 0.3
 SINGULAR_LABEL = "singular actuator set"
 ZERO_TOLERANCE = 1e-9
 """A wrench component whose max |value| is below this (N, N·m) is identically zero: shown as such."""
+NEAR_SINGULAR_S = 0.1
+"""Frames within this time (s) of a singular run are *near* it: the three-actuator loads grow without bound there
+(cond just below the threshold), so they set no axis range and the report gives the peak away from them too."""
+AWAY_MARGIN = 0.15
+"""Margin added on each side of the range of the frames away from singular runs, as a fraction of that range."""
 
 Result = ThreeActuatorResult | MultiActuatorResult
 ResultsByScale = Result | Mapping[float, Result]
@@ -131,6 +136,19 @@ def frame_masks(obj: Motion | Result) -> tuple[np.ndarray, np.ndarray]:
         singular = singular | np.asarray(obj.singular, dtype=bool)
     failed = (status != Status.OK) & ~singular
     return singular, failed
+
+
+def near_singular(t_s: np.ndarray, singular: np.ndarray) -> np.ndarray:
+    """Mask of the frames within NEAR_SINGULAR_S of a run of ``singular`` frames (the runs included).
+
+    The bounds are inclusive, with 1 ns of slack so that a frame exactly NEAR_SINGULAR_S away counts as near
+    whatever the rounding of its time stamp.
+    """
+    t = np.asarray(t_s, float)
+    near = np.zeros(len(t), bool)
+    for start, stop in contiguous_runs(singular):
+        near |= (t >= t[start] - NEAR_SINGULAR_S - 1e-9) & (t <= t[stop - 1] + NEAR_SINGULAR_S + 1e-9)
+    return near
 
 
 def _failed_statuses(objs: Sequence[Motion | Result]) -> list[str]:
@@ -321,18 +339,26 @@ def plot_wrench(results: ResultsByScale, joint: str, kind: str, figure_label: st
     axes = fig.subplots(3, 1, sharex=True)
     t = first.t_s
     peak = 0.0
+    singular = np.zeros(len(t), bool)
+    curves: list[np.ndarray] = []
     for k in scales:
         r = by_k[k]
         values = r.wrenches.force_N[joint] if kind == "F" else r.wrenches.torque_Nm[joint]
+        curves.append(values)
+        singular |= frame_masks(r)[0]
         if np.isfinite(values).any():
             peak = max(peak, float(np.nanmax(np.abs(values))))
         for a, ax in enumerate(axes):
             ax.plot(r.t_s, values[:, a], lw=1.6, label=f"k = {k:g}", **styles[k])
     handles = _shade_invalid(axes, t, [by_k[k] for k in scales])
+    away = ~near_singular(t, singular)
+    colors = [styles[k]["color"] for k in scales]
     for a, ax in enumerate(axes):
         ax.set_ylabel(f"{kind}{joint}{'xyz'[a]} ({unit})", fontsize=FONT_SIZE)
         _style(ax)
         ax.ticklabel_format(axis="y", useOffset=False)
+        if peak >= ZERO_TOLERANCE:
+            _limit_away_from_singular(ax, t, [c[:, a] for c in curves], colors, unit, away)
     axes[-1].set_xlabel("time t (s)", fontsize=FONT_SIZE)
     if peak < ZERO_TOLERANCE:
         for ax in axes:
@@ -435,6 +461,41 @@ def _limit_with_marks(
             bbox={"facecolor": "white", "edgecolor": "0.8", "alpha": 0.85},
         )  # fmt: skip
         note.set_in_layout(False)
+
+
+def _limit_away_from_singular(
+    ax: Axes, t: np.ndarray, curves: Sequence[np.ndarray], colors: Sequence[str], unit: str, away: np.ndarray
+) -> None:
+    """Y-range from the frames away from singular runs (:func:`near_singular`), plus AWAY_MARGIN on each side.
+
+    Values beyond it (the frames next to a singular run, where cond is just below the threshold and the loads
+    diverge) are clipped: each run of them is marked ▲ at the top edge or ▼ at the bottom edge in its curve's
+    colour, and the largest |value| is written out. Without such values the range is matplotlib's.
+    """
+    shown = np.concatenate([c[away & np.isfinite(c)] for c in curves])
+    if not shown.size or away.all():
+        return
+    lo, hi = float(shown.min()), float(shown.max())
+    pad = AWAY_MARGIN * max(hi - lo, 0.05 * max(abs(lo), abs(hi)), ZERO_TOLERANCE)
+    bottom, top = lo - pad, hi + pad
+    worst: tuple[float, float] | None = None
+    for curve, color in zip(curves, colors, strict=True):
+        finite = np.isfinite(curve)
+        for mask, edge, marker in ((finite & (curve > top), top, "^"), (finite & (curve < bottom), bottom, "v")):
+            for start, stop in contiguous_runs(mask):
+                i = start + int(np.argmax(np.abs(curve[start:stop])))
+                ax.plot(t[i], edge, marker=marker, ms=8, color=color, clip_on=False, zorder=5)
+                if worst is None or abs(curve[i]) > abs(worst[0]):
+                    worst = (float(curve[i]), float(t[i]))
+    if worst is None:
+        return
+    ax.set_ylim(bottom, top)
+    note = ax.text(
+        0.02, 0.96, f"▲▼ off scale next to a singular run; extreme {worst[0]:.3g} {unit} at t = {worst[1]:.2f} s",
+        transform=ax.transAxes, va="top", ha="left", fontsize=SMALL_FONT_SIZE,
+        bbox={"facecolor": "white", "edgecolor": "0.8", "alpha": 0.85},
+    )  # fmt: skip
+    note.set_in_layout(False)
 
 
 # --- a whole analysis -------------------------------------------------------------------------------------
