@@ -45,7 +45,7 @@ EXIT_CODES_HELP = (
     "Exit codes: 0 all frames solved; 1 some frames failed or singular (written with per-frame status); "
     "2 bad input or --out in use by another run (nothing changed); 3 an output could not be written "
     "(previous results untouched); 4 internal error (--debug shows the traceback); "
-    "130 (SIGINT) or 143 (SIGTERM) interrupted (previous results untouched). "
+    "130 (SIGINT), 143 (SIGTERM) or 129 (SIGHUP) interrupted (previous results untouched). "
     "All result files of a run replace the previous ones in --out together, or not at all."
 )
 DEMO_LOAD_SCALES = (1.0, 1.5, 2.0)

@@ -72,3 +72,45 @@ def test_public_names_resolve_lazily():
 def test_cli_starts_without_pinocchio():
     code = "import sys, limbmodel.cli; sys.exit(int('pinocchio' in sys.modules or 'numpy' in sys.modules))"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def _section(title: str) -> str:
+    return README.split(f"## {title}", 1)[1].split("\n## ", 1)[0]
+
+
+def test_readme_status_table_lists_exactly_the_status_members():
+    from limbmodel.status import Status
+
+    rows = re.findall(r"^\| `([a-z_]+)` \|", _section("Inputs and outputs"), flags=re.M)
+    table = [r for r in rows if not r.endswith(("_s", "_mm", "_N", "_Nm", "_deg"))]  # the trial table's columns
+    assert sorted(table) == sorted(s.value for s in Status)
+    assert len(table) == len(set(table))
+
+
+def _cli_exit_codes() -> set[int]:
+    from limbmodel import cli
+
+    codes = {cli.EXIT_OK, cli.EXIT_FRAMES_FAILED, cli.EXIT_BAD_INPUT, cli.EXIT_OUTPUT_FAILED, cli.EXIT_INTERNAL_ERROR}
+    return codes | {128 + int(s) for s in cli.HANDLED_SIGNALS}
+
+
+def test_readme_exit_codes_are_exactly_the_clis():
+    paragraph = _section("Command line").split("Exit codes:", 1)[1].split("\n\n", 1)[0]
+    assert {int(c) for c in re.findall(r"\*\*(\d+)\*\*", paragraph)} == _cli_exit_codes()
+
+
+def test_help_exit_codes_are_exactly_the_clis():
+    from limbmodel.cli import EXIT_CODES_HELP
+
+    listed = re.findall(r"(?:^ |; |, | or )(\d+) ", EXIT_CODES_HELP.split("Exit codes:", 1)[1])
+    assert {int(c) for c in listed} == _cli_exit_codes()
+
+
+def test_readme_documents_the_options_a_new_user_needs():
+    for text in ("--load-scale 1,1.5,2", "--report", "--forces", "--fps", "--version", "--quiet", "_k{K}",
+                 "demo_trial_path()", "limbmodel/data/paper_like_trial.csv", "synthetic", "jupyter lab notebooks/",
+                 "pip install jupyterlab", "python -m venv .venv && . .venv/bin/activate", "PEP 668",
+                 "docs/conventions.md", "to_dataframe()", "write_results", "pip install\npandas"):  # fmt: skip
+        assert text in README, text
+    assert "MODEL_SPEC" not in README  # the contract users read is docs/conventions.md
+    assert (ROOT / "docs" / "conventions.md").is_file()
