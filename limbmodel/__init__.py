@@ -2,7 +2,9 @@
 
     import limbmodel
     trial = limbmodel.read_trial("trial.csv")
-    result = limbmodel.analyze(trial, load_scales=(1.0,))
+    result = limbmodel.analyze(trial, load_scales=(1.0, 1.5))
+    limbmodel.write_results(result, "results")   # the CSV files of `limbmodel analyze`, all or nothing
+    df = result.motion.to_dataframe()            # displacement.csv as a pandas DataFrame (pandas optional)
 
 SI inside: m, rad, N, N·m. Units appear in names at the file and CLI boundary.
 The public names below load their modules on first use, so that ``import limbmodel``

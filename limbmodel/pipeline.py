@@ -63,9 +63,10 @@ class TrialAnalysis:
         from limbmodel.io.files import planned_files
 
         pd = import_pandas()
-        parts = [self.motion, *self.three.values(), *self.multi.values()]
-        names = [n.removesuffix(".csv") for n in planned_files(list(self.three))]
-        return pd.concat([p.to_dataframe() for p in parts], axis=1, keys=names)
+        parts = {"displacement": self.motion}
+        parts |= {planned_files([k])[1].removesuffix(".csv"): r for k, r in self.three.items()}
+        parts |= {planned_files([k])[2].removesuffix(".csv"): r for k, r in self.multi.items()}
+        return pd.concat([p.to_dataframe() for p in parts.values()], axis=1, keys=list(parts))
 
 
 def check_options(

@@ -29,16 +29,16 @@ def import_pandas():
 
 
 def columns_to_dataframe(columns: Sequence[Column]):
-    """A DataFrame of writer columns (name, values, format); '%s' columns stay strings, 'true'/'false' booleans."""
+    """A DataFrame of writer columns (name, values, format): '%s' columns as strings ('singular' as booleans),
+    '%.0f' ones as integers, the rest as floats."""
     pd = import_pandas()
     data = {}
     for name, values, fmt in columns:
         values = np.asarray(values)
-        if fmt == "%s":
-            text = values.astype(str)
-            data[name] = (
-                text == "true" if set(np.unique(text).tolist()) <= {"true", "false"} and name == "singular" else text
-            )
+        if name == "singular":
+            data[name] = values.astype(str) == "true"
+        elif fmt == "%s":
+            data[name] = values.astype(str)
         elif fmt == "%.0f":
             data[name] = values.astype(np.int64)
         else:

@@ -7,7 +7,11 @@ from pathlib import Path
 
 
 def demo_trial_path() -> Path:
-    """The bundled paper-like demo trial (spec §6)."""
+    """The bundled demo trial, ``limbmodel/data/paper_like_trial.csv``: synthetic (889 frames at 100 Hz).
+
+    The paper's measured path was never published: this wrist path was produced by the model itself and the
+    robot loads are analytic (the README says how).
+    """
     return Path(str(resources.files("limbmodel").joinpath("data", "paper_like_trial.csv")))
 
 
