@@ -187,7 +187,7 @@ def _peak_table(result: TrialAnalysis, kind: str, runs_by_k: dict[float, list[Si
     unit = "N" if kind == "F" else "N·m"
     lines = [
         f"| joint | k | three-actuator peak \\|{kind}\\| ({unit}) | t (s) | "
-        f"three-actuator peak away from singular runs ({unit}) | t (s) | "
+        f"three-actuator peak \\|{kind}\\| away from singular runs ({unit}) | t (s) | "
         f"multi-actuator peak \\|{kind}\\| ({unit}) | t (s) |",
         "|---|---|---|---|---|---|---|---|",
     ]
