@@ -42,6 +42,8 @@ LAYOUT_CASES = {
     "semicolon_decimal_comma": (SLICE.replace(",", ";").replace(".", ","), ("seems to use ';' as the delimiter",)),
     "tab": (SLICE.replace(",", "\t"), ("row 1", "seems to use a tab as the delimiter", "comma-separated")),
     "excel_sep_line": ("sep=;\n" + SLICE.replace(",", ";"), ("row 1", "sep=;", "seems to use ';' as the delimiter")),
+    "excel_sep_tab_line": ("sep=\t\n" + SLICE.replace(",", "\t"), ("row 1", "'sep=\\t'",
+                                                                  "seems to use a tab as the delimiter")),
     "excel_sep_comma_line": ("sep=,\n" + SLICE, ("row 1", "'sep=,'", "remove that line")),
     "leading_comment": ("# exported by Nexus 2.1\n" + SLICE, ("row 1", "comment line '# exported by Nexus 2.1'",
                                                              "remove it", "header must be the first line")),

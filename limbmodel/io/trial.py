@@ -216,12 +216,14 @@ def _check_layout(path: Path, names: list[str], line: int) -> None:
     _check_comment(path, names, line, header=True)
     first = names[0]
     if first.lower().startswith("sep="):
-        delimiter = first[4:] or ","
+        # 'sep=,' is split by the comma itself; 'sep=\t' arrives stripped of its tab
+        delimiter = first[4:] or ("," if len(names) > 1 else "\t")
         if delimiter == ",":
             raise TrialFormatError(path, "'sep=,' is Excel's delimiter line, not the header: remove that line", line)
         shown = _DELIMITERS.get(delimiter, repr(delimiter))
+        line_text = "sep=" + ("\\t" if delimiter == "\t" else delimiter)
         raise TrialFormatError(
-            path, f"Excel's 'sep={delimiter}' line: this file seems to use {shown} as the delimiter; limbmodel reads "
+            path, f"Excel's '{line_text}' line: this file seems to use {shown} as the delimiter; limbmodel reads "
             "comma-separated files (save as CSV with ',' between the fields and no 'sep=' line)", line,
         )  # fmt: skip
     if len(names) == 1:
