@@ -182,3 +182,14 @@ def test_write_results_with_report(analysis, tmp_path):
     names = {p.name for p in paths}
     assert {"report.md", "fig15_three_F42.png", "forces_multi_actuator_k1.5.csv"} <= names
     assert all(p.is_file() for p in paths)
+
+
+def test_pandas_is_imported_only_by_to_dataframe():
+    import subprocess
+
+    code = (
+        "import sys, limbmodel, limbmodel.cli, limbmodel.pipeline, limbmodel.io.dataframes, limbmodel.report.markdown\n"
+        "t = limbmodel.read_trial(limbmodel.demo_trial_path())\n"
+        "sys.exit(int('pandas' in sys.modules))"
+    )
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
