@@ -2,7 +2,9 @@
 
     import limbmodel
     trial = limbmodel.read_trial("trial.csv")
-    result = limbmodel.analyze(trial, load_scales=(1.0,))
+    result = limbmodel.analyze(trial, load_scales=(1.0, 1.5))
+    limbmodel.write_results(result, "results")   # the CSV files of `limbmodel analyze`, all or nothing
+    df = result.motion.to_dataframe()            # displacement.csv as a pandas DataFrame (pandas optional)
 
 SI inside: m, rad, N, N·m. Units appear in names at the file and CLI boundary.
 The public names below load their modules on first use, so that ``import limbmodel``
@@ -19,6 +21,8 @@ __version__ = "0.1.0"
 _EXPORTS: dict[str, str] = {
     "TrialAnalysis": "pipeline",
     "analyze": "pipeline",
+    "write_results": "pipeline",
+    "MissingDependencyError": "errors",
     "InvalidParameterError": "errors",
     "LimbModelError": "errors",
     "OutputError": "errors",
@@ -66,6 +70,7 @@ __all__ = [
     "LimbModel",
     "LimbModelError",
     "LimbParameters",
+    "MissingDependencyError",
     "Motion",
     "MultiActuatorResult",
     "OutputError",
@@ -92,6 +97,7 @@ __all__ = [
     "solve_displacement",
     "solve_rates",
     "three_actuator",
+    "write_results",
 ]
 
 
@@ -112,6 +118,7 @@ if TYPE_CHECKING:
     from limbmodel.errors import (
         InvalidParameterError,
         LimbModelError,
+        MissingDependencyError,
         OutputError,
         SubjectFormatError,
         TrialFormatError,
@@ -129,4 +136,4 @@ if TYPE_CHECKING:
     from limbmodel.physics.results import JointWrenches, MultiActuatorResult, ThreeActuatorResult
     from limbmodel.physics.sharing import SharingWeights, multi_actuator
     from limbmodel.physics.statics import three_actuator
-    from limbmodel.pipeline import TrialAnalysis, analyze
+    from limbmodel.pipeline import TrialAnalysis, analyze, write_results

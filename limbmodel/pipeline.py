@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from limbmodel.errors import InvalidParameterError
 from limbmodel.io.trial import Trial
@@ -33,7 +35,7 @@ Progress = Callable[[str, int, int], None]
 """progress(stage, done, total), called once per frame of each stage."""
 
 
-@dataclass
+@dataclass(repr=False)
 class TrialAnalysis:
     """Displacement and force analyses of one trial; ``three``/``multi`` are keyed by load scale k.
 
@@ -71,6 +73,31 @@ class TrialAnalysis:
             bad |= r.status != Status.OK
         return int(bad.sum())
 
+    def __repr__(self) -> str:
+        lines = [
+            f"TrialAnalysis({self.trial!r}, k = {', '.join(f'{k:g}' for k in self.three)})",
+            f"  motion: {self.motion!r}",
+        ]
+        lines += [f"  three[{k:g}]: {r!r}" for k, r in self.three.items()]
+        lines += [f"  multi[{k:g}]: {r!r}" for k, r in self.multi.items()]
+        return "\n".join(lines)
+
+    def to_dataframe(self):
+        """Every result file's columns in one pandas DataFrame with two column levels: (file, column).
+
+        The file level is the CSV name without ``.csv`` (``displacement``, ``forces_three_actuator``,
+        ``forces_multi_actuator_k1.5``...), so ``df["displacement"]`` equals ``motion.to_dataframe()``; units
+        are the files' (deg, mm, N, N·m).
+        """
+        from limbmodel.io.dataframes import import_pandas
+        from limbmodel.io.files import planned_files
+
+        pd = import_pandas()
+        parts = {"displacement": self.motion}
+        parts |= {planned_files([k])[1].removesuffix(".csv"): r for k, r in self.three.items()}
+        parts |= {planned_files([k])[2].removesuffix(".csv"): r for k, r in self.multi.items()}
+        return pd.concat([p.to_dataframe() for p in parts.values()], axis=1, keys=list(parts))
+
 
 def check_options(
     actuators: Sequence[str],
@@ -85,9 +112,12 @@ def check_options(
 
     ``lowpass_hz`` and ``damping`` belong to the dynamic analysis and need ``dynamics``; the
     cut-off is checked against the trial's Nyquist frequency later, in :func:`solve_rates`.
+    Load scales must be finite, >= 0 and distinct (each one keys its results).
     """
     for k in load_scales:
         check_load_scale(k)
+    if len(set(load_scales)) != len(load_scales):
+        raise InvalidParameterError(f"load scales must be distinct, got {', '.join(f'{k:g}' for k in load_scales)}")
     check_singular_cond(singular_cond)
     bounds_arrays(bounds)
     check_dynamics_options(dynamics, lowpass_hz, damping)
@@ -210,3 +240,35 @@ def _force_analyses(
             progress=stage(f"{label}multi-actuator k={k:g}"), velocities=v, accelerations=a,
         )  # fmt: skip
     return three, multi
+
+
+def write_results(
+    result: TrialAnalysis,
+    out_dir: str | os.PathLike[str],
+    overwrite: bool = False,
+    figures: bool = False,
+    report: bool = False,
+) -> list[Path]:
+    """Write an analysis's result files into ``out_dir``, all or nothing, as ``limbmodel analyze`` does.
+
+    The CSVs (``displacement.csv``, ``forces_three_actuator{_kK}.csv``, ``forces_multi_actuator{_kK}.csv``), with
+    ``figures`` the PNG figures, with ``report`` report.md and the figures. The set is staged beside ``out_dir`` and
+    swapped in whole (:class:`limbmodel.io.files.ResultSet`): on any error ``out_dir`` is left as it was. Existing
+    result files are replaced only with ``overwrite`` (else :class:`~limbmodel.errors.ResultsExistError`); other
+    files in ``out_dir`` are kept. Returns the paths written.
+    """
+    from limbmodel.io import files
+
+    dynamics = result.rates is not None
+    names = files.planned_files(list(result.three), dynamics=dynamics)
+    if figures or report:
+        from limbmodel.report.markdown import planned_report_files, write_figures_and_report
+        from limbmodel.report.plots import has_dynamics_comparison
+
+        comparison = has_dynamics_comparison(result)
+        names += planned_report_files(list(result.three), with_report=report, dynamics=comparison)
+    with files.ResultSet(out_dir, names, overwrite) as result_set:
+        files.write_results(result, result_set.stage)
+        if figures or report:
+            write_figures_and_report(result, result_set.stage, with_report=report)
+        return result_set.commit()
