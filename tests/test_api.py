@@ -176,6 +176,7 @@ def test_write_results_is_all_or_nothing(analysis, tmp_path, monkeypatch):
     assert sorted(p.name for p in out.iterdir()) == sorted([p.name for p in paths] + ["notes.txt"])
 
 
+@pytest.mark.slow
 def test_write_results_with_report(analysis, tmp_path):
     pytest.importorskip("matplotlib")
     paths = limbmodel.write_results(analysis, tmp_path / "out", report=True)

@@ -783,6 +783,7 @@ def test_signal_during_analyze_keeps_old_set(sig: str, where: str, tmp_path: Pat
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+@pytest.mark.slow
 @pytest.mark.parametrize(("sig", "where"), [("SIGINT", "fsync:5"), ("SIGTERM", "fsync:12"), ("SIGINT", "fsync:19")])
 def test_signal_during_demo_keeps_old_figures_report_and_csvs(sig: str, where: str, tmp_path: Path) -> None:
     """Regression: Ctrl-C during `demo --overwrite` left new CSVs beside old figures and an old report.

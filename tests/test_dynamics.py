@@ -457,6 +457,7 @@ def test_cli_static_output_is_the_static_code_path_byte_for_byte(limb, small_tri
     assert (dynamic / "forces_three_actuator.csv").read_bytes() != (out / "forces_three_actuator.csv").read_bytes()
 
 
+@pytest.mark.slow
 def test_cli_dynamics_with_plots_writes_the_comparison(small_trial, tmp_path, capsys):
     out = tmp_path / "plots"
     res = run(["analyze", small_trial, "--out", out, "--dynamics", "--plots", "--damping", "theta4=0.02",

@@ -174,6 +174,7 @@ def test_load_scale_list_that_is_not_numbers_is_a_usage_error(tmp_path, capsys):
     assert_bad_input(res, ("--load-scale", "'1;2'"), argparse_error=True)
 
 
+@pytest.mark.slow
 def test_analyze_report_writes_report_and_figures(tmp_path, capsys):
     pytest.importorskip("matplotlib")
     from limbmodel.report.markdown import planned_report_files

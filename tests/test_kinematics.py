@@ -346,6 +346,7 @@ def test_single_frame_out_of_reach(limb, demo_motion):
 
 @settings(max_examples=150, deadline=None)
 @given(seed=seeds, radius=st.floats(0.0, 1.3), angle=st.floats(-np.pi, np.pi), theta11=st.floats(-np.pi, np.pi))
+@pytest.mark.slow
 def test_unreachable_means_beyond_reach_and_nothing_else(limb, seed, radius, angle, theta11):
     """'unreachable' is the reach test alone (wrist farther than humerus + radius); a Newton stall from a bad
     guess at a reachable wrist is 'no_convergence'."""

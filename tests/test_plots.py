@@ -33,6 +33,8 @@ from limbmodel.report.plots import (
     save_figure,
 )
 
+pytestmark = pytest.mark.slow  # figures: matplotlib renders every page
+
 ROWS = slice(480, 521)  # t = 4.80..5.20 s: holds the first singular run (frames 491..497, t = 4.91..4.97 s)
 SINGULAR_FRAMES = np.arange(491, 498) - ROWS.start
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -461,6 +461,7 @@ def _bone_pixels(pixels: np.ndarray) -> int:
 
 
 @pytest.mark.skipif(_chromium() is None, reason="Chromium is not installed (apt-get install chromium)")
+@pytest.mark.slow
 def test_exported_html_renders_the_arm_meshes_in_headless_chromium(
     short_trial: Path, tmp_path: Path, capsys, monkeypatch
 ):
@@ -490,6 +491,7 @@ def tiled_trial(path: Path, repeats: int) -> Path:
     return write_rows(path, played)
 
 
+@pytest.mark.slow
 @pytest.mark.slow
 def test_a_long_trial_is_decimated_and_its_html_stays_under_10_MB(tmp_path: Path, capsys):
     trial_path = tiled_trial(tmp_path / "long.csv", repeats=12)  # 10 668 samples, 107 s
