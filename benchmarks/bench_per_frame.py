@@ -3,10 +3,10 @@
 Run: ``python benchmarks/bench_per_frame.py [--repeat 5] [--json FILE]``.
 
 Each frame's solve is timed on its own (``time.perf_counter_ns``) inside one
-trial-long pass per stage that reuses one Pinocchio Data and preallocated arrays,
-as the analyses run; the multi-actuator stage is its per-frame build plus an equal
-share of its exact solve, which is batched over the trial as ``multi_actuator`` does. Reported: median and p95 in µs
-over all frames and repeats. The baseline, measured in the same run, is one
+trial-long pass per stage that reuses one Pinocchio Data, as the analyses run; the
+three- and multi-actuator stages are each frame's Pinocchio pass plus an equal share of
+their linear algebra, batched over the trial as ``three_actuator`` and ``multi_actuator`` do.
+Reported: median and p95 in µs over all frames and repeats. The baseline, measured in the same run, is one
 ``pinocchio.computeJointJacobians`` call per frame on the same model and solved
 configurations. The ``rates`` stage (closed-loop q̇ and q̈, optional in the analysis and
 not part of ``pipeline``) times each frame's velocity and acceleration solve, plus an
@@ -62,19 +62,21 @@ def run(repeat: int) -> dict[str, dict[str, float]]:
             if sol.status != "ok":
                 raise RuntimeError(f"frame {k} did not converge: {sol.status}")
             qs[k] = sol.q
-        three, wrenches = ThreeActuatorSolver(limb), np.zeros((5, 6))
-        for k in range(n):
-            t0 = clock()
-            three.solve(qs[k], Fd[k], Td[k], wrenches)
-            times[1, k] = clock() - t0
-        # Multi-actuator: each frame's build (Pinocchio) timed between the builder's per-frame
-        # progress calls, plus an equal share of the exact solve, batched over the trial.
-        builder, qp = SharingProblemBuilder(limb), LoadSharingSolver()
         stamps = np.zeros(n + 1, dtype=np.int64)
 
         def stamp(done: int, total: int, stamps=stamps) -> None:
             stamps[done] = clock()
 
+        # Three-actuator: each frame's Pinocchio pass timed between its progress calls, plus an
+        # equal share of the linear algebra, batched over the trial as ``three_actuator`` does.
+        three = ThreeActuatorSolver(limb)
+        stamps[0] = clock()
+        tree = three.statics.open_tree(qs, Fd, Td, with_jacobian=True, progress=stamp)
+        t0 = clock()
+        three.solve_frames(tree)
+        times[1] = np.diff(stamps) + (clock() - t0) // n
+        # Multi-actuator: likewise, its build's pass and an equal share of the batched build and exact solve.
+        builder, qp = SharingProblemBuilder(limb), LoadSharingSolver()
         stamps[0] = clock()
         problem = builder.build_frames(qs, Fd, Td, progress=stamp)
         t0 = clock()

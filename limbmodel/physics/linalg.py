@@ -1,9 +1,37 @@
-"""Small dense LU solves and condition numbers, straight through LAPACK (no per-call copies)."""
+"""Small dense LU solves and condition numbers, straight through LAPACK (no per-call copies).
+
+LAPACK is SciPy's own Fortran module (``scipy.linalg._flapack``, what ``scipy.linalg.lapack``
+re-exports), loaded by itself: importing ``scipy.linalg`` costs 0.1–0.3 s of start-up, the module
+alone about 3 ms. Should SciPy's layout ever change, the public ``scipy.linalg.lapack`` is used.
+"""
 
 from __future__ import annotations
 
+import importlib.machinery
+import importlib.util
+import os
+
 import numpy as np
-from scipy.linalg import lapack
+
+
+def _load_lapack():
+    """SciPy's LAPACK wrappers (``dgetrf``, ``dgetrs``, ...), without importing ``scipy.linalg``."""
+    name = "scipy.linalg._flapack"
+    spec = importlib.util.find_spec("scipy")  # finds the package without importing it
+    folders = spec.submodule_search_locations if spec is not None else None
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES if folders else ():
+        path = os.path.join(folders[0], "linalg", "_flapack" + suffix)
+        if os.path.exists(path):
+            loader = importlib.machinery.ExtensionFileLoader(name, path)
+            module = importlib.util.module_from_spec(importlib.util.spec_from_file_location(name, path, loader=loader))
+            loader.exec_module(module)
+            return module
+    from scipy.linalg import lapack as module  # noqa: PLC0415  (the slow public path)
+
+    return module
+
+
+lapack = _load_lapack()
 
 
 class LU:
@@ -57,3 +85,8 @@ class LU:
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product of two 3-vectors; several times faster than np.cross at this size."""
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def norm_inf(a: np.ndarray) -> np.ndarray:
+    """Inf-norm of a matrix, or of each of a stack of them (..., m, n): the largest absolute row sum."""
+    return np.abs(a).sum(axis=-1).max(axis=-1)

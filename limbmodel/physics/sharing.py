@@ -41,7 +41,7 @@ from limbmodel.names import MULTI_ACTUATOR_JOINTS, PAPER_S1_M
 from limbmodel.names import QP_VARIABLES as VARIABLES
 from limbmodel.physics.kinematics import Motion
 from limbmodel.physics.results import JointWrenches, MultiActuatorResult
-from limbmodel.physics.statics import Statics, check_load_scale
+from limbmodel.physics.statics import OpenTree, Statics, check_load_scale
 from limbmodel.status import Status
 
 N_VARIABLES = len(VARIABLES)  # 24
@@ -153,8 +153,6 @@ class SharingProblemBuilder:
         box = bounds_arrays(bounds)
         self.lower, self.upper = box if box is not None else (None, None)
         self._loop = [c.name for c in limb.closures].index(RADIOULNAR_LOOP)
-        self._wrenches = np.zeros((len(MULTI_ACTUATOR_JOINTS) + 1, 6))  # + F13, T13 (loop 1 carries nothing)
-        self._map = np.zeros((len(MULTI_ACTUATOR_JOINTS) + 1, 6, N_LOOP))
 
     @property
     def H(self) -> np.ndarray:
@@ -174,9 +172,11 @@ class SharingProblemBuilder:
         ``Fd_N`` frame 0 (N); ``Td7_Nm`` frame 7 (N·m); optional joint ``velocity`` and
         ``acceleration`` (nv, Pinocchio order, rad/s, m/s and /s²; None = static).
         """
-        x0, N = np.empty((1, N_VARIABLES)), np.empty((1, N_VARIABLES, N_LOOP))
-        self._fill(q, Fd_N, Td7_Nm, velocity, acceleration, x0[0], N[0])
-        return SharingProblem(x0, N, self.hessian_diagonal, self.lower, self.upper)
+
+        def one(x):
+            return None if x is None else np.asarray(x, float)[None]
+
+        return self.build_frames(one(q), one(Fd_N), one(Td7_Nm), one(velocity), one(acceleration))
 
     def build_frames(
         self,
@@ -193,27 +193,21 @@ class SharingProblemBuilder:
         Only the frames in the boolean mask ``frames`` (default all) are built; the others
         are NaN. ``progress(done, n)`` is called once per frame.
         """
-        n = len(q)
-        x0, N = np.full((n, N_VARIABLES), np.nan), np.full((n, N_VARIABLES, N_LOOP), np.nan)
-        for k in range(n):
-            if frames is None or frames[k]:
-                v = None if velocities is None else velocities[k]
-                a = None if accelerations is None else accelerations[k]
-                self._fill(q[k], Fd_N[k], Td7_Nm[k], v, a, x0[k], N[k])
-            if progress is not None:
-                progress(k + 1, n)
-        return SharingProblem(x0, N, self.hessian_diagonal, self.lower, self.upper)
+        tree = self.statics.open_tree(q, Fd_N, Td7_Nm, velocities, accelerations, frames, progress=progress)
+        return self.from_open_tree(tree)
 
-    def _fill(self, q, Fd_N, Td7_Nm, velocity, acceleration, x0: np.ndarray, N: np.ndarray) -> None:
-        st, w, m = self.statics, self._wrenches, self._map
-        st.open_tree_wrenches(q, Fd_N, Td7_Nm, w, velocity, acceleration)
-        st.loop_wrench_map(self._loop, m)
-        x0[:_Y] = w[:3].ravel()  # F12, T12, F32, T32, F42, T42: the VARIABLES order
-        np.negative(m[:3].reshape(_Y, N_LOOP), out=N[:_Y])
+    def from_open_tree(self, tree: OpenTree) -> SharingProblem:
+        """The QP of n frames from their cut tree (:meth:`Statics.open_tree`, with or without the Jacobian)."""
+        n = len(tree.wrenches)
+        x0, N = np.zeros((n, N_VARIABLES)), np.zeros((n, N_VARIABLES, N_LOOP))
+        x0[:, :_Y] = tree.wrenches[:, :3].reshape(n, _Y)  # F12, T12, F32, T32, F42, T42: the VARIABLES order
+        maps = self.statics.loop_wrench_maps(self._loop, tree.placements)
+        np.negative(maps[:, :3].reshape(n, _Y, N_LOOP), out=N[:, :_Y])
         # F43, T43 are y itself: what the radius receives at J_Dr (c1's origin), T43 about J_Dr (spec §5).
         # (Statics reports the Cr joint's wrench about the ulna-side point, equal only on a closed loop.)
-        x0[_Y:] = 0.0
-        N[_Y:] = np.eye(N_LOOP)
+        N[:, _Y:] = np.eye(N_LOOP)
+        x0[~tree.evaluated], N[~tree.evaluated] = np.nan, np.nan
+        return SharingProblem(x0, N, self.hessian_diagonal, self.lower, self.upper)
 
 
 @dataclass

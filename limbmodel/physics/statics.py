@@ -13,6 +13,7 @@ inertial wrench and the same equations are Newton–Euler's (spec §8).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
@@ -23,7 +24,7 @@ from limbmodel.names import DEFAULT_ACTUATORS, THREE_ACTUATOR_JOINTS, TRANSLATIO
 from limbmodel.names import DEFAULT_SINGULAR_COND as DEFAULT_SINGULAR_COND
 from limbmodel.physics.closure import ClosureEvaluator
 from limbmodel.physics.kinematics import Motion, validate_coordinate_set
-from limbmodel.physics.linalg import LU, cross
+from limbmodel.physics.linalg import LU, cross, norm_inf
 from limbmodel.physics.results import JointWrenches, ThreeActuatorResult
 from limbmodel.status import Status
 
@@ -83,14 +84,16 @@ class Statics:
         self._fext_local = np.zeros((model.njoints, 6))  # row 0: the universe, ignored by rnea
         self._wrench_ids = [model.getJointId(WRENCH_JOINTS[k][0]) for k in THREE_ACTUATOR_JOINTS]
         self._wrench_signs = np.array([[[WRENCH_JOINTS[k][1]]] for k in THREE_ACTUATOR_JOINTS])
-        n_wrench = len(THREE_ACTUATOR_JOINTS)
-        self._local = np.zeros((n_wrench, 2, 3))  # data.f rows (F, T) of each reported joint
-        self._rotT = np.zeros((n_wrench, 3, 3))  # and the transpose of its rotation to frame 0
         self.open_tree_torque = np.zeros(model.nv)
         self._load_local = np.zeros(6)  # the robot's wrench on the radius, frame 7 about J_B
         self._loop_maps = [
             _loop_wrench_coefficients(model, c, self._wrench_ids, self._wrench_signs) for c in limb.closures
         ]
+        # Joints whose placements a frame's pass reads: the reported joints, then each closure's c1 side.
+        self._placement_ids = list(self._wrench_ids)
+        for c in limb.closures:
+            if c.model.joint1_id not in (0, *self._placement_ids):  # joint 0, the universe, is not moved
+                self._placement_ids.append(c.model.joint1_id)
 
     @property
     def constraint_jacobian(self) -> np.ndarray:
@@ -157,13 +160,27 @@ class Statics:
 
     def _frame0_wrenches(self, out: np.ndarray) -> None:
         """Fill ``out`` (5, 6) from the last ``rnea``'s ``data.f``: each joint's (F, T) in frame 0, with its sign."""
-        forces, placements = self.limb.data.f, self.limb.data.oMi
-        local, rot_t = self._local, self._rotT
-        for k, jid in enumerate(self._wrench_ids):
-            local[k] = forces[jid].vector.reshape(2, 3)
-            rot_t[k] = placements[jid].rotation.T
+        local, placements = np.empty((1, len(self._wrench_ids), 6)), np.empty((1, len(self._placement_ids), 4, 4))
+        self._read_frame(local[0], placements[0])
+        self._rotate_to_frame0(local, placements, out[None])
+
+    def _read_frame(self, local: np.ndarray, placements: np.ndarray) -> None:
+        """Copy the last ``rnea``'s ``data.f`` of the reported joints into ``local`` (5, 6) and the placements
+        of ``_placement_ids`` (homogeneous, frame 0) into ``placements`` (m, 4, 4): whole vectors, one call each."""
+        data = self.limb.data
+        forces, oMi = data.f.tolist(), data.oMi.tolist()
+        for i, jid in enumerate(self._wrench_ids):
+            local[i] = forces[jid].vector
+        for i, jid in enumerate(self._placement_ids):
+            placements[i] = oMi[jid].homogeneous
+
+    def _rotate_to_frame0(self, local: np.ndarray, placements: np.ndarray, out: np.ndarray) -> None:
+        """Joint wrenches (n, 5, 6) in frame 0, with each joint's sign, from ``local`` (n, 5, 6) data.f rows."""
+        n, n_wrench = len(local), len(self._wrench_ids)
+        rot_t = placements[:, :n_wrench, :3, :3].transpose(0, 1, 3, 2)
         # (F, T) rows of each local wrench, rotated to frame 0 (rows @ R^T), with the joint's sign.
-        np.multiply(np.matmul(local, rot_t), self._wrench_signs, out=out.reshape(-1, 2, 3))
+        rotated = np.matmul(local.reshape(n, n_wrench, 2, 3), rot_t)
+        np.multiply(rotated, self._wrench_signs, out=out.reshape(n, -1, 2, 3))
 
     def open_tree_wrenches(
         self,
@@ -181,14 +198,53 @@ class Statics:
         the bones' inertial wrenches. ``out`` rows as in :meth:`joint_wrenches`. Leaves ``data``
         at q, ready for :meth:`loop_wrench_map`.
         """
+        v = None if velocity is None else np.asarray(velocity, float)[None]
+        a = None if acceleration is None else np.asarray(acceleration, float)[None]
+        terms = self.open_tree(np.asarray(q, float)[None], np.asarray(Fd_N)[None], np.asarray(Td7_Nm)[None], v, a)
+        out[:] = terms.wrenches[0]
+        return terms.torque[0]
+
+    def open_tree(
+        self,
+        q: np.ndarray,
+        Fd_N: np.ndarray,
+        Td7_Nm: np.ndarray,
+        velocities: np.ndarray | None = None,
+        accelerations: np.ndarray | None = None,
+        frames: np.ndarray | None = None,
+        with_jacobian: bool = False,
+        progress: Callable[[int, int], None] | None = None,
+    ) -> OpenTree:
+        """The cut tree of every frame, from one Pinocchio pass per frame: :class:`OpenTree`.
+
+        q (n, nq), loads (n, 3) as in :meth:`update`, optional rates (n, nv; None = 0). Only the
+        frames in the boolean mask ``frames`` (default all) are evaluated; the others are NaN.
+        ``with_jacobian`` also keeps the closure's relative-twist Jacobian (as in :meth:`update`).
+        ``progress(done, n)`` is called once per frame.
+        """
         model, data = self.limb.model, self.limb.data
-        pin.forwardKinematics(model, data, q)
-        self._apply_robot_load(Fd_N, Td7_Nm)
-        v = self._zero if velocity is None else velocity
-        a = self._zero if acceleration is None else acceleration
-        tau = pin.rnea(model, data, q, v, a, self.fext)
-        self._frame0_wrenches(out)
-        return tau
+        n, nv = len(q), model.nv
+        torque = np.full((n, nv), np.nan)
+        local = np.full((n, len(self._wrench_ids), 6), np.nan)
+        placements = np.full((n, len(self._placement_ids), 4, 4), np.nan)
+        jacobian = np.full((n, 12, model.nq), np.nan) if with_jacobian else None
+        for k in range(n):
+            if frames is None or frames[k]:
+                if with_jacobian:
+                    jacobian[k] = self.closure.twist_jacobian_at(q[k])
+                else:
+                    pin.forwardKinematics(model, data, q[k])
+                self._apply_robot_load(Fd_N[k], Td7_Nm[k])
+                v = self._zero if velocities is None else velocities[k]
+                a = self._zero if accelerations is None else accelerations[k]
+                torque[k] = pin.rnea(model, data, q[k], v, a, self.fext)
+                self._read_frame(local[k], placements[k])
+            if progress is not None:
+                progress(k + 1, n)
+        wrenches = np.empty_like(local)
+        self._rotate_to_frame0(local, placements, wrenches)
+        evaluated = np.ones(n, dtype=bool) if frames is None else np.asarray(frames, dtype=bool)
+        return OpenTree(torque, wrenches, placements, evaluated, jacobian)
 
     def loop_wrench_map(self, k: int, out: np.ndarray) -> np.ndarray:
         """How closure k's wrench enters the joint wrenches: fill and return ``out`` (5, 6, 6).
@@ -200,13 +256,56 @@ class Statics:
         rigid shift from c1's origin to each joint centre. Uses the placements in ``data``
         (call after :meth:`open_tree_wrenches` or :meth:`joint_wrenches` at the same q).
         """
-        placements = self.limb.data.oMi
-        cm, identity, rows, ids, coef = self._loop_maps[k]
-        origin = placements[cm.joint1_id].act(cm.joint1_placement.translation)  # c1's origin, frame 0
-        arm = np.array([origin - placements[jid].translation for jid in ids])  # joints the wrench reaches
-        out[:] = identity
-        out[rows[:, None], 3 + _SKEW_ROWS, _SKEW_COLS] = (coef * _SKEW_SIGNS) * arm[:, _SKEW_COMPONENTS]
+        oMi = self.limb.data.oMi.tolist()
+        placements = np.array([[oMi[jid].homogeneous for jid in self._placement_ids]])
+        out[:] = self.loop_wrench_maps(k, placements)[0]
         return out
+
+    def loop_wrench_maps(self, k: int, placements: np.ndarray) -> np.ndarray:
+        """:meth:`loop_wrench_map` of n frames (n, 5, 6, 6), from their ``OpenTree.placements`` (n, m, 4, 4)."""
+        cm, identity, rows, ids, coef = self._loop_maps[k]
+        origin = self._c1_placements(k, placements)[:, :3, 3]  # c1's origin, frame 0 (n, 3)
+        # the arm from each joint the wrench reaches to c1's origin (n, reached, 3)
+        arm = origin[:, None, :] - placements[:, [self._placement_ids.index(j) for j in ids]][..., :3, 3]
+        out = np.repeat(identity[None], len(placements), axis=0)
+        out[:, rows[:, None], 3 + _SKEW_ROWS, _SKEW_COLS] = (coef * _SKEW_SIGNS) * arm[:, :, _SKEW_COMPONENTS]
+        return out
+
+    def _c1_placements(self, k: int, placements: np.ndarray) -> np.ndarray:
+        """Placement (n, 4, 4) in frame 0 of closure k's cut frame c1, from ``OpenTree.placements``."""
+        cm = self._loop_maps[k][0]
+        local = cm.joint1_placement.homogeneous
+        if cm.joint1_id == 0:
+            return np.broadcast_to(local, (len(placements), 4, 4))
+        return placements[:, self._placement_ids.index(cm.joint1_id)] @ local
+
+    def loop_wrenches_frame0(self, placements: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """Each closure's wrench ``lam`` (n, 12; cut frame c1's components) in frame 0: lam0 (n, 12)."""
+        out = np.empty_like(lam)
+        for k in range(len(self._loop_maps)):
+            rot = self._c1_placements(k, placements)[:, :3, :3]
+            out[:, 6 * k : 6 * k + 6] = np.matmul(rot[:, None], lam[:, 6 * k : 6 * k + 6].reshape(-1, 2, 3, 1)).reshape(
+                -1, 6
+            )
+        return out
+
+
+@dataclass(frozen=True)
+class OpenTree:
+    """The cut tree (both loops carrying nothing) of n frames, from :meth:`Statics.open_tree`.
+
+    ``torque`` (n, nv): ``rnea(q, v, a, f_load)``, N·m or N; ``wrenches`` (n, 5, 6): the reported
+    joints' (F, T) in frame 0 (N, N·m), rows as :meth:`Statics.joint_wrenches`; ``placements``
+    (n, m, 4, 4): the homogeneous placements (frame 0, m) of ``Statics._placement_ids``;
+    ``evaluated`` (n,) marks the frames evaluated (the others are NaN); ``jacobian`` (n, 12, nq):
+    the closures' relative-twist Jacobian, or None.
+    """
+
+    torque: np.ndarray
+    wrenches: np.ndarray
+    placements: np.ndarray
+    evaluated: np.ndarray
+    jacobian: np.ndarray | None = None
 
 
 # [d]× (T' = T + d × F) entry by entry: rows, columns, the component of d and its sign.
@@ -288,25 +387,79 @@ class ThreeActuatorSolver:
         wrenches: np.ndarray,
         velocity: np.ndarray | None = None,
         acceleration: np.ndarray | None = None,
+        generalized_force: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, float, float]:
         """Solve one frame; fill ``wrenches`` (5, 6). Return (efforts (3,), lambda (12,), cond, cond_si).
 
         ``velocity``, ``acceleration`` (nv, Pinocchio's order) default to zero (statics).
+        ``generalized_force`` (nv, N·m or N; None = 0) is what each frictionless joint carries
+        along its axis instead of 0, e.g. viscous damping −b q̇: its free rows are subtracted
+        from the right-hand side, so ``tau_free = generalized_force_free``.
         ``cond`` is the dimensionless singularity measure, ``cond_si`` the unscaled one; both
         are inf, with NaN efforts, loop wrenches and ``wrenches``, where ``J_f`` is exactly singular.
         """
-        st = self.statics
-        st.update(q, Fd_N, Td7_Nm, velocity, acceleration)
-        rhs = st.open_tree_torque
-        jf = st.constraint_jacobian[:, self.free_idx]
-        lu = LU(jf, transpose=True)
-        if lu.singular:  # exactly singular: no loop wrenches hold the mechanism
-            wrenches[:] = np.nan
-            return np.full(3, np.nan), np.full(12, np.nan), np.inf, np.inf
-        cond_si, cond = lu.cond_scaled(self._scale)
-        lam = lu.solve(rhs[self.free_idx])
-        tau = st.joint_wrenches(q, lam, wrenches)
-        return tau[self.act_idx], lam, cond, cond_si
+
+        def one(x):
+            return None if x is None else np.asarray(x, float)[None]
+
+        tree = self.statics.open_tree(one(q), one(Fd_N), one(Td7_Nm), one(velocity), one(acceleration), None, True)
+        efforts, lam, cond, cond_si, w = self.solve_frames(tree, one(generalized_force))
+        wrenches[:] = w[0]
+        return efforts[0], lam[0], float(cond[0]), float(cond_si[0])
+
+    def solve_frames(
+        self, tree: OpenTree, generalized_forces: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Solve n frames at once from their :meth:`Statics.open_tree` (with the Jacobian).
+
+        Returns efforts (n, 3), lambda (n, 12), cond (n,), cond_si (n,) and the joint wrenches
+        (n, 5, 6) as :meth:`solve`; a frame not evaluated (NaN) stays NaN.
+        """
+        free, act = self.free_idx, self.act_idx
+        jc = tree.jacobian
+        jf = jc[:, :, free]
+        rhs = tree.torque[:, free]
+        if generalized_forces is not None:
+            rhs = rhs - generalized_forces[:, free]
+        inverse_t, singular = inverse_transposed(jf)  # J_f⁻ᵀ; NaN where singular or not evaluated
+        cond_si, cond = cond_inf(jf, inverse_t), cond_inf(jf * self._scale, inverse_t / self._scale)
+        cond_si[singular], cond[singular] = np.inf, np.inf
+        lam = np.matmul(inverse_t, rhs[..., None])[..., 0]  # J_fᵀ λ = τ_f
+        # tau = rnea(q, v, a, f_load) - J_cᵀ λ: the actuated coordinates' efforts
+        efforts = tree.torque[:, act] - np.matmul(jc[:, :, act].transpose(0, 2, 1), lam[..., None])[..., 0]
+        # the joint wrenches are linear in λ: the cut tree's plus each loop's, carried to the joints (rigidly)
+        lam0 = self.statics.loop_wrenches_frame0(tree.placements, lam)
+        wrenches = tree.wrenches.copy()
+        for k in range(len(self.limb.closures)):
+            maps = self.statics.loop_wrench_maps(k, tree.placements)  # (n, 5, 6, 6)
+            wrenches += np.matmul(maps, lam0[:, None, 6 * k : 6 * k + 6, None])[..., 0]
+        return efforts, lam, cond, cond_si, wrenches
+
+
+def inverse_transposed(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``a⁻ᵀ`` of each matrix of a stack (n, m, m), NaN where exactly singular or not finite; and that mask.
+
+    Each inverse is :class:`limbmodel.physics.linalg.LU`'s (the LU of ``aᵀ``), all in one call unless
+    one is singular.
+    """
+    at = a.transpose(0, 2, 1)
+    finite = np.isfinite(a).all(axis=(1, 2))
+    out = np.full(a.shape, np.nan)
+    singular = np.zeros(len(a), dtype=bool)
+    try:
+        out[finite] = np.linalg.inv(at[finite])
+    except np.linalg.LinAlgError:  # some frame exactly singular: factor one by one
+        for k in np.flatnonzero(finite):
+            lu = LU(a[k], transpose=True)
+            singular[k] = lu.singular
+            if not lu.singular:
+                out[k] = lu.solve(np.eye(a.shape[1]))
+    return out, singular
+
+
+def cond_inf(a: np.ndarray, inverse_t: np.ndarray) -> np.ndarray:
+    """Inf-norm condition numbers (n,) of a stack (n, m, m) from its inverses transposed: ``‖a‖∞ ‖a⁻¹‖∞``."""
+    return norm_inf(a) * norm_inf(inverse_t.transpose(0, 2, 1))
 
 
 def three_actuator(
@@ -320,6 +473,7 @@ def three_actuator(
     progress: Callable[[int, int], None] | None = None,
     velocities: np.ndarray | None = None,
     accelerations: np.ndarray | None = None,
+    generalized_forces: np.ndarray | None = None,
 ) -> ThreeActuatorResult:
     """Three-actuator analysis of a solved motion; ``limb`` itself is not changed.
 
@@ -327,30 +481,26 @@ def three_actuator(
     its torque in frame-7 components (N·m); both are multiplied by ``load_scale``
     (gravity is not). ``velocities`` and ``accelerations`` (N, nv; Pinocchio's order,
     rad/s or m/s and rad/s² or m/s²) make the analysis dynamic (Newton–Euler); None is
-    statics. Singular frames get status 'singular' and NaN wrenches; frames whose numbers
-    are not finite, 'non_finite'.
+    statics. ``generalized_forces`` (N, nv; N·m or N; None = 0) replaces the frictionless
+    conditions' zero, e.g. viscous damping −b q̇ (:func:`limbmodel.physics.damping.damping_torque`);
+    on the actuated coordinates it is ignored, so ``efforts`` are the joints' total generalized
+    forces there (a damped actuator's own share is effort + b q̇). Singular frames get status
+    'singular' and NaN wrenches; frames whose numbers are not finite, 'non_finite'.
     """
     check_load_scale(load_scale)
     solver = ThreeActuatorSolver(limb.at_r1z(motion.r1z_m), actuators, singular_cond)
     n = len(motion)
     v = check_rates(velocities, n, solver.limb.model.nv, "velocities")
     a = check_rates(accelerations, n, solver.limb.model.nv, "accelerations")
-    values = np.full((n, len(THREE_ACTUATOR_JOINTS), 6), np.nan)  # each frame filled in place
-    efforts = np.full((n, 3), np.nan)
-    cond = np.full(n, np.nan)
-    cond_si = np.full(n, np.nan)
+    g = check_rates(generalized_forces, n, solver.limb.model.nv, "generalized_forces")
     status = np.array(motion.status, dtype=object)
+    run = status == Status.OK
     Fd = load_scale * np.asarray(Fd_N, float)
     Td = load_scale * np.asarray(Td7_Nm, float)
-    for k in range(n):
-        if status[k] == Status.OK:
-            vk = None if v is None else v[k]
-            ak = None if a is None else a[k]
-            efforts[k], _, cond[k], cond_si[k] = solver.solve(motion.q[k], Fd[k], Td[k], values[k], vk, ak)
-            if not (np.isfinite(values[k]).all() and np.isfinite(efforts[k]).all()):
-                status[k] = Status.NON_FINITE
-        if progress is not None:
-            progress(k + 1, n)
+    with np.errstate(all="ignore"):  # an absurd load is that frame's non_finite status, not a warning
+        tree = solver.statics.open_tree(motion.q, Fd, Td, v, a, frames=run, with_jacobian=True, progress=progress)
+        efforts, _, cond, cond_si, values = solver.solve_frames(tree, g)
+    status[run & ~(np.isfinite(values).all(axis=(1, 2)) & np.isfinite(efforts).all(axis=1))] = Status.NON_FINITE
     # inf (exactly singular) is flagged even with singular_cond = inf; NaN (frame not solved) compares False.
     singular = (cond > solver.singular_cond) | (cond >= WORKING_PRECISION_COND)
     status[singular] = Status.SINGULAR
