@@ -38,7 +38,7 @@ def _write_columns(path: str | os.PathLike[str], columns: Sequence[Column]) -> N
     if any(len(a) != n for a in arrays):
         raise ValueError(f"columns of unequal length: {[len(a) for a in arrays]}")
     for name, a, (_, _, fmt) in zip(names, arrays, columns, strict=True):
-        texts = [name] + ([fmt % v for v in np.unique(a).tolist()] if fmt == "%s" else [])
+        texts = [name] + ([fmt % v for v in set(a.tolist())] if fmt == "%s" else [])  # (np.unique imports numpy.ma)
         if any(_NEEDS_QUOTING.search(t) for t in texts):
             raise ValueError(f"column {name!r} holds a value that would need CSV quoting")
     row_format = ",".join(fmt for _, _, fmt in columns) + "\n"

@@ -158,13 +158,14 @@ class DisplacementSolver:
         (x, y, z), (a, b, c) = dv.tolist(), self._input_scale
         return max(abs(x) * a, abs(y) * b, abs(z) * c) if math.isfinite(x + y + z) else float("nan")
 
-    def conditioning(self, jf: np.ndarray) -> float:
+    def conditioning(self, jf: np.ndarray, lu: LU | None = None) -> float:
         """Unit-free condition number of free closure Jacobian columns ``jf`` (12, 12).
 
         The translational residual rows are divided by L and the length columns multiplied by L, so
         the number does not depend on units; it is the inf-norm condition number (inf if singular).
+        ``lu``, the factors of ``jf`` when at hand, saves factoring the scaled matrix.
         """
-        return LU(jf * self._jacobian_scale).cond()
+        return (lu or LU(jf)).cond_of_scaled(self._jacobian_scale)
 
     def solve(self, q_guess: np.ndarray, locked_values: np.ndarray) -> FrameSolution:
         """Solve one frame from ``q_guess`` with the locked coordinates set to ``locked_values``."""
@@ -308,7 +309,7 @@ class BranchTracker:
     def _set_anchor(self, q: np.ndarray, v: np.ndarray) -> None:
         jf, jl = self.solver.closed_jacobian(q)
         lu = LU(jf)
-        self.anchor = _Anchor(q, v, lu, jf, jl, self.solver.conditioning(jf))
+        self.anchor = _Anchor(q, v, lu, jf, jl, self.solver.conditioning(jf, lu))
         self.solver._lu, self.solver._jf = lu, jf
 
     def _continue(self, v_b: np.ndarray) -> FrameSolution:

@@ -78,8 +78,14 @@ class LU:
             return float("inf"), float("inf")
         inverse, at = self.inverse(), self._source
         plain = lapack.dlange("1", at) * lapack.dlange("1", inverse)
-        scaled = lapack.dlange("1", at * scale.T) * lapack.dlange("1", inverse / scale)
-        return float(plain), float(scaled)
+        return float(plain), self._cond_scaled(scale, inverse)
+
+    def cond_of_scaled(self, scale: np.ndarray) -> float:
+        """The 1-norm condition number of ``(a ∘ scale)^T`` alone, as :meth:`cond_scaled`; inf if singular."""
+        return float("inf") if self.singular else self._cond_scaled(scale, self.inverse())
+
+    def _cond_scaled(self, scale: np.ndarray, inverse: np.ndarray) -> float:
+        return float(lapack.dlange("1", self._source * scale.T) * lapack.dlange("1", inverse / scale))
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

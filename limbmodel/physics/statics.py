@@ -123,14 +123,18 @@ class Statics:
         self._a = self._zero if acceleration is None else np.asarray(acceleration, float)
         self.open_tree_torque[:] = pin.rnea(model, data, q, self._v, self._a, self.fext)
 
-    def _apply_robot_load(self, Fd_N: np.ndarray, Td7_Nm: np.ndarray) -> None:
-        """Make the robot's load on the radius the only external force, at the placements in ``data``."""
+    def _apply_robot_load(self, Fd_N: np.ndarray, Td7_Nm: np.ndarray, others_zero: bool = False) -> None:
+        """Make the robot's load on the radius the only external force, at the placements in ``data``.
+
+        ``others_zero``: the other loaded joints' forces are known to be zero already.
+        """
         f7 = self.limb.data.oMi[self.radius_joint].rotation.T @ Fd_N
         self._load_local[:3] = f7
         self._load_local[3:] = Td7_Nm + cross(self.r7_BE, f7)
         fext = self.fext
-        for i in self._loaded:
-            fext[i].vector = self._zero6
+        if not others_zero:
+            for i in self._loaded:
+                fext[i].vector = self._zero6
         fext[self.radius_joint].vector = self._load_local
 
     def joint_wrenches(self, q: np.ndarray, lam: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -228,13 +232,15 @@ class Statics:
         local = np.full((n, len(self._wrench_ids), 6), np.nan)
         placements = np.full((n, len(self._placement_ids), 4, 4), np.nan)
         jacobian = np.full((n, 12, model.nq), np.nan) if with_jacobian else None
+        for i in self._loaded:  # then only the radius's load changes from frame to frame
+            self.fext[i].vector = self._zero6
         for k in range(n):
             if frames is None or frames[k]:
                 if with_jacobian:
                     jacobian[k] = self.closure.twist_jacobian_at(q[k])
                 else:
                     pin.forwardKinematics(model, data, q[k])
-                self._apply_robot_load(Fd_N[k], Td7_Nm[k])
+                self._apply_robot_load(Fd_N[k], Td7_Nm[k], others_zero=True)
                 v = self._zero if velocities is None else velocities[k]
                 a = self._zero if accelerations is None else accelerations[k]
                 torque[k] = pin.rnea(model, data, q[k], v, a, self.fext)
