@@ -138,7 +138,7 @@ class DisplacementSolver:
 
     def _try(self, q: np.ndarray, step: np.ndarray, alpha: float = 1.0) -> tuple[np.ndarray, np.ndarray, float]:
         q_try = q.copy()
-        q_try[self.free_idx] += alpha * step
+        q_try[self.free_idx] += step if alpha == 1.0 else alpha * step
         r_try = self.evaluator.evaluate(q_try)
         return q_try, r_try, float(r_try @ r_try)
 
@@ -186,7 +186,7 @@ class DisplacementSolver:
         norm2 = float(r @ r)
         for it in range(s.max_iterations + 1):
             err = float(np.abs(r).max())
-            if not np.isfinite(err):
+            if not math.isfinite(err):
                 self._lu = None
                 return FrameSolution(q, err, it, Status.NO_CONVERGENCE)
             if err <= s.tolerance:
