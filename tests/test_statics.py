@@ -683,3 +683,32 @@ def test_newton_euler_random_closed_configurations(limb, demo_motion, k, d, load
     static = np.zeros((5, 6))
     solver.solve(q, Fd, Td7, static)
     assert np.abs(static - out).max() > 1e-3
+
+
+@pytest.mark.parametrize("moving", [False, True])
+def test_batched_trial_equals_rnea_frame_by_frame(limb, demo_motion, demo_trial, moving):
+    """three_actuator solves the whole trial at once (joint wrenches linear in λ); each frame equals Pinocchio's
+    rnea run with that frame's solved loop wrenches, and the one-frame ThreeActuatorSolver.solve."""
+    rng = np.random.default_rng(11)
+    n, nv = len(demo_motion), limb.model.nv
+    v, a = (rng.normal(size=(n, nv)), rng.normal(size=(n, nv))) if moving else (None, None)
+    r = three_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, velocities=v, accelerations=a)
+    solver, out, one = ThreeActuatorSolver(limb), np.zeros((5, 6)), np.zeros((5, 6))
+    batched = stacked(r)
+    checked = 0
+    for k in range(0, n, 23):
+        if r.status[k] != Status.OK:
+            continue
+        q, Fd, Td = demo_motion.q[k], demo_trial.Fd_N[k], demo_trial.Td7_Nm[k]
+        vk, ak = (None, None) if v is None else (v[k], a[k])
+        eff, lam, cond, cond_si = solver.solve(q, Fd, Td, one, vk, ak)
+        solver.statics.update(q, Fd, Td, vk, ak)
+        tau = solver.statics.joint_wrenches(q, lam, out)  # rnea with the loop wrenches as external forces
+        scale = 1.0 + np.abs(out).max()
+        assert np.abs(batched[k].reshape(5, 6) - out).max() <= 1e-11 * scale, k
+        assert np.abs(one - out).max() <= 1e-11 * scale, k
+        np.testing.assert_allclose(r.efforts[k], tau[solver.act_idx], rtol=0, atol=1e-11 * scale)
+        np.testing.assert_allclose(eff, r.efforts[k], rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose([cond, cond_si], [r.cond[k], r.cond_si[k]], rtol=1e-12)
+        checked += 1
+    assert checked >= 30
