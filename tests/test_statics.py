@@ -712,3 +712,31 @@ def test_batched_trial_equals_rnea_frame_by_frame(limb, demo_motion, demo_trial,
         np.testing.assert_allclose([cond, cond_si], [r.cond[k], r.cond_si[k]], rtol=1e-12)
         checked += 1
     assert checked >= 30
+
+
+def test_chunked_trial_equals_one_batch(limb, demo_motion, demo_trial, monkeypatch):
+    """The batched analyses run in chunks of FRAMES_PER_CHUNK frames (bounded memory); chunk edges change
+    nothing, and progress still counts every frame of the trial once, in order."""
+    import limbmodel.physics.statics as statics_module
+    from limbmodel.physics.sharing import multi_actuator
+
+    def run():
+        calls = {"three": [], "multi": []}
+        args = (limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm)
+        three = three_actuator(*args, progress=lambda k, n: calls["three"].append((k, n)))
+        multi = multi_actuator(*args, progress=lambda k, n: calls["multi"].append((k, n)))
+        return three, multi, calls
+
+    three_one, multi_one, _ = run()
+    monkeypatch.setattr(statics_module, "FRAMES_PER_CHUNK", 37)
+    three, multi, calls = run()
+    n = len(demo_motion)
+    assert calls["three"] == calls["multi"] == [(k, n) for k in range(1, n + 1)]
+    np.testing.assert_array_equal(stacked(three), stacked(three_one))
+    np.testing.assert_array_equal(three.efforts, three_one.efforts)
+    np.testing.assert_array_equal(three.cond, three_one.cond)
+    np.testing.assert_array_equal(three.status, three_one.status)
+    for j in multi.wrenches.force_N:
+        np.testing.assert_array_equal(multi.wrenches.force_N[j], multi_one.wrenches.force_N[j])
+        np.testing.assert_array_equal(multi.wrenches.torque_Nm[j], multi_one.wrenches.torque_Nm[j])
+    np.testing.assert_array_equal(multi.status, multi_one.status)

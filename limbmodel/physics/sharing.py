@@ -41,7 +41,7 @@ from limbmodel.names import MULTI_ACTUATOR_JOINTS, PAPER_S1_M
 from limbmodel.names import QP_VARIABLES as VARIABLES
 from limbmodel.physics.kinematics import Motion
 from limbmodel.physics.results import JointWrenches, MultiActuatorResult
-from limbmodel.physics.statics import OpenTree, Statics, check_load_scale
+from limbmodel.physics.statics import OpenTree, Statics, check_load_scale, frame_chunks
 from limbmodel.status import Status
 
 N_VARIABLES = len(VARIABLES)  # 24
@@ -193,21 +193,27 @@ class SharingProblemBuilder:
         Only the frames in the boolean mask ``frames`` (default all) are built; the others
         are NaN. ``progress(done, n)`` is called once per frame.
         """
-        tree = self.statics.open_tree(q, Fd_N, Td7_Nm, velocities, accelerations, frames, progress=progress)
-        return self.from_open_tree(tree)
+        n = len(q)
+        x0, N = np.full((n, N_VARIABLES), np.nan), np.full((n, N_VARIABLES, N_LOOP), np.nan)
+        for rows, chunk_progress in frame_chunks(n, progress):  # batched, in chunks: memory bounded
+            v = None if velocities is None else velocities[rows]
+            a = None if accelerations is None else accelerations[rows]
+            run = None if frames is None else frames[rows]
+            tree = self.statics.open_tree(q[rows], Fd_N[rows], Td7_Nm[rows], v, a, run, progress=chunk_progress)
+            self._fill(tree, x0[rows], N[rows])
+        return SharingProblem(x0, N, self.hessian_diagonal, self.lower, self.upper)
 
-    def from_open_tree(self, tree: OpenTree) -> SharingProblem:
-        """The QP of n frames from their cut tree (:meth:`Statics.open_tree`, with or without the Jacobian)."""
+    def _fill(self, tree: OpenTree, x0: np.ndarray, N: np.ndarray) -> None:
+        """x0 (n, 24) and N (n, 24, 6) of the frames of ``tree``; NaN where it was not evaluated."""
         n = len(tree.wrenches)
-        x0, N = np.zeros((n, N_VARIABLES)), np.zeros((n, N_VARIABLES, N_LOOP))
         x0[:, :_Y] = tree.wrenches[:, :3].reshape(n, _Y)  # F12, T12, F32, T32, F42, T42: the VARIABLES order
+        x0[:, _Y:] = 0.0
         maps = self.statics.loop_wrench_maps(self._loop, tree.placements)
         np.negative(maps[:, :3].reshape(n, _Y, N_LOOP), out=N[:, :_Y])
         # F43, T43 are y itself: what the radius receives at J_Dr (c1's origin), T43 about J_Dr (spec §5).
         # (Statics reports the Cr joint's wrench about the ulna-side point, equal only on a closed loop.)
         N[:, _Y:] = np.eye(N_LOOP)
         x0[~tree.evaluated], N[~tree.evaluated] = np.nan, np.nan
-        return SharingProblem(x0, N, self.hessian_diagonal, self.lower, self.upper)
 
 
 @dataclass

@@ -503,9 +503,15 @@ def three_actuator(
     run = status == Status.OK
     Fd = load_scale * np.asarray(Fd_N, float)
     Td = load_scale * np.asarray(Td7_Nm, float)
-    with np.errstate(all="ignore"):  # an absurd load is that frame's non_finite status, not a warning
-        tree = solver.statics.open_tree(motion.q, Fd, Td, v, a, frames=run, with_jacobian=True, progress=progress)
-        efforts, _, cond, cond_si, values = solver.solve_frames(tree, g)
+    values = np.full((n, len(THREE_ACTUATOR_JOINTS), 6), np.nan)
+    efforts, cond, cond_si = np.full((n, 3), np.nan), np.full(n, np.nan), np.full(n, np.nan)
+    for rows, chunk_progress in frame_chunks(n, progress):  # batched, in chunks: memory bounded on long trials
+        part = [None if x is None else x[rows] for x in (v, a, g)]
+        with np.errstate(all="ignore"):  # an absurd load is that frame's non_finite status, not a warning
+            tree = solver.statics.open_tree(
+                motion.q[rows], Fd[rows], Td[rows], part[0], part[1], run[rows], True, chunk_progress
+            )
+            efforts[rows], _, cond[rows], cond_si[rows], values[rows] = solver.solve_frames(tree, part[2])
     status[run & ~(np.isfinite(values).all(axis=(1, 2)) & np.isfinite(efforts).all(axis=1))] = Status.NON_FINITE
     # inf (exactly singular) is flagged even with singular_cond = inf; NaN (frame not solved) compares False.
     singular = (cond > solver.singular_cond) | (cond >= WORKING_PRECISION_COND)
@@ -525,6 +531,21 @@ def three_actuator(
         load_scale=float(load_scale),
         singular_cond=solver.singular_cond,
     )
+
+
+FRAMES_PER_CHUNK = 2048
+"""Frames solved together by the batched analyses: large enough to amortize NumPy's per-call cost, small
+enough that their working arrays (≈ 10 kB a frame) stay a few tens of MB whatever the trial's length."""
+
+
+def frame_chunks(n: int, progress: Callable[[int, int], None] | None = None):
+    """(slice of frames, their progress callback or None) for each chunk of :data:`FRAMES_PER_CHUNK` of n frames.
+
+    Each chunk's callback reports ``progress(done, n)`` over the whole trial.
+    """
+    for start in range(0, n, FRAMES_PER_CHUNK):
+        call = None if progress is None else (lambda done, total, start=start: progress(start + done, n))
+        yield slice(start, min(n, start + FRAMES_PER_CHUNK)), call
 
 
 def check_rates(rates: np.ndarray | None, n: int, nv: int, name: str) -> np.ndarray | None:
