@@ -725,7 +725,8 @@ def test_chunked_trial_equals_one_batch(limb, demo_motion, demo_trial, monkeypat
         args = (limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm)
         three = three_actuator(*args, progress=lambda k, n: calls["three"].append((k, n)))
         multi = multi_actuator(*args, progress=lambda k, n: calls["multi"].append((k, n)))
-        return three, multi, calls
+        bounded = multi_actuator(*args, bounds={"T32x_Nm": (-0.5, 0.5)})  # warm starts run across chunk edges
+        return three, (multi, bounded), calls
 
     three_one, multi_one, _ = run()
     monkeypatch.setattr(statics_module, "FRAMES_PER_CHUNK", 37)
@@ -736,7 +737,10 @@ def test_chunked_trial_equals_one_batch(limb, demo_motion, demo_trial, monkeypat
     np.testing.assert_array_equal(three.efforts, three_one.efforts)
     np.testing.assert_array_equal(three.cond, three_one.cond)
     np.testing.assert_array_equal(three.status, three_one.status)
-    for j in multi.wrenches.force_N:
-        np.testing.assert_array_equal(multi.wrenches.force_N[j], multi_one.wrenches.force_N[j])
-        np.testing.assert_array_equal(multi.wrenches.torque_Nm[j], multi_one.wrenches.torque_Nm[j])
-    np.testing.assert_array_equal(multi.status, multi_one.status)
+    for chunked, one in zip(multi, multi_one, strict=True):
+        for j in chunked.wrenches.force_N:
+            np.testing.assert_array_equal(chunked.wrenches.force_N[j], one.wrenches.force_N[j])
+            np.testing.assert_array_equal(chunked.wrenches.torque_Nm[j], one.wrenches.torque_Nm[j])
+        np.testing.assert_array_equal(chunked.status, one.status)
+        np.testing.assert_array_equal(chunked.iterations, one.iterations)
+    assert (multi[1].iterations > 0).any()  # the bound is active: ProxSuite ran

@@ -472,21 +472,29 @@ def multi_actuator(
     run = status == Status.OK
     Fd = load_scale * np.asarray(Fd_N, float)
     Td = load_scale * np.asarray(Td7_Nm, float)
-    with np.errstate(all="ignore"):  # an absurd load is that frame's non_finite status, not a warning
-        problem = builder.build_frames(motion.q, Fd, Td, velocities, accelerations, frames=run, progress=progress)
+    x_all, objective = np.full((n, N_VARIABLES), np.nan), np.full(n, np.nan)
+    primal, dual, iterations = np.full(n, np.nan), np.full(n, np.nan), np.zeros(n, dtype=int)
     solver.reset()
-    sol = solver.solve(problem)  # a skipped frame is NaN: the solver starts the next one cold
-    status[run] = sol.status[run]
+    for rows, chunk_progress in frame_chunks(n, progress):  # in chunks: memory bounded on long trials
+        v = None if velocities is None else velocities[rows]
+        a = None if accelerations is None else accelerations[rows]
+        with np.errstate(all="ignore"):  # an absurd load is that frame's non_finite status, not a warning
+            problem = builder.build_frames(motion.q[rows], Fd[rows], Td[rows], v, a, run[rows], chunk_progress)
+        sol = solver.solve(problem)  # a skipped frame is NaN: the solver starts the next one cold
+        part = run[rows]
+        status[rows][part] = sol.status[part]
+        x_all[rows], objective[rows], iterations[rows] = sol.x, sol.objective, sol.iterations
+        primal[rows] = np.where(part, sol.primal_residual, np.nan)
+        dual[rows] = np.where(part, sol.dual_residual, np.nan)
     bad = status != Status.OK
-    x_all, objective = sol.x, sol.objective
     x_all[bad], objective[bad] = np.nan, np.nan
     return MultiActuatorResult(
         t_s=motion.t_s.copy(),
         wrenches=JointWrenches.from_array(x_all.reshape(n, len(MULTI_ACTUATOR_JOINTS), 6), MULTI_ACTUATOR_JOINTS),
         objective=objective,
-        primal_residual=np.where(run, sol.primal_residual, np.nan),
-        dual_residual=np.where(run, sol.dual_residual, np.nan),
-        iterations=sol.iterations,
+        primal_residual=primal,
+        dual_residual=dual,
+        iterations=iterations,
         status=status.astype(str),
         load_scale=float(load_scale),
     )
