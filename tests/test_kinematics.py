@@ -350,6 +350,7 @@ def test_single_frame_out_of_reach(limb, demo_motion):
 def test_unreachable_means_beyond_reach_and_nothing_else(limb, seed, radius, angle, theta11):
     """'unreachable' is the reach test alone (wrist farther than humerus + radius); a Newton stall from a bad
     guess at a reachable wrist is 'no_convergence'."""
+    assume(abs(radius - 1.0) > 1e-9)  # on the boundary itself cos/sin rounding decides either way
     solver = DisplacementSolver(limb)
     reach = solver.length_m
     inputs = np.array([radius * reach * np.cos(angle), radius * reach * np.sin(angle), theta11])

@@ -493,7 +493,9 @@ def test_infinite_threshold_never_reports_nan_as_ok(limb, demo_motion, demo_tria
     )
     _assert_never_ok_on_non_finite(r)
     exact = np.isinf(r.cond)
-    assert exact.sum() >= 400  # the exactly singular frames of this set
+    # the exactly singular frames of this set: how many meet an exactly zero pivot depends on the LAPACK build
+    # (395 with NumPy's, 420 with SciPy's); the others are singular to working precision, asserted below
+    assert exact.sum() >= 350
     assert np.all(r.status[exact] == Status.SINGULAR) and np.all(r.singular[exact])
     # The other frames are singular to working precision (cond >= 1/eps): flagged too, not finite garbage.
     assert np.all(r.cond[~exact] >= WORKING_PRECISION_COND) and np.all(r.singular)
@@ -681,3 +683,64 @@ def test_newton_euler_random_closed_configurations(limb, demo_motion, k, d, load
     static = np.zeros((5, 6))
     solver.solve(q, Fd, Td7, static)
     assert np.abs(static - out).max() > 1e-3
+
+
+@pytest.mark.parametrize("moving", [False, True])
+def test_batched_trial_equals_rnea_frame_by_frame(limb, demo_motion, demo_trial, moving):
+    """three_actuator solves the whole trial at once (joint wrenches linear in λ); each frame equals Pinocchio's
+    rnea run with that frame's solved loop wrenches, and the one-frame ThreeActuatorSolver.solve."""
+    rng = np.random.default_rng(11)
+    n, nv = len(demo_motion), limb.model.nv
+    v, a = (rng.normal(size=(n, nv)), rng.normal(size=(n, nv))) if moving else (None, None)
+    r = three_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, velocities=v, accelerations=a)
+    solver, out, one = ThreeActuatorSolver(limb), np.zeros((5, 6)), np.zeros((5, 6))
+    batched = stacked(r)
+    checked = 0
+    for k in range(0, n, 23):
+        if r.status[k] != Status.OK:
+            continue
+        q, Fd, Td = demo_motion.q[k], demo_trial.Fd_N[k], demo_trial.Td7_Nm[k]
+        vk, ak = (None, None) if v is None else (v[k], a[k])
+        eff, lam, cond, cond_si = solver.solve(q, Fd, Td, one, vk, ak)
+        solver.statics.update(q, Fd, Td, vk, ak)
+        tau = solver.statics.joint_wrenches(q, lam, out)  # rnea with the loop wrenches as external forces
+        scale = 1.0 + np.abs(out).max()
+        assert np.abs(batched[k].reshape(5, 6) - out).max() <= 1e-11 * scale, k
+        assert np.abs(one - out).max() <= 1e-11 * scale, k
+        np.testing.assert_allclose(r.efforts[k], tau[solver.act_idx], rtol=0, atol=1e-11 * scale)
+        np.testing.assert_allclose(eff, r.efforts[k], rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose([cond, cond_si], [r.cond[k], r.cond_si[k]], rtol=1e-12)
+        checked += 1
+    assert checked >= 30
+
+
+def test_chunked_trial_equals_one_batch(limb, demo_motion, demo_trial, monkeypatch):
+    """The batched analyses run in chunks of FRAMES_PER_CHUNK frames (bounded memory); chunk edges change
+    nothing, and progress still counts every frame of the trial once, in order."""
+    import limbmodel.physics.statics as statics_module
+    from limbmodel.physics.sharing import multi_actuator
+
+    def run():
+        calls = {"three": [], "multi": []}
+        args = (limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm)
+        three = three_actuator(*args, progress=lambda k, n: calls["three"].append((k, n)))
+        multi = multi_actuator(*args, progress=lambda k, n: calls["multi"].append((k, n)))
+        bounded = multi_actuator(*args, bounds={"T32x_Nm": (-0.5, 0.5)})  # warm starts run across chunk edges
+        return three, (multi, bounded), calls
+
+    three_one, multi_one, _ = run()
+    monkeypatch.setattr(statics_module, "FRAMES_PER_CHUNK", 37)
+    three, multi, calls = run()
+    n = len(demo_motion)
+    assert calls["three"] == calls["multi"] == [(k, n) for k in range(1, n + 1)]
+    np.testing.assert_array_equal(stacked(three), stacked(three_one))
+    np.testing.assert_array_equal(three.efforts, three_one.efforts)
+    np.testing.assert_array_equal(three.cond, three_one.cond)
+    np.testing.assert_array_equal(three.status, three_one.status)
+    for chunked, one in zip(multi, multi_one, strict=True):
+        for j in chunked.wrenches.force_N:
+            np.testing.assert_array_equal(chunked.wrenches.force_N[j], one.wrenches.force_N[j])
+            np.testing.assert_array_equal(chunked.wrenches.torque_Nm[j], one.wrenches.torque_Nm[j])
+        np.testing.assert_array_equal(chunked.status, one.status)
+        np.testing.assert_array_equal(chunked.iterations, one.iterations)
+    assert (multi[1].iterations > 0).any()  # the bound is active: ProxSuite ran

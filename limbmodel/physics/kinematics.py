@@ -138,7 +138,7 @@ class DisplacementSolver:
 
     def _try(self, q: np.ndarray, step: np.ndarray, alpha: float = 1.0) -> tuple[np.ndarray, np.ndarray, float]:
         q_try = q.copy()
-        q_try[self.free_idx] += alpha * step
+        q_try[self.free_idx] += step if alpha == 1.0 else alpha * step
         r_try = self.evaluator.evaluate(q_try)
         return q_try, r_try, float(r_try @ r_try)
 
@@ -158,13 +158,14 @@ class DisplacementSolver:
         (x, y, z), (a, b, c) = dv.tolist(), self._input_scale
         return max(abs(x) * a, abs(y) * b, abs(z) * c) if math.isfinite(x + y + z) else float("nan")
 
-    def conditioning(self, jf: np.ndarray) -> float:
+    def conditioning(self, jf: np.ndarray, lu: LU | None = None) -> float:
         """Unit-free condition number of free closure Jacobian columns ``jf`` (12, 12).
 
         The translational residual rows are divided by L and the length columns multiplied by L, so
         the number does not depend on units; it is the inf-norm condition number (inf if singular).
+        ``lu``, the factors of ``jf`` when at hand, saves factoring the scaled matrix.
         """
-        return LU(jf * self._jacobian_scale).cond()
+        return (lu or LU(jf)).cond_of_scaled(self._jacobian_scale)
 
     def solve(self, q_guess: np.ndarray, locked_values: np.ndarray) -> FrameSolution:
         """Solve one frame from ``q_guess`` with the locked coordinates set to ``locked_values``."""
@@ -185,7 +186,7 @@ class DisplacementSolver:
         norm2 = float(r @ r)
         for it in range(s.max_iterations + 1):
             err = float(np.abs(r).max())
-            if not np.isfinite(err):
+            if not math.isfinite(err):
                 self._lu = None
                 return FrameSolution(q, err, it, Status.NO_CONVERGENCE)
             if err <= s.tolerance:
@@ -308,7 +309,7 @@ class BranchTracker:
     def _set_anchor(self, q: np.ndarray, v: np.ndarray) -> None:
         jf, jl = self.solver.closed_jacobian(q)
         lu = LU(jf)
-        self.anchor = _Anchor(q, v, lu, jf, jl, self.solver.conditioning(jf))
+        self.anchor = _Anchor(q, v, lu, jf, jl, self.solver.conditioning(jf, lu))
         self.solver._lu, self.solver._jf = lu, jf
 
     def _continue(self, v_b: np.ndarray) -> FrameSolution:

@@ -41,7 +41,7 @@ from limbmodel.names import MULTI_ACTUATOR_JOINTS, PAPER_S1_M
 from limbmodel.names import QP_VARIABLES as VARIABLES
 from limbmodel.physics.kinematics import Motion
 from limbmodel.physics.results import JointWrenches, MultiActuatorResult
-from limbmodel.physics.statics import Statics, check_load_scale
+from limbmodel.physics.statics import OpenTree, Statics, check_load_scale, frame_chunks
 from limbmodel.status import Status
 
 N_VARIABLES = len(VARIABLES)  # 24
@@ -153,8 +153,6 @@ class SharingProblemBuilder:
         box = bounds_arrays(bounds)
         self.lower, self.upper = box if box is not None else (None, None)
         self._loop = [c.name for c in limb.closures].index(RADIOULNAR_LOOP)
-        self._wrenches = np.zeros((len(MULTI_ACTUATOR_JOINTS) + 1, 6))  # + F13, T13 (loop 1 carries nothing)
-        self._map = np.zeros((len(MULTI_ACTUATOR_JOINTS) + 1, 6, N_LOOP))
 
     @property
     def H(self) -> np.ndarray:
@@ -174,9 +172,11 @@ class SharingProblemBuilder:
         ``Fd_N`` frame 0 (N); ``Td7_Nm`` frame 7 (N·m); optional joint ``velocity`` and
         ``acceleration`` (nv, Pinocchio order, rad/s, m/s and /s²; None = static).
         """
-        x0, N = np.empty((1, N_VARIABLES)), np.empty((1, N_VARIABLES, N_LOOP))
-        self._fill(q, Fd_N, Td7_Nm, velocity, acceleration, x0[0], N[0])
-        return SharingProblem(x0, N, self.hessian_diagonal, self.lower, self.upper)
+
+        def one(x):
+            return None if x is None else np.asarray(x, float)[None]
+
+        return self.build_frames(one(q), one(Fd_N), one(Td7_Nm), one(velocity), one(acceleration))
 
     def build_frames(
         self,
@@ -195,25 +195,25 @@ class SharingProblemBuilder:
         """
         n = len(q)
         x0, N = np.full((n, N_VARIABLES), np.nan), np.full((n, N_VARIABLES, N_LOOP), np.nan)
-        for k in range(n):
-            if frames is None or frames[k]:
-                v = None if velocities is None else velocities[k]
-                a = None if accelerations is None else accelerations[k]
-                self._fill(q[k], Fd_N[k], Td7_Nm[k], v, a, x0[k], N[k])
-            if progress is not None:
-                progress(k + 1, n)
+        for rows, chunk_progress in frame_chunks(n, progress):  # batched, in chunks: memory bounded
+            v = None if velocities is None else velocities[rows]
+            a = None if accelerations is None else accelerations[rows]
+            run = None if frames is None else frames[rows]
+            tree = self.statics.open_tree(q[rows], Fd_N[rows], Td7_Nm[rows], v, a, run, progress=chunk_progress)
+            self._fill(tree, x0[rows], N[rows])
         return SharingProblem(x0, N, self.hessian_diagonal, self.lower, self.upper)
 
-    def _fill(self, q, Fd_N, Td7_Nm, velocity, acceleration, x0: np.ndarray, N: np.ndarray) -> None:
-        st, w, m = self.statics, self._wrenches, self._map
-        st.open_tree_wrenches(q, Fd_N, Td7_Nm, w, velocity, acceleration)
-        st.loop_wrench_map(self._loop, m)
-        x0[:_Y] = w[:3].ravel()  # F12, T12, F32, T32, F42, T42: the VARIABLES order
-        np.negative(m[:3].reshape(_Y, N_LOOP), out=N[:_Y])
+    def _fill(self, tree: OpenTree, x0: np.ndarray, N: np.ndarray) -> None:
+        """x0 (n, 24) and N (n, 24, 6) of the frames of ``tree``; NaN where it was not evaluated."""
+        n = len(tree.wrenches)
+        x0[:, :_Y] = tree.wrenches[:, :3].reshape(n, _Y)  # F12, T12, F32, T32, F42, T42: the VARIABLES order
+        x0[:, _Y:] = 0.0
+        maps = self.statics.loop_wrench_maps(self._loop, tree.placements)
+        np.negative(maps[:, :3].reshape(n, _Y, N_LOOP), out=N[:, :_Y])
         # F43, T43 are y itself: what the radius receives at J_Dr (c1's origin), T43 about J_Dr (spec §5).
         # (Statics reports the Cr joint's wrench about the ulna-side point, equal only on a closed loop.)
-        x0[_Y:] = 0.0
-        N[_Y:] = np.eye(N_LOOP)
+        N[:, _Y:] = np.eye(N_LOOP)
+        x0[~tree.evaluated], N[~tree.evaluated] = np.nan, np.nan
 
 
 @dataclass
@@ -472,21 +472,29 @@ def multi_actuator(
     run = status == Status.OK
     Fd = load_scale * np.asarray(Fd_N, float)
     Td = load_scale * np.asarray(Td7_Nm, float)
-    with np.errstate(all="ignore"):  # an absurd load is that frame's non_finite status, not a warning
-        problem = builder.build_frames(motion.q, Fd, Td, velocities, accelerations, frames=run, progress=progress)
+    x_all, objective = np.full((n, N_VARIABLES), np.nan), np.full(n, np.nan)
+    primal, dual, iterations = np.full(n, np.nan), np.full(n, np.nan), np.zeros(n, dtype=int)
     solver.reset()
-    sol = solver.solve(problem)  # a skipped frame is NaN: the solver starts the next one cold
-    status[run] = sol.status[run]
+    for rows, chunk_progress in frame_chunks(n, progress):  # in chunks: memory bounded on long trials
+        v = None if velocities is None else velocities[rows]
+        a = None if accelerations is None else accelerations[rows]
+        with np.errstate(all="ignore"):  # an absurd load is that frame's non_finite status, not a warning
+            problem = builder.build_frames(motion.q[rows], Fd[rows], Td[rows], v, a, run[rows], chunk_progress)
+        sol = solver.solve(problem)  # a skipped frame is NaN: the solver starts the next one cold
+        part = run[rows]
+        status[rows][part] = sol.status[part]
+        x_all[rows], objective[rows], iterations[rows] = sol.x, sol.objective, sol.iterations
+        primal[rows] = np.where(part, sol.primal_residual, np.nan)
+        dual[rows] = np.where(part, sol.dual_residual, np.nan)
     bad = status != Status.OK
-    x_all, objective = sol.x, sol.objective
     x_all[bad], objective[bad] = np.nan, np.nan
     return MultiActuatorResult(
         t_s=motion.t_s.copy(),
         wrenches=JointWrenches.from_array(x_all.reshape(n, len(MULTI_ACTUATOR_JOINTS), 6), MULTI_ACTUATOR_JOINTS),
         objective=objective,
-        primal_residual=np.where(run, sol.primal_residual, np.nan),
-        dual_residual=np.where(run, sol.dual_residual, np.nan),
-        iterations=sol.iterations,
+        primal_residual=primal,
+        dual_residual=dual,
+        iterations=iterations,
         status=status.astype(str),
         load_scale=float(load_scale),
     )
