@@ -19,6 +19,7 @@ from limbmodel.model.limb import NATURAL_POSTURE, LimbModel
 from limbmodel.names import COORDINATES, INPUTS, TRANSLATIONS
 from limbmodel.physics.closure import ClosureEvaluator
 from limbmodel.physics.linalg import LU
+from limbmodel.physics.results import FrameSeries
 from limbmodel.status import Status, status_counts
 
 TWO_PI = 2.0 * np.pi
@@ -375,7 +376,7 @@ def validate_coordinate_set(names: Sequence[str], what: str) -> tuple[str, str, 
 
 
 @dataclass(repr=False)
-class Motion:
+class Motion(FrameSeries):
     """The displacement analysis of a trial: per-frame coordinates in SI.
 
     ``q`` is (N, nq) in Pinocchio's order (see :meth:`LimbModel.index`); rows of
@@ -405,14 +406,6 @@ class Motion:
         if name not in self._index:
             raise UnknownCoordinateError(name, COORDINATES)
         return self.q[:, self._index[name]]
-
-    @property
-    def ok(self) -> np.ndarray:
-        """Boolean mask of the frames that converged."""
-        return self.status == Status.OK
-
-    def __len__(self) -> int:
-        return len(self.t_s)
 
     def __repr__(self) -> str:
         res = self.closure_residual[self.ok]

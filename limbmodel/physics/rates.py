@@ -58,6 +58,7 @@ from limbmodel.names import COORDINATES
 from limbmodel.physics.closure import ClosureEvaluator
 from limbmodel.physics.kinematics import Motion
 from limbmodel.physics.linalg import LU
+from limbmodel.physics.results import FrameSeries
 from limbmodel.status import Status, status_counts
 
 MIN_SPLINE_FRAMES = 4
@@ -233,7 +234,7 @@ class RatesSolver:
 
 
 @dataclass(repr=False)
-class Rates:
+class Rates(FrameSeries):
     """Closed-loop velocities and accelerations along a motion, SI, Pinocchio order.
 
     ``velocity`` and ``acceleration`` are (N, nv): rad/s and rad/s² (m/s, m/s² for hD,
@@ -259,14 +260,6 @@ class Rates:
             raise UnknownCoordinateError(name, COORDINATES)
         i = self._index[name]
         return self.velocity[:, i], self.acceleration[:, i]
-
-    @property
-    def ok(self) -> np.ndarray:
-        """Boolean mask of the frames with valid rates."""
-        return self.status == Status.OK
-
-    def __len__(self) -> int:
-        return len(self.t_s)
 
     def __repr__(self) -> str:
         lowpass = "unfiltered" if self.lowpass_hz is None else f"low-pass {self.lowpass_hz:g} Hz"

@@ -12,7 +12,7 @@ import numpy as np
 
 from limbmodel.names import MULTI_ACTUATOR_JOINTS as MULTI_ACTUATOR_JOINTS
 from limbmodel.names import THREE_ACTUATOR_JOINTS as THREE_ACTUATOR_JOINTS
-from limbmodel.status import status_counts
+from limbmodel.status import Status, status_counts
 
 MOMENT_POINTS: dict[str, str] = {"12": "J_A", "32": "J_B", "42": "J_C", "43": "J_Dr", "13": "J_E"}
 """The point each joint torque is taken about (spec §5)."""
@@ -46,8 +46,24 @@ class JointWrenches:
         return f"JointWrenches({n} frames, joints {', '.join(self.joints)}; N, N·m, frame 0)"
 
 
+class FrameSeries:
+    """Base of every per-frame result (Motion, Rates, both force analyses): one ``t_s`` (s) and one
+    ``status`` per frame."""
+
+    t_s: np.ndarray
+    status: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    @property
+    def ok(self) -> np.ndarray:
+        """Boolean mask of the frames whose status is ``ok``."""
+        return self.status == Status.OK
+
+
 @dataclass(repr=False)
-class ThreeActuatorResult:
+class ThreeActuatorResult(FrameSeries):
     """Three-actuator force analysis of a trial.
 
     ``efforts`` is (N, 3): the generalized force each actuator applies along its
@@ -73,9 +89,6 @@ class ThreeActuatorResult:
     load_scale: float
     singular_cond: float
 
-    def __len__(self) -> int:
-        return len(self.t_s)
-
     def __repr__(self) -> str:
         return (
             f"ThreeActuatorResult({len(self)} frames, actuators {', '.join(self.actuators)}, k = {self.load_scale:g}, "
@@ -91,7 +104,7 @@ class ThreeActuatorResult:
 
 
 @dataclass(repr=False)
-class MultiActuatorResult:
+class MultiActuatorResult(FrameSeries):
     """Multi-actuator (load-sharing QP) force analysis of a trial.
 
     ``objective`` is J of spec eq. (24) (SI units); ``primal_residual`` the largest
@@ -111,9 +124,6 @@ class MultiActuatorResult:
     iterations: np.ndarray
     status: np.ndarray
     load_scale: float
-
-    def __len__(self) -> int:
-        return len(self.t_s)
 
     def __repr__(self) -> str:
         return f"MultiActuatorResult({len(self)} frames, k = {self.load_scale:g}; {status_counts(self.status)})"

@@ -41,7 +41,7 @@ from limbmodel.names import MULTI_ACTUATOR_JOINTS, PAPER_S1_M
 from limbmodel.names import QP_VARIABLES as VARIABLES
 from limbmodel.physics.kinematics import Motion
 from limbmodel.physics.results import JointWrenches, MultiActuatorResult
-from limbmodel.physics.statics import OpenTree, Statics, check_load_scale, frame_chunks
+from limbmodel.physics.statics import OpenTree, Statics, check_load_scale, check_rates, frame_chunks
 from limbmodel.status import Status
 
 N_VARIABLES = len(VARIABLES)  # 24
@@ -428,18 +428,6 @@ def _proven_infeasible(C: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
     return lp.status == 2  # 2: infeasible
 
 
-def _rates(values: np.ndarray | None, name: str, n: int, nv: int) -> np.ndarray | None:
-    """Joint velocities or accelerations (n, nv) as floats, or None; a wrong shape is an error."""
-    if values is None:
-        return None
-    values = np.asarray(values, dtype=float)
-    if values.shape != (n, nv):
-        raise InvalidParameterError(
-            f"{name} must have shape (frames, nv) = ({n}, {nv}) in Pinocchio's velocity order, got {values.shape}"
-        )
-    return values
-
-
 def multi_actuator(
     limb: LimbModel,
     motion: Motion,
@@ -464,8 +452,8 @@ def multi_actuator(
     """
     check_load_scale(load_scale)
     n, nv = len(motion), limb.model.nv
-    velocities = _rates(velocities, "velocities", n, nv)
-    accelerations = _rates(accelerations, "accelerations", n, nv)
+    velocities = check_rates(velocities, n, nv, "velocities")
+    accelerations = check_rates(accelerations, n, nv, "accelerations")
     builder = SharingProblemBuilder(limb, weights, bounds)
     solver = solver or LoadSharingSolver()
     status = np.array(motion.status, dtype=object)
