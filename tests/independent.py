@@ -8,6 +8,10 @@ Forward kinematics is written from the frame chain of docs/conventions.md §2, t
 solve of the 18 equilibrium equations and 12 frictionless conditions, and the multi-actuator QP a
 dense KKT solve. SI inside.
 
+This is the tests' one written-out copy of the spec's statics (equilibrium, frictionless conditions,
+potential): ``physics.py`` feeds the same functions a :class:`Pose` placed by Pinocchio, so that the
+statics tests check the package at its own configurations against these equations.
+
 Sign of a generalized force (the three-actuator efforts): the wrench the parent body of the
 coordinate's joint exerts on its child, in the URDF's tree (ground → humerus → radius → wrist chain
 → robot plane; humerus → ulna → Cr chain), projected on the coordinate's motion direction about a
@@ -79,6 +83,11 @@ class Subject:
     m4_kg: float
     gravity_m_s2: float
 
+    @property
+    def gravity(self) -> np.ndarray:
+        """Gravity in frame 0 (Z0 up), m/s²."""
+        return np.array([0.0, 0.0, -self.gravity_m_s2])
+
 
 def subject_from_toml(text: str) -> Subject:
     """A subject from a subject file's text (spec §8); an empty text is the paper's subject."""
@@ -142,77 +151,93 @@ def vee_skew(R: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Pose:
-    """Points (m), rotations and coordinate axes of one configuration, frame 0."""
+    """Joint centres, mass centres (m), the radius rotation and the coordinate axes of one configuration, frame 0.
+
+    ``axes`` maps each coordinate to (a point on its axis, its unit motion direction): the rotation axis
+    of an angle, the sliding direction of a length (:data:`PRISMATIC`).
+    """
 
     A: np.ndarray
     B: np.ndarray
     C: np.ndarray
     Du: np.ndarray
     Dr: np.ndarray
-    O18: np.ndarray
     E: np.ndarray
     com2: np.ndarray
     com3: np.ndarray
     com4: np.ndarray
     R07: np.ndarray
-    R019: np.ndarray
-    R0_10: np.ndarray
-    axes: dict  # coordinate -> (point on its axis, unit motion direction)
+    axes: dict
+
+
+def bone_points(p: Subject, A: np.ndarray, R03: np.ndarray, R07: np.ndarray, R015: np.ndarray) -> dict:
+    """J_A ... J_E and the mass centres (m, frame 0) from the bones' rotations and the subject's vectors (spec §3)."""
+    B = A + R03 @ p.r3_AB
+    C = A + R03 @ p.r3_AC
+    return {
+        "A": A, "B": B, "C": C,
+        "Du": C + R015 @ p.r15_CD, "Dr": B + R07 @ p.r7_BD, "E": B + R07 @ p.r7_BE,
+        "com2": A + R03 @ p.r3_2m, "com3": B + R07 @ p.r7_3m, "com4": C + R015 @ p.r15_4m,
+    }  # fmt: skip
+
+
+def frames(p: Subject, q: dict[str, float]) -> dict[str, np.ndarray]:
+    """R_0_i of the frames of both open chains (spec §2) at coordinates q (rad), keyed by i."""
+    R = {"1": Rz(q["theta1"])}
+    R["2"] = R["1"] @ Rx(q["theta2"])
+    R["3"] = R["2"] @ Rz(q["theta3"])
+    R["4"] = R["3"] @ elbow_rotation(p.r3_AB, p.r3_AC)
+    R["5"] = R["4"] @ Rx(q["theta4"])
+    R["6"] = R["5"] @ Ry(q["theta5"])
+    R["7"] = R["6"] @ Rz(q["theta6"])
+    R["14"] = R["4"] @ Rx(q["theta7"])
+    R["15"] = R["14"] @ Ry(q["theta8"])
+    R["17"] = R["15"] @ Rz(q["theta9"])
+    R["19"] = R["17"] @ Ry(q["theta10"])
+    R["9"] = R["7"] @ Rz(q["theta11"])
+    R["9'"] = R["9"] @ Rx(-np.pi / 2)  # theta12 turns about its Z
+    R["10"] = R["9'"] @ Rz(q["theta12"])
+    return R
+
+
+def slider_origin(Du: np.ndarray, R017: np.ndarray, hD_m: float) -> np.ndarray:
+    """O_18, the end of the h_D slide from J_Du along −Y17 (m, frame 0)."""
+    return Du - hD_m * R017[:, 1]
 
 
 def pose(p: Subject, q: dict[str, float]) -> Pose:
     """Forward kinematics of both open chains (spec §2) at coordinates q (rad, m)."""
-    ex, ey, ez = np.eye(3)
-    R34 = elbow_rotation(p.r3_AB, p.r3_AC)
-    R01 = Rz(q["theta1"])
-    R02 = R01 @ Rx(q["theta2"])
-    R03 = R02 @ Rz(q["theta3"])
-    R04 = R03 @ R34
-    R05 = R04 @ Rx(q["theta4"])
-    R06 = R05 @ Ry(q["theta5"])
-    R07 = R06 @ Rz(q["theta6"])
-    R014 = R04 @ Rx(q["theta7"])
-    R015 = R014 @ Ry(q["theta8"])
-    R017 = R015 @ Rz(q["theta9"])
-    R019 = R017 @ Ry(q["theta10"])
-    R09 = R07 @ Rz(q["theta11"])
-    R0_10 = R09 @ Rx(-np.pi / 2) @ Rz(q["theta12"])
-    A = np.zeros(3)
-    B = A + R03 @ p.r3_AB
-    C = A + R03 @ p.r3_AC
-    Du = C + R015 @ p.r15_CD
-    O18 = Du - q["hD"] * (R017 @ ey)
-    Dr = B + R07 @ p.r7_BD
-    E = B + R07 @ p.r7_BE
+    R = frames(p, q)
+    x = bone_points(p, np.zeros(3), R["3"], R["7"], R["15"])
+    A, B, C, Du, E = x["A"], x["B"], x["C"], x["Du"], x["E"]
+    X, Y, Z = 0, 1, 2
     axes = {
-        "theta1": (A, ez),
-        "theta2": (A, R01 @ ex),
-        "theta3": (A, R02 @ ez),
-        "theta4": (B, R04 @ ex),
-        "theta5": (B, R05 @ ey),
-        "theta6": (B, R06 @ ez),
-        "theta7": (C, R04 @ ex),
-        "theta8": (C, R014 @ ey),
-        "theta9": (Du, R015 @ ez),
-        "hD": (Du, -(R017 @ ey)),
-        "theta10": (O18, R017 @ ey),
-        "theta11": (E, R07 @ ez),
-        "theta12": (E, R09 @ Rx(-np.pi / 2) @ ez),
-        "r1x": (E, -(R0_10 @ ex)),
-        "r1y": (E, -(R0_10 @ ey)),
+        "theta1": (A, R["1"][:, Z]),
+        "theta2": (A, R["1"][:, X]),
+        "theta3": (A, R["2"][:, Z]),
+        "theta4": (B, R["4"][:, X]),
+        "theta5": (B, R["5"][:, Y]),
+        "theta6": (B, R["6"][:, Z]),
+        "theta7": (C, R["4"][:, X]),
+        "theta8": (C, R["14"][:, Y]),
+        "theta9": (Du, R["15"][:, Z]),
+        "hD": (Du, -R["17"][:, Y]),
+        "theta10": (slider_origin(Du, R["17"], q["hD"]), R["17"][:, Y]),
+        "theta11": (E, R["7"][:, Z]),
+        "theta12": (E, R["9'"][:, Z]),
+        "r1x": (E, -R["10"][:, X]),
+        "r1y": (E, -R["10"][:, Y]),
     }
-    return Pose(
-        A=A, B=B, C=C, Du=Du, Dr=Dr, O18=O18, E=E,
-        com2=A + R03 @ p.r3_2m, com3=B + R07 @ p.r7_3m, com4=C + R015 @ p.r15_4m,
-        R07=R07, R019=R019, R0_10=R0_10, axes=axes,
-    )  # fmt: skip
+    return Pose(**x, R07=R["7"], axes=axes)
 
 
 def closure(p: Subject, q: dict[str, float], r1z_m: float) -> np.ndarray:
     """The 12 loop-closure residuals (m, and sin of the rotation error): loop 2 then loop 1."""
-    P = pose(p, q)
+    R = frames(p, q)
+    x = bone_points(p, np.zeros(3), R["3"], R["7"], R["15"])
+    O18 = slider_origin(x["Du"], R["17"], q["hD"])
     r1 = np.array([q["r1x"], q["r1y"], r1z_m])
-    return np.concatenate([P.O18 - P.Dr, vee_skew(P.R07.T @ P.R019), P.E - r1, vee_skew(P.R0_10)])
+    return np.concatenate([O18 - x["Dr"], vee_skew(R["7"].T @ R["19"]), x["E"] - r1, vee_skew(R["10"])])
 
 
 def solve_closure(
@@ -259,9 +284,22 @@ def _block(i: int) -> slice:
     return slice(3 * i, 3 * i + 3)
 
 
-def equilibrium(p: Subject, P: Pose, Fd_N, Td7_Nm, k: float) -> tuple[np.ndarray, np.ndarray]:
-    """The 18 equilibrium equations (spec eqs. 3-8) as M x = b, x = (F12, T12, F32, T32, ..., F13, T13)."""
-    g = np.array([0.0, 0.0, -p.gravity_m_s2])
+EQUATIONS = ("humerus_F", "humerus_T", "ulna_F", "ulna_T", "radius_F", "radius_T")
+"""The rows of :func:`equilibrium`, three each: forces, and moments about J_A, J_C, J_B."""
+
+
+def wrench_columns(joints=JOINTS) -> list[str]:
+    """CSV column names F12x_N ... T13z_Nm (spec §7), in order."""
+    return [f"{k}{j}{a}_{'N' if k == 'F' else 'Nm'}" for j in joints for k in "FT" for a in "xyz"]
+
+
+def equilibrium(p: Subject, P: Pose, Fd_N, Td7_Nm, k: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """The 18 equilibrium equations (spec eqs. 3-8) as M x = b, x = (F12, T12, F32, T32, ..., F13, T13).
+
+    Rows in :data:`EQUATIONS` order; F_ij is what link i exerts on link j (N, N·m), the load F_d, T_d
+    (T_d given in frame 7) scaled by k.
+    """
+    g = p.gravity
     Fd = k * np.asarray(Fd_N, float)
     Td = k * (P.R07 @ np.asarray(Td7_Nm, float))
     F12, T12, F32, T32, F42, T42, F43, T43, F13, T13 = range(10)
@@ -290,6 +328,12 @@ def equilibrium(p: Subject, P: Pose, Fd_N, Td7_Nm, k: float) -> tuple[np.ndarray
     put(5, F43, skew(P.Dr - P.B)), put(5, F13, skew(P.E - P.B))
     b[_block(5)] = -Td - np.cross(P.E - P.B, Fd) - np.cross(P.com3 - P.B, p.m3_kg * g)
     return M, b
+
+
+def potential(p: Subject, P: Pose, Fd_N) -> float:
+    """-sum_i m_i g·c_i - F_d·J_E (J): the translational part of the potential of gravity and the load."""
+    g = p.gravity
+    return float(-(p.m2_kg * g @ P.com2 + p.m3_kg * g @ P.com3 + p.m4_kg * g @ P.com4) - np.asarray(Fd_N, float) @ P.E)
 
 
 def generalized_force_rows(P: Pose) -> dict[str, np.ndarray]:

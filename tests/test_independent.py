@@ -25,7 +25,7 @@ pytestmark = pytest.mark.slow
 TOL = 1e-6  # deg, mm, N, N·m
 HD_MAX_M = 10e-3  # the anatomical branch keeps h_D within some mm (paper subject: -3.3 to 4.0 mm)
 ANGLES = tuple(f"theta{i}" for i in range(1, 13))
-WRENCH = [f"{k}{j}{a}_{'N' if k == 'F' else 'Nm'}" for j in ind.JOINTS for k in "FT" for a in "xyz"]
+WRENCH = ind.wrench_columns()
 LOAD = ("Fdx_N", "Fdy_N", "Fdz_N", "Tdx_Nm", "Tdy_Nm", "Tdz_Nm")
 DATA = Path(__file__).resolve().parents[1] / "limbmodel" / "data"
 
