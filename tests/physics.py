@@ -1,9 +1,11 @@
-"""Independent statics of the limb, written straight from MODEL_SPEC §5 in numpy.
+"""The package's configurations, fed to the tests' independent statics (``independent.py``).
 
-Shared by ``test_statics.py`` and ``test_sharing.py`` so the equations are written once.
-Only Pinocchio's joint placements (rotations R_0_3, R_0_7, R_0_15 and joint axes) are read
-from the model; the moment arms, mass centres and equilibrium equations are built here
-from :mod:`limbmodel.model.params`. Every vector is in frame 0, SI units.
+Shared by ``test_statics.py``, ``test_sharing.py`` and ``test_dynamics.py``. Only Pinocchio's joint
+placements are read from the model: the bone rotations R_0_3, R_0_7, R_0_15 (which, with the subject's
+vectors, place the joint and mass centres by :func:`independent.bone_points`) and each coordinate's axis
+(its joint's Jacobian column). The equilibrium equations, the frictionless conditions and the potential
+are :mod:`independent`'s, with masses, vectors and gravity from ``limb.params``. Every vector is in
+frame 0, SI units.
 
 Sign convention for generalized forces: for coordinate q_i of a joint between a parent
 body P and a child body C (parent = closer to the ground in the URDF tree), the
@@ -17,39 +19,18 @@ robot load, the latter held constant in frame 0).
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 
+import independent as ind
 import numpy as np
 import pinocchio as pin
+from independent import EQUATIONS, JOINTS, PRISMATIC, Pose
 
 from limbmodel.model.limb import LimbModel
+from limbmodel.model.params import LimbParameters
 from limbmodel.names import COORDINATES, INPUTS
 from limbmodel.physics.kinematics import DisplacementSolver, Motion, SolverSettings
 from limbmodel.status import Status
 
-# Coordinate -> (joint of the paper whose wrench it carries, sign of the parent->child wrench).
-# F_ij is what link i exerts on link j. S chain: ground (1) -> humerus (2); elbow spherical:
-# humerus (2) -> radius (3), parent->child wrench = F23 = -F32; universal: humerus -> ulna, -F42;
-# Cr chain: ulna (4) -> radius (3), +F43 (about J_Dr); F_R chain: radius (3) -> ground (1), -F13.
-COORDINATE_JOINT: dict[str, tuple[str, float]] = {
-    "theta1": ("12", 1.0),
-    "theta2": ("12", 1.0),
-    "theta3": ("12", 1.0),
-    "theta4": ("32", -1.0),
-    "theta5": ("32", -1.0),
-    "theta6": ("32", -1.0),
-    "theta7": ("42", -1.0),
-    "theta8": ("42", -1.0),
-    "theta9": ("43", 1.0),
-    "hD": ("43", 1.0),
-    "theta10": ("43", 1.0),
-    "theta11": ("13", -1.0),
-    "theta12": ("13", -1.0),
-    "r1x": ("13", -1.0),
-    "r1y": ("13", -1.0),
-}
-
-WRENCH_COLUMNS_JOINTS = ("12", "32", "42", "43", "13")
 TOL = 1e-9  # N, N·m: the tolerance of every equilibrium / frictionless check
 
 
@@ -64,103 +45,15 @@ def tolerance(mag: float, closure: float = 0.0) -> float:
     return TOL + (1e-13 + closure) * mag
 
 
-def wrench_columns(joints=WRENCH_COLUMNS_JOINTS) -> list[str]:
-    """CSV column names F12x_N ... T13z_Nm (spec §7), in order."""
-    return [f"{k}{j}{a}_{'N' if k == 'F' else 'Nm'}" for j in joints for k in "FT" for a in "xyz"]
-
-
-@dataclass
-class Geometry:
-    """Points (m) and rotations of one configuration, in frame 0 (spec §2-3)."""
-
-    A: np.ndarray
-    B: np.ndarray
-    C: np.ndarray
-    Du: np.ndarray
-    Dr: np.ndarray
-    E: np.ndarray
-    com2: np.ndarray
-    com3: np.ndarray
-    com4: np.ndarray
-    R03: np.ndarray
-    R07: np.ndarray
-    R015: np.ndarray
-
-
-def geometry(limb: LimbModel, q: np.ndarray) -> Geometry:
-    """Joint centres and mass centres from the body rotations and the paper's vectors."""
-    model, data = limb.model, limb.data
-    pin.forwardKinematics(model, data, q)
-    p = limb.params
-    jid = model.getJointId
-    R03 = data.oMi[jid("theta3")].rotation.copy()
-    R07 = data.oMi[jid("theta6")].rotation.copy()
-    R015 = data.oMi[jid("theta8")].rotation.copy()
-    A = data.oMi[jid("theta1")].translation.copy()
-    B = A + R03 @ p.r3_AB
-    C = A + R03 @ p.r3_AC
-    return Geometry(
-        A=A,
-        B=B,
-        C=C,
-        Du=C + R015 @ p.r15_CD,
-        Dr=B + R07 @ p.r7_BD,
-        E=B + R07 @ p.r7_BE,
-        com2=A + R03 @ p.r3_2m,
-        com3=B + R07 @ p.r7_3m,
-        com4=C + R015 @ p.r15_4m,
-        R03=R03,
-        R07=R07,
-        R015=R015,
+def subject(params: LimbParameters) -> ind.Subject:
+    """The package's subject (bone vectors, segment masses, gravity) as :class:`independent.Subject`."""
+    return ind.Subject(
+        **{name: np.asarray(getattr(params, name), float) for name in ind.PAPER_POINTS_MM},
+        m2_kg=params.m2_kg,
+        m3_kg=params.m3_kg,
+        m4_kg=params.m4_kg,
+        gravity_m_s2=params.gravity_m_s2,
     )
-
-
-def wrenches_from_frame(frame: np.ndarray, joints=WRENCH_COLUMNS_JOINTS) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """{'12': (F, T), ...} from a (n_joints, 6) array of (F, T) rows."""
-    return {j: (np.asarray(frame[k, :3], float), np.asarray(frame[k, 3:], float)) for k, j in enumerate(joints)}
-
-
-def wrenches_from_vector(x: np.ndarray, joints=("12", "32", "42", "43")) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """{'12': (F, T), ...} from the QP vector x (F12, T12, F32, T32, ...)."""
-    return wrenches_from_frame(np.asarray(x, float).reshape(len(joints), 6), joints)
-
-
-def equilibrium_residuals(
-    limb: LimbModel, q: np.ndarray, w: dict, Fd_N: np.ndarray, Td7_Nm: np.ndarray
-) -> dict[str, np.ndarray]:
-    """Residuals (N, N·m) of spec eqs. (3)-(8); F13 = T13 = 0 when '13' is absent (eqs. 25-26).
-
-    Keys: humerus_F, humerus_T (about J_A), ulna_F, ulna_T (about J_C), radius_F, radius_T (about J_B).
-    """
-    p = limb.params
-    g = np.array([0.0, 0.0, -9.81])
-    m2, m3, m4 = p.m2_kg, p.m3_kg, p.m4_kg
-    G = geometry(limb, q)
-    Fd = np.asarray(Fd_N, float)
-    Td = G.R07 @ np.asarray(Td7_Nm, float)
-    F12, T12 = w["12"]
-    F32, T32 = w["32"]
-    F42, T42 = w["42"]
-    F43, T43 = w["43"]
-    F13, T13 = w.get("13", (np.zeros(3), np.zeros(3)))
-    x = np.cross
-    return {
-        "humerus_F": F12 + F32 + F42 + m2 * g,
-        "humerus_T": T12 + T32 + T42 + x(G.B - G.A, F32) + x(G.C - G.A, F42) + x(G.com2 - G.A, m2 * g),
-        "ulna_F": -F42 - F43 + m4 * g,
-        "ulna_T": -T42 - T43 - x(G.Dr - G.C, F43) + x(G.com4 - G.C, m4 * g),
-        "radius_F": -F32 + F43 + F13 + Fd + m3 * g,
-        "radius_T": -T32 + T43 + T13 + Td + x(G.Dr - G.B, F43) + x(G.E - G.B, F13 + Fd) + x(G.com3 - G.B, m3 * g),
-    }
-
-
-def max_equilibrium_residual(limb, q, w, Fd_N, Td7_Nm) -> float:
-    """Largest absolute component of :func:`equilibrium_residuals`."""
-    return max(float(np.max(np.abs(r))) for r in equilibrium_residuals(limb, q, w, Fd_N, Td7_Nm).values())
-
-
-MOMENT_POINT = {"12": "A", "32": "B", "42": "C", "43": "Dr", "13": "E"}
-"""The point each joint torque is taken about (spec §5)."""
 
 
 def coordinate_axes(limb: LimbModel, q: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -180,49 +73,101 @@ def coordinate_axes(limb: LimbModel, q: np.ndarray) -> dict[str, tuple[np.ndarra
     return out
 
 
+def pose(limb: LimbModel, q: np.ndarray) -> Pose:
+    """The configuration q placed by Pinocchio: bone rotations and coordinate axes from its joints.
+
+    Each axis is the coordinate's motion direction: the linear column of a prismatic joint, the angular
+    column of a revolute one; the other column must vanish (checked here, to 1e-12).
+    """
+    axes = {}
+    for name, (point, lin, ang) in coordinate_axes(limb, q).items():  # runs forwardKinematics at q
+        direction, other = (lin, ang) if name in PRISMATIC else (ang, lin)
+        assert np.linalg.norm(other) <= 1e-12, (name, lin, ang)
+        axes[name] = (point, direction)
+    oMi, jid = limb.data.oMi, limb.model.getJointId
+    R03, R07, R015 = (oMi[jid(j)].rotation.copy() for j in ("theta3", "theta6", "theta8"))  # humerus, radius, ulna
+    points = ind.bone_points(subject(limb.params), oMi[jid("theta1")].translation.copy(), R03, R07, R015)
+    return Pose(**points, R07=R07, axes=axes)
+
+
+def wrenches_from_frame(frame: np.ndarray, joints=JOINTS) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """{'12': (F, T), ...} from a (n_joints, 6) array of (F, T) rows."""
+    return {j: (np.asarray(frame[k, :3], float), np.asarray(frame[k, 3:], float)) for k, j in enumerate(joints)}
+
+
+def wrenches_from_vector(x: np.ndarray, joints=("12", "32", "42", "43")) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """{'12': (F, T), ...} from the QP vector x (F12, T12, F32, T32, ...)."""
+    return wrenches_from_frame(np.asarray(x, float).reshape(len(joints), 6), joints)
+
+
+def wrench_vector(w: dict) -> np.ndarray:
+    """x (30,) = (F12, T12, ..., F13, T13) of :func:`independent.equilibrium`; a joint absent from w is 0."""
+    zero = (np.zeros(3), np.zeros(3))
+    return np.concatenate([np.concatenate(w.get(j, zero)) for j in JOINTS]).astype(float)
+
+
+def equilibrium_system(limb: LimbModel, q: np.ndarray, Fd_N, Td7_Nm) -> tuple[np.ndarray, np.ndarray]:
+    """(M (18, 30), b) of :func:`independent.equilibrium` at Pinocchio's placement of q, the package's subject."""
+    return ind.equilibrium(subject(limb.params), pose(limb, q), Fd_N, Td7_Nm)
+
+
+def equilibrium_residuals(
+    limb: LimbModel, q: np.ndarray, w: dict, Fd_N: np.ndarray, Td7_Nm: np.ndarray
+) -> dict[str, np.ndarray]:
+    """Residuals M x - b (N, N·m) of spec eqs. (3)-(8) at q; F13 = T13 = 0 when '13' is absent (eqs. 25-26).
+
+    Keys: humerus_F, humerus_T (about J_A), ulna_F, ulna_T (about J_C), radius_F, radius_T (about J_B).
+    """
+    M, b = equilibrium_system(limb, q, Fd_N, Td7_Nm)
+    return dict(zip(EQUATIONS, (M @ wrench_vector(w) - b).reshape(6, 3), strict=True))
+
+
+def max_equilibrium_residual(limb, q, w, Fd_N, Td7_Nm) -> float:
+    """Largest absolute component of :func:`equilibrium_residuals`."""
+    return max(float(np.max(np.abs(r))) for r in equilibrium_residuals(limb, q, w, Fd_N, Td7_Nm).values())
+
+
 def generalized_forces(limb: LimbModel, q: np.ndarray, w: dict) -> dict[str, float]:
-    """Generalized force of the joint wrenches along every coordinate (spec eqs. 9-23).
+    """Generalized force of the joint wrenches along every coordinate (spec eqs. 9-23), at Pinocchio's axes.
 
     The parent->child wrench of the coordinate's joint, with its torque carried from the
-    joint's moment point to the coordinate's own axis point, projected on its direction.
-    E.g. theta9: (T43 + (J_Dr - J_Du) x F43)·Z16; hD: F43·(-Y17); r1x: -F13·(-X10).
+    joint's moment point to the coordinate's own axis point, projected on its direction
+    (:func:`independent.generalized_force_rows`).
     """
-    G = geometry(limb, q)
-    axes = coordinate_axes(limb, q)
-    zero = (np.zeros(3), np.zeros(3))
-    out = {}
-    for name, (joint, sign) in COORDINATE_JOINT.items():
-        F, T = w.get(joint, zero)
-        point, lin, ang = axes[name]
-        c = getattr(G, MOMENT_POINT[joint])
-        t_axis = T + np.cross(c - point, F)
-        out[name] = sign * float(lin @ F + ang @ t_axis)
-    return out
-
-
-def rotz(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def rotx(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    x = wrench_vector(w)
+    return {name: float(row @ x) for name, row in ind.generalized_force_rows(pose(limb, q)).items()}
 
 
 def potential_terms(limb: LimbModel, q: np.ndarray, Fd_N: np.ndarray) -> tuple[float, np.ndarray]:
     """(-sum m_i g·c_i - F_d·J_E, R_0_7) at q: the translational part of V and the radius rotation."""
-    p = limb.params
-    g = np.array([0.0, 0.0, -9.81])
-    G = geometry(limb, q)
-    v = -(p.m2_kg * g @ G.com2 + p.m3_kg * g @ G.com3 + p.m4_kg * g @ G.com4) - np.asarray(Fd_N, float) @ G.E
-    return float(v), G.R07
+    P = pose(limb, q)
+    return ind.potential(subject(limb.params), P, Fd_N), P.R07
 
 
-def stacked_equilibrium(res: dict[str, np.ndarray]) -> np.ndarray:
-    """The 18 residuals in the order humerus F, T; ulna F, T; radius F, T."""
-    keys = ("humerus_F", "humerus_T", "ulna_F", "ulna_T", "radius_F", "radius_T")
-    return np.concatenate([res[k] for k in keys])
+BONES = {"humerus": ("theta3", "A"), "radius": ("theta6", "B"), "ulna": ("theta8", "C")}
+"""Each bone: the joint whose body carries its inertia, and the point its moment residual is about."""
+
+
+def inertial_wrenches(limb: LimbModel, q, v, a) -> dict[str, np.ndarray]:
+    """Each bone's rate of momentum, frame 0: m a_com and, about the residual's point P,
+    I_c α + ω × I_c ω + (c - P) × m a_com (N, N·m). From Pinocchio's body velocity and
+    spatial acceleration (frame of the joint, about its origin) and the model's inertias."""
+    model, data = limb.model, limb.data
+    P = pose(limb, q)
+    pin.forwardKinematics(model, data, q, v, a)
+    out = {}
+    for bone, (joint, point) in BONES.items():
+        jid = model.getJointId(joint)
+        inertia, R = model.inertias[jid], data.oMi[jid].rotation
+        m, c, Ic = inertia.mass, inertia.lever, inertia.inertia  # about the mass centre, joint frame
+        w, v_o = data.v[jid].angular, data.v[jid].linear
+        alpha, a_o = data.a[jid].angular, data.a[jid].linear + np.cross(w, v_o)  # classical origin acceleration
+        a_c = a_o + np.cross(alpha, c) + np.cross(w, np.cross(w, c))
+        com = data.oMi[jid].translation + R @ c
+        force = m * R @ a_c
+        moment = R @ (Ic @ alpha + np.cross(w, Ic @ w)) + np.cross(com - getattr(P, point), force)
+        out[f"{bone}_F"], out[f"{bone}_T"] = force, moment
+    return out
 
 
 def sub_motion(motion: Motion, rows) -> Motion:

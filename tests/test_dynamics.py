@@ -21,7 +21,6 @@ import physics as ph
 import pinocchio as pin
 import pytest
 from test_cli import DEMO, HEADER, assert_bad_input, assert_status_consistent, read_result, run, write_trial
-from test_statics import inertial_wrenches
 
 from limbmodel.errors import InvalidParameterError
 from limbmodel.io.files import planned_files
@@ -370,7 +369,7 @@ def test_dynamic_multi_actuator_satisfies_newton_euler(limb, brisk, brisk_trial)
         q, v, a = brisk.motion.q[k], brisk.rates.velocity[k], brisk.rates.acceleration[k]
         w = {j: (multi.wrenches.force_N[j][k], multi.wrenches.torque_Nm[j][k]) for j in multi.wrenches.joints}
         residuals = ph.equilibrium_residuals(limb, q, w, brisk_trial.Fd_N[k], brisk_trial.Td7_Nm[k])
-        expected = inertial_wrenches(limb, q, v, a)
+        expected = ph.inertial_wrenches(limb, q, v, a)
         for key, res in residuals.items():
             assert np.abs(res - expected[key]).max() <= 1e-9, (k, key, res - expected[key])
 

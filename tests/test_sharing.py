@@ -1,10 +1,10 @@
 """Multi-actuator load-sharing QP (spec §5, eqs. 24-26): golden values, KKT, equilibrium, robustness, dynamics.
 
-The QP is built from Pinocchio (x = x0 + N y); every check here writes the equilibrium
-independently, from ``physics.py``: the 18 equations as A x + c = 0, obtained by
-evaluating its residuals at x = 0 and at the unit vectors. Optimality is checked without
-the solver's multipliers (feasibility and a vanishing reduced gradient Zᵀ H x, Z a
-null-space basis of A), against the exact KKT solution and, with bounds, against SciPy.
+The QP is built from Pinocchio (x = x0 + N y); every check here takes the equilibrium
+independently, from ``independent.py`` at Pinocchio's configuration (``physics.py``): the 18
+equations as A x = b. Optimality is checked without the solver's multipliers (feasibility and
+a vanishing reduced gradient Zᵀ H x, Z a null-space basis of A), against the exact KKT solution
+and, with bounds, against SciPy.
 """
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ from __future__ import annotations
 import dataclasses
 import time
 
+import independent as ind
 import numpy as np
 import physics as ph
-import pinocchio as pin
 import pytest
 import scipy.linalg
 import scipy.optimize
@@ -38,7 +38,7 @@ from limbmodel.status import Status
 
 N_DEMO = 889
 TOL = ph.TOL
-COLUMNS = ph.wrench_columns(MULTI_ACTUATOR_JOINTS)
+COLUMNS = ind.wrench_columns(MULTI_ACTUATOR_JOINTS)
 
 frames = st.integers(0, N_DEMO - 1)
 vectors24 = st.lists(st.floats(-100.0, 100.0), min_size=24, max_size=24).map(np.array)
@@ -66,16 +66,9 @@ def spec_objective(x: np.ndarray, w: SharingWeights) -> float:
 
 
 def spec_equalities(limb, q, Fd, Td7) -> tuple[np.ndarray, np.ndarray]:
-    """(A (18, 24), b) with A x = b exactly eqs. (3)-(6), (25)-(26), from the independent ``physics.py``."""
-    Fd, Td7 = np.asarray(Fd, float), np.asarray(Td7, float)
-
-    def residual(x, Fd, Td7):
-        return ph.stacked_equilibrium(ph.equilibrium_residuals(limb, q, ph.wrenches_from_vector(x), Fd, Td7))
-
-    zero = np.zeros(3)  # A does not depend on the load; without it, its columns carry no cancellation error
-    c0 = residual(np.zeros(24), zero, zero)
-    A = np.column_stack([residual(e, zero, zero) - c0 for e in np.eye(24)])
-    return A, -residual(np.zeros(24), Fd, Td7)
+    """(A (18, 24), b) with A x = b exactly eqs. (3)-(6), (25)-(26), from ``independent.py``."""
+    M, b = ph.equilibrium_system(limb, q, Fd, Td7)
+    return M[:, :24], b  # F13 = T13 = 0
 
 
 def kkt_solution(H, A, b, extra=None):
@@ -90,31 +83,10 @@ def kkt_solution(H, A, b, extra=None):
 
 
 def newton_euler_residuals(limb, q, v, a, w, Fd, Td7) -> dict[str, np.ndarray]:
-    """Static residuals of ``physics.py`` minus each bone's inertial wrench, from Pinocchio's body motion.
-
-    Sum of forces = m a_c; sum of moments about the joint centre P = I_c α + ω × I_c ω + (c - P) × m a_c,
-    with ω, α, a_c (classical) in frame 0 from ``data.v``/``data.a`` and the model's inertias.
-    """
-    model, data = limb.model, limb.data
+    """Static residuals of ``physics.py`` minus each bone's inertial wrench (``physics.inertial_wrenches``)."""
     res = ph.equilibrium_residuals(limb, q, w, Fd, Td7)
-    G = ph.geometry(limb, q)
-    pin.forwardKinematics(model, data, q, v, a)
-    out = {}
-    for bone, joint, point in (("humerus", "theta3", G.A), ("radius", "theta6", G.B), ("ulna", "theta8", G.C)):
-        jid = model.getJointId(joint)
-        inertia, R = model.inertias[jid], data.oMi[jid].rotation
-        vel, acc = data.v[jid], data.a[jid]
-        w_b, v_b, alpha_b, a_b = vel.angular, vel.linear, acc.angular, acc.linear
-        c = inertia.lever
-        a_com = R @ (a_b + np.cross(alpha_b, c) + np.cross(w_b, v_b + np.cross(w_b, c)))
-        I0, omega, alpha = R @ inertia.inertia @ R.T, R @ w_b, R @ alpha_b
-        com = data.oMi[jid].translation + R @ c
-        m = inertia.mass
-        out[f"{bone}_F"] = res[f"{bone}_F"] - m * a_com
-        out[f"{bone}_T"] = res[f"{bone}_T"] - (
-            I0 @ alpha + np.cross(omega, I0 @ omega) + np.cross(com - point, m * a_com)
-        )
-    return out
+    inertial = ph.inertial_wrenches(limb, q, v, a)
+    return {key: r - inertial[key] for key, r in res.items()}
 
 
 @pytest.fixture(scope="module")
@@ -232,7 +204,7 @@ def test_equilibrium_body_by_body(limb, demo_motion, demo_trial, x_default):
 def test_total_ground_force_is_fixed_by_gravity_and_load(limb, multi_default, demo_trial):
     """Summing the three bodies: F12 = -F_d - (m2 + m3 + m4) g, whatever the weights."""
     p = limb.params
-    expected = -demo_trial.Fd_N - (p.m2_kg + p.m3_kg + p.m4_kg) * np.array([0.0, 0.0, -9.81])
+    expected = -demo_trial.Fd_N - (p.m2_kg + p.m3_kg + p.m4_kg) * p.gravity
     np.testing.assert_allclose(multi_default.wrenches.force_N["12"], expected, atol=TOL)
 
 
@@ -247,7 +219,7 @@ def test_pinocchio_statics_reproduces_qp_wrenches(limb, demo_motion, demo_trial,
     """
     q, Fd, Td7 = demo_motion.q[k], demo_trial.Fd_N[k], demo_trial.Td7_Nm[k]
     w = ph.wrenches_from_vector(x_default[k])
-    R07 = ph.geometry(limb, q).R07
+    R07 = ph.pose(limb, q).R07
     F43, T43 = w["43"]
     lam = np.zeros(12)
     lam[6:9], lam[9:12] = -R07.T @ F43, -R07.T @ T43
@@ -282,7 +254,7 @@ def test_solution_affine_in_load_scale(limb, demo_motion, demo_trial, x_default)
         assert np.all(r.status == "ok")
         x[k] = x_matrix(r)
         p = limb.params
-        f12 = -k * demo_trial.Fd_N - (p.m2_kg + p.m3_kg + p.m4_kg) * np.array([0.0, 0.0, -9.81])
+        f12 = -k * demo_trial.Fd_N - (p.m2_kg + p.m3_kg + p.m4_kg) * p.gravity
         np.testing.assert_allclose(r.wrenches.force_N["12"], f12, atol=TOL)
     assert np.abs(x[1.5] - 0.5 * (x[1.0] + x[2.0])).max() <= 1e-8
     assert np.abs(x[2.0] - 2 * x[1.0]).max() > 1.0  # not proportional

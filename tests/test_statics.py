@@ -1,6 +1,7 @@
 """Three-actuator force analysis (spec §5): golden values, equilibrium, frictionless joints, virtual work.
 
-The physics is checked against equations written out independently in ``physics.py``.
+The physics is checked against equations written out independently in ``independent.py``, evaluated
+at Pinocchio's configurations by ``physics.py``.
 Generalized-force sign convention (that of ``pinocchio.rnea`` and of the reported efforts):
 tau_i is the generalized force the parent side of coordinate i's joint exerts on the child side,
 so that tau_i = dV/dq_i along the closed-loop motion with the other two actuators locked, where
@@ -15,6 +16,7 @@ import dataclasses
 import itertools
 import warnings
 
+import independent as ind
 import numpy as np
 import physics as ph
 import pinocchio as pin
@@ -37,7 +39,7 @@ from limbmodel.status import Status
 
 N_DEMO = 889
 TOL = ph.TOL  # N, N·m
-COLUMNS = ph.wrench_columns()
+COLUMNS = ind.wrench_columns()
 SUBSETS = list(itertools.combinations(COORDINATES, 3))
 SINGULAR_TIMES_S = (4.94, 8.38)
 SINGULAR_THETA11_DEG = -69.2
@@ -221,14 +223,13 @@ def test_frictionless_default_actuators_demo(limb, demo_motion, demo_trial, defa
 def test_frictionless_axes_pass_through_joint_centres(limb, demo_motion):
     """The axes of spec eqs. (9)-(23): every axis through its joint centre, theta9's through J_Du."""
     q = demo_motion.q[300]
-    G = ph.geometry(limb, q)
+    G = ph.pose(limb, q)
     axes = ph.coordinate_axes(limb, q)
-    centre = {"12": G.A, "32": G.B, "42": G.C, "43": G.Dr, "13": G.E}
-    for name, (joint, _) in ph.COORDINATE_JOINT.items():
+    for name, (joint, _) in ind.COORDINATE_JOINT.items():
         point, lin, ang = axes[name]
         assert np.linalg.norm(lin) + np.linalg.norm(ang) == pytest.approx(1.0, abs=1e-12)
         if np.linalg.norm(ang) > 0.5:  # revolute: the axis line contains the joint centre
-            expected = G.Du if name == "theta9" else centre[joint]
+            expected = G.Du if name == "theta9" else getattr(G, ind.MOMENT_POINT[joint])
             assert np.linalg.norm(np.cross(point - expected, ang)) < 1e-9, name  # closed to 1e-10
     # Loop 1: frame 10 parallel to frame 0, so the r1x, r1y slides run along -X0, -Y0 (the chain's direction).
     np.testing.assert_allclose(axes["r1x"][1], [-1, 0, 0], atol=1e-10)
@@ -282,7 +283,7 @@ def virtual_work_efforts(limb, q, Fd, Td7, actuators, h=1e-6):
     """
     solver = DisplacementSolver(limb, actuators, SolverSettings(tolerance=1e-13))
     idx = limb.indices(actuators)
-    Td0 = ph.geometry(limb, q).R07 @ Td7
+    Td0 = ph.pose(limb, q).R07 @ Td7
 
     def central(i, step):
         v, rot = [], []
@@ -619,39 +620,13 @@ def test_bad_rates_shape_raises(limb, demo_motion, demo_trial, kwargs):
         three_actuator(limb, ph.sub_motion(demo_motion, rows), demo_trial.Fd_N[rows], demo_trial.Td7_Nm[rows], **kwargs)
 
 
-BONES = {"humerus": ("theta3", "A"), "radius": ("theta6", "B"), "ulna": ("theta8", "C")}
-"""Each bone: the joint whose body carries its inertia, and the point its moment residual is about."""
-
-
-def inertial_wrenches(limb, q, v, a) -> dict[str, np.ndarray]:
-    """Each bone's rate of momentum, frame 0: m a_com and, about the residual's point P,
-    I_c α + ω × I_c ω + (c - P) × m a_com (N, N·m). From Pinocchio's body velocity and
-    spatial acceleration (frame of the joint, about its origin) and the model's inertias."""
-    model, data = limb.model, limb.data
-    pin.forwardKinematics(model, data, q, v, a)
-    G = ph.geometry(limb, q)
-    out = {}
-    for bone, (joint, point) in BONES.items():
-        jid = model.getJointId(joint)
-        inertia, R = model.inertias[jid], data.oMi[jid].rotation
-        m, c, Ic = inertia.mass, inertia.lever, inertia.inertia  # about the mass centre, joint frame
-        w, v_o = data.v[jid].angular, data.v[jid].linear
-        alpha, a_o = data.a[jid].angular, data.a[jid].linear + np.cross(w, v_o)  # classical origin acceleration
-        a_c = a_o + np.cross(alpha, c) + np.cross(w, np.cross(w, c))
-        com = data.oMi[jid].translation + R @ c
-        force = m * R @ a_c
-        moment = R @ (Ic @ alpha + np.cross(w, Ic @ w)) + np.cross(com - getattr(G, point), force)
-        out[f"{bone}_F"], out[f"{bone}_T"] = force, moment
-    return out
-
-
 def test_inertia_sits_on_the_three_bones(limb):
     model = limb.model
-    bones = {model.getJointId(j) for j, _ in BONES.values()}
+    bones = {model.getJointId(j) for j, _ in ph.BONES.values()}
     masses = {jid: model.inertias[jid].mass for jid in range(model.njoints)}
     assert sum(m for jid, m in masses.items() if jid not in bones) == 0.0
     p = limb.params
-    assert [masses[model.getJointId(j)] for j, _ in BONES.values()] == pytest.approx([p.m2_kg, p.m3_kg, p.m4_kg])
+    assert [masses[model.getJointId(j)] for j, _ in ph.BONES.values()] == pytest.approx([p.m2_kg, p.m3_kg, p.m4_kg])
 
 
 @settings(deadline=None, max_examples=15)
@@ -671,7 +646,7 @@ def test_newton_euler_random_closed_configurations(limb, demo_motion, k, d, load
     assume(cond < DEFAULT_SINGULAR_COND)
     w = ph.wrenches_from_frame(out)
     mag = np.abs(out).max()
-    expected = inertial_wrenches(limb, q, v, a)
+    expected = ph.inertial_wrenches(limb, q, v, a)
     assert max(np.abs(x).max() for x in expected.values()) > 0.1  # the inertial terms are not negligible
     residuals = ph.equilibrium_residuals(limb, q, w, Fd, Td7)  # sum of wrenches on each bone, gravity included
     for key, res in residuals.items():
