@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import independent as ind
 import mujoco
 import numpy as np
 import pinocchio as pin
@@ -30,60 +31,17 @@ BODIES = ("humerus", "radius", "ulna", "loop1_robot", "loop2_ulna", "loop2_radiu
 MASSIVE = {"humerus": "theta3", "radius": "theta6", "ulna": "theta8"}  # link -> the joint that carries it
 
 
-def _mm(x: float, y: float, z: float) -> np.ndarray:
-    return np.array([x, y, z]) * 1e-3
-
-
-# MODEL_SPEC §3, in the frame named by the prefix.
-R3_AB = _mm(23.85, 25.19, -297.21)
-R3_AC = _mm(0.81, 25.18, -303.29)
-R3_2M = _mm(-5.47, 8.88, -125.73)
-R7_BD = _mm(-18.34, -0.34, -278.11)
-R7_BE = _mm(16.65, 6.33, -283.46)
-R7_3M = _mm(-6.12, 9.79, -152.91)
-R15_CD = _mm(-19.63, -0.35, -282.94)
-R15_4M = _mm(7.08, -12.51, -89.33)
-OPERATOR_MASS_KG = 75.0
+PAPER_SUBJECT = ind.subject_from_toml("")  # the spec's numbers (§3), typed in once, in tests/independent.py
+R3_AB, R3_AC, R3_2M = PAPER_SUBJECT.r3_AB, PAPER_SUBJECT.r3_AC, PAPER_SUBJECT.r3_2m
+R7_BE, R7_3M, R15_4M = PAPER_SUBJECT.r7_BE, PAPER_SUBJECT.r7_3m, PAPER_SUBJECT.r15_4m
 SEGMENTS = {  # link -> (mass in kg, mass centre in the link frame)
-    "humerus": (0.028 * OPERATOR_MASS_KG, R3_2M),
-    "radius": (0.5 * 0.016 * OPERATOR_MASS_KG, R7_3M),
-    "ulna": (0.5 * 0.016 * OPERATOR_MASS_KG, R15_4M),
+    "humerus": (PAPER_SUBJECT.m2_kg, R3_2M),
+    "radius": (PAPER_SUBJECT.m3_kg, R7_3M),
+    "ulna": (PAPER_SUBJECT.m4_kg, R15_4M),
 }
 
 
 # ---------------------------------------------------------------- rotations
-
-
-def skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def rot(axis: str, angle: float) -> np.ndarray:
-    """Elementary rotation about the x, y or z axis (Rodrigues on a unit axis)."""
-    k = skew(np.eye(3)["xyz".index(axis)])
-    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * k @ k
-
-
-def Rx(angle: float) -> np.ndarray:
-    return rot("x", angle)
-
-
-def Ry(angle: float) -> np.ndarray:
-    return rot("y", angle)
-
-
-def Rz(angle: float) -> np.ndarray:
-    return rot("z", angle)
-
-
-def smallest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The rotation of least angle that takes unit vector a onto unit vector b (Rodrigues; a != -b)."""
-    axis = np.cross(a, b)
-    s, c = np.linalg.norm(axis), float(a @ b)
-    if s == 0.0:
-        return np.eye(3)
-    k = skew(axis / s)
-    return np.eye(3) + s * k + (1.0 - c) * k @ k
 
 
 def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
@@ -254,31 +212,22 @@ def test_forward_kinematics_comparison_is_sensitive(pin_model, mj_model):
 
 def elbow_rotation() -> np.ndarray:
     """R_3_4 = R_3_13 = A Rz(180°), A the smallest rotation from X onto e = unit(³r_AB − ³r_AC)."""
-    e = (R3_AB - R3_AC) / np.linalg.norm(R3_AB - R3_AC)
-    return smallest_rotation(np.array([1.0, 0.0, 0.0]), e) @ Rz(np.pi)
+    return ind.elbow_rotation(R3_AB, R3_AC)
 
 
 def spec_placements(c: dict[str, float]) -> dict:
-    """World placements of the link frames straight from MODEL_SPEC §2 (J_A at the origin)."""
-    R03 = Rz(c["theta1"]) @ Rx(c["theta2"]) @ Rz(c["theta3"])
-    R34 = elbow_rotation()
-    J_B, J_C = R03 @ R3_AB, R03 @ R3_AC
-    R07 = R03 @ R34 @ Rx(c["theta4"]) @ Ry(c["theta5"]) @ Rz(c["theta6"])
-    R0_15 = R03 @ R34 @ Rx(c["theta7"]) @ Ry(c["theta8"])
-    J_Du = J_C + R0_15 @ R15_CD
-    R0_17 = R0_15 @ Rz(c["theta9"])
-    R0_19 = R0_17 @ Ry(c["theta10"])
-    J_E = J_B + R07 @ R7_BE
-    R09 = R07 @ Rz(c["theta11"])
-    R0_10 = R09 @ Rx(-np.pi / 2) @ Rz(c["theta12"])
+    """World placements of the link frames straight from MODEL_SPEC §2 (J_A at the origin), by tests/independent.py."""
+    R = ind.frames(PAPER_SUBJECT, c)
+    x = ind.bone_points(PAPER_SUBJECT, np.zeros(3), R["3"], R["7"], R["15"])
+    J_E, R0_10 = x["E"], R["10"]
     return {
         "loop1_ground": (np.zeros(3), np.eye(3)),
-        "humerus": (np.zeros(3), R03),
-        "radius": (J_B, R07),
-        "ulna": (J_C, R0_15),
-        "loop2_ulna": (J_Du + R0_17 @ np.array([0.0, -c["hD"], 0.0]), R0_19),
-        "loop2_radius": (J_B + R07 @ R7_BD, R07),
-        "wrist_z_link": (J_E, R09),
+        "humerus": (np.zeros(3), R["3"]),
+        "radius": (x["B"], R["7"]),
+        "ulna": (x["C"], R["15"]),
+        "loop2_ulna": (ind.slider_origin(x["Du"], R["17"], c["hD"]), R["19"]),
+        "loop2_radius": (x["Dr"], R["7"]),
+        "wrist_z_link": (J_E, R["9"]),
         "wrist_plane_link": (J_E, R0_10),
         "loop1_robot": (J_E - c["r1x"] * R0_10[:, 0] - c["r1y"] * R0_10[:, 1], R0_10),
     }
@@ -292,7 +241,7 @@ def test_spec_elbow_rotation_is_as_described():
     np.testing.assert_allclose(R34[:, 0], (R3_AC - R3_AB) / np.linalg.norm(R3_AC - R3_AB), atol=1e-15)
     # Smallest rotation: A keeps its axis X × e fixed; Z4 tilts from Z3 by the angle between X and e (~15°).
     axis = np.cross([1.0, 0.0, 0.0], R3_AB - R3_AC)
-    np.testing.assert_allclose(R34 @ Rz(np.pi) @ axis, axis, atol=1e-15)
+    np.testing.assert_allclose(R34 @ ind.Rz(np.pi) @ axis, axis, atol=1e-15)
     assert np.cos(np.deg2rad(15.0)) < R34[2, 2] < np.cos(np.deg2rad(14.0))
 
 
