@@ -296,15 +296,13 @@ def test_internal_error_exits_4_with_one_line(tmp_path: Path, capsys, monkeypatc
     assert res.code == 4 and "Traceback" in res.err and 'raise RuntimeError("solver exploded")' in res.err
 
 
-def test_huge_s1_is_not_a_traceback(tmp_path: Path, capsys) -> None:
-    """Regression: `--s1 1e200` raised OverflowError with a traceback and exit 1.
-
-    The option check does not bound s1 yet, so this is an internal error (4); once it does, expect 2.
-    """
-    res = run(["analyze", write_trial(tmp_path / "good.csv", rows()), "--out", tmp_path / "o", "--s1", "1e200"], capsys)
+@pytest.mark.parametrize("s1", ["1e200", "1e-160"])
+def test_huge_or_tiny_s1_is_bad_input_not_a_traceback(tmp_path: Path, capsys, s1: str) -> None:
+    """Regression: `--s1 1e200` raised OverflowError with a traceback and exit 1; now exit 2, one line."""
+    res = run(["analyze", write_trial(tmp_path / "good.csv", rows()), "--out", tmp_path / "o", "--s1", s1], capsys)
     assert_no_traceback(res.err)
-    assert res.code == 4, res
-    assert res.err_lines[-1].startswith("limbmodel: internal error: OverflowError")
+    assert res.code == 2, res
+    assert len(res.err_lines) == 1 and "s1²·w1" in res.err_lines[0] and "paper's s1 is 0.01 m" in res.err_lines[0]
     assert not (tmp_path / "o").exists()
 
 

@@ -29,6 +29,7 @@ Build a :class:`SharingProblem` with :class:`SharingProblemBuilder`, solve it wi
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -72,6 +73,13 @@ class SharingWeights:
                     f"weight {name} must be a finite number > 0, got {v}; "
                     "with a zero weight the objective is no longer strictly convex on the feasible set"
                 )
+        exponent = 2.0 * math.log10(self.s1) + math.log10(self.w1)  # of s1²·w1, which may overflow itself
+        if not -300.0 <= exponent <= 290.0:
+            raise InvalidParameterError(
+                f"s1 = {self.s1:g} m with w1 = {self.w1:g} makes the weight s1²·w1 on |F43|² 1e{exponent:.0f}, "
+                "outside what a QP can solve in double precision; keep s1²·w1 between 1e-300 and 1e290 "
+                f"(the paper's s1 is {PAPER_S1_M:g} m)"
+            )
 
     def hessian_diagonal(self) -> np.ndarray:
         """h (24,) with J = ½ Σ h_i x_i², in VARIABLES order."""
