@@ -74,6 +74,20 @@ def test_cli_starts_without_pinocchio():
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 
 
+def test_reading_and_writing_files_does_not_import_pinocchio_or_scipy():
+    """Checking a trial and writing result files stay light: the io layer imports neither."""
+    code = (
+        "import sys, limbmodel\n"
+        "from limbmodel.io.trial import read_trial\n"
+        "import limbmodel.io.writers, limbmodel.io.files, limbmodel.io.atomic\n"
+        "read_trial(limbmodel.demo_trial_path())\n"
+        "heavy = [m for m in ('pinocchio', 'scipy', 'proxsuite') if m in sys.modules]\n"
+        "sys.exit(', '.join(heavy) or None)"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.returncode == 0, f"imported: {res.stderr.strip()}"
+
+
 def _section(title: str) -> str:
     return README.split(f"## {title}", 1)[1].split("\n## ", 1)[0]
 
