@@ -53,9 +53,12 @@ _EXPORTS: dict[str, str] = {
     "closure_jacobian": "physics.closure",
     "closure_residual": "physics.closure",
     "read_trial": "io.trial",
+    "BatchReport": "batch",
+    "run_batch": "batch",
 }
 
 __all__ = [
+    "BatchReport",
     "COORDINATES",
     "DEFAULT_ACTUATORS",
     "DampingCoefficients",
@@ -89,6 +92,7 @@ __all__ = [
     "multi_actuator",
     "read_subject",
     "read_trial",
+    "run_batch",
     "solve_displacement",
     "solve_rates",
     "three_actuator",
@@ -109,6 +113,7 @@ def __dir__() -> list[str]:
 
 
 if TYPE_CHECKING:
+    from limbmodel.batch import BatchReport, run_batch
     from limbmodel.errors import (
         InvalidParameterError,
         LimbModelError,

@@ -235,28 +235,103 @@ def get_argument_parser() -> argparse.ArgumentParser:
     po.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created if missing)")
     po.add_argument("--overwrite", action="store_true", help="replace model.osim / motion.mot already in DIR")
     pv.add_argument("--debug", action="store_true", help="on an internal error, print the full traceback")
+    _add_batch_parser(sub, pa)
     return parser
 
 
-def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int:
-    """``analyze`` and ``demo``: read, check, analyze, write; the heavy modules load here."""
-    from limbmodel.io import files
+BATCH_HELP = (
+    "analyze many trials: DIR/<trial stem>/ gets the files analyze writes (run.json included), "
+    "DIR/summary.csv one row per trial"
+)
+
+
+def _add_batch_parser(sub, analyze_parser: argparse.ArgumentParser) -> None:
+    """``batch``: every option of ``analyze`` (copied from its parser, so new ones come along), plus its own."""
+    pb = sub.add_parser(
+        "batch", help=BATCH_HELP, description=f"{BATCH_HELP.capitalize()}. Every trial is read and checked before "
+        "any work starts; a trial with bad input is reported in the summary and the others still run. The exit "
+        "code is the worst of the trials' (0, 1, 2, 3, 4 as for analyze); 130/143 if interrupted.",
+        epilog=f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}",
+    )  # fmt: skip
+    pb.add_argument("trials", type=Path, nargs="+", metavar="TRIAL.csv", help="trial CSV files")
+    for action in analyze_parser._actions:  # argparse's own `parents=` mechanism shares actions the same way
+        if action.option_strings and action.dest != "help":
+            pb._add_action(action)
+    pb.add_argument("--jobs", type=_positive_int, default=None, metavar="N",
+                    help="trials analysed at once in a local process pool (default: the CPU cores)")  # fmt: skip
+    pb.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="run the trials on an existing dask.distributed cluster, e.g. tcp://HOST:8786 "
+                    "(needs the [dask] extra); workers need no shared filesystem")  # fmt: skip
+    pb.add_argument("--resume", action="store_true",
+                    help="skip a trial whose folder is complete and was made from the same trial bytes and options "
+                    "(its run.json says so)")  # fmt: skip
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got '{text}'")
+    return value
+
+
+def _batch_command(args: argparse.Namespace, interrupt: InterruptGuard, command_line: Sequence[str]) -> int:
+    """``batch``: a thin wrapper of :func:`limbmodel.batch.run_batch`."""
+    from limbmodel.batch import run_batch
+
+    if args.jobs is not None and args.scheduler is not None:
+        raise LimbModelError("--jobs and --scheduler exclude each other: the cluster decides how many run at once")
+    analysis = _analysis_kwargs(args, _load_scales(args))
+    report = run_batch(
+        args.trials, args.out, analysis=analysis, subject=args.subject, plots=args.plots, overwrite=args.overwrite,
+        resume=args.resume, jobs=args.jobs, scheduler=args.scheduler, options=args, command_line=command_line,
+        quiet=args.quiet, interrupt=interrupt.check,
+    )  # fmt: skip
+    print(report.describe(), file=sys.stderr)
+    return report.exit_code
+
+
+def _load_scales(args: argparse.Namespace) -> tuple[float, ...]:
+    """The load scales k a command analyses: the demo's three, else ``--load-scale``."""
+    return DEMO_LOAD_SCALES if args.command == "demo" else (args.load_scale,)
+
+
+def _analysis_kwargs(args: argparse.Namespace, load_scales: Sequence[float]) -> dict:
+    """The keyword arguments of :func:`limbmodel.pipeline.analyze` that the options ask for (checked).
+
+    ``analyze``, ``demo`` and every trial of ``batch`` run the analysis with these; an option that
+    changes the analysis is mapped here, once.
+    """
+    from limbmodel.physics.sharing import SharingWeights
+    from limbmodel.pipeline import check_options
+
+    w = args.weights or (1.0,) * 5
+    kwargs = dict(
+        actuators=args.actuators, load_scales=tuple(load_scales), weights=SharingWeights(args.s1, *w),
+        bounds=dict(args.bound) or None, singular_cond=args.singular_cond, params=_subject_params(args.subject),
+    )  # fmt: skip
+    check_options(kwargs["actuators"], kwargs["load_scales"], kwargs["bounds"], kwargs["singular_cond"])
+    return kwargs
+
+
+def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard, command_line: Sequence[str] = ()) -> int:
+    """``analyze`` and ``demo``: read, check, analyze, write (run.json included); the heavy modules load here."""
+    import hashlib
+
+    from limbmodel.io import files, run_record
     from limbmodel.io.demo import demo_trial_path
     from limbmodel.io.trial import read_trial
-    from limbmodel.physics.sharing import SharingWeights
-    from limbmodel.pipeline import analyze, check_options
+    from limbmodel.pipeline import analyze
 
-    params = _subject_params(args.subject)
+    started_utc, t0 = run_record.utc_now(), time.perf_counter()
+    trial_path = demo_trial_path() if args.command == "demo" else args.trial
+    scales = _load_scales(args)
+    kwargs = _analysis_kwargs(args, scales)
     interrupt.check()
-    if args.command == "demo":
-        trial_path, scales = demo_trial_path(), DEMO_LOAD_SCALES
-    else:
-        trial_path, scales = args.trial, (args.load_scale,)
-    w = args.weights or (1.0,) * 5
-    weights = SharingWeights(args.s1, *w)
-    bounds = dict(args.bound) or None
-    check_options(args.actuators, scales, bounds, args.singular_cond)
-    trial = read_trial(trial_path)
+    digest = hashlib.sha256()
+    trial = read_trial(trial_path, digest=digest)
     figures = args.command == "demo" or args.plots
     with_report = args.command == "demo"
     names = files.planned_files(scales)
@@ -264,14 +339,13 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int
         from limbmodel.report.markdown import planned_report_files
 
         names += planned_report_files(scales, with_report=with_report)
+    names.append(run_record.RUN_RECORD)
     interrupt.check()
     with files.ResultSet(args.out, names, args.overwrite) as result_set:
         if result_set.cleaned:
             print(f"limbmodel: removed {len(result_set.cleaned)} leftovers of an interrupted run", file=sys.stderr)
         progress = StderrProgress(quiet=args.quiet, interrupt=interrupt)
-        result = analyze(
-            trial, args.actuators, scales, weights, bounds, args.singular_cond, params=params, progress=progress
-        )
+        result = analyze(trial, **kwargs, progress=progress)
         before_each = lambda name: interrupt.check()  # noqa: E731  (a signal is acted on between files)
         files.write_results(result, result_set.stage, before_each=before_each)
         if figures:
@@ -279,6 +353,8 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int
 
             write_figures_and_report(result, result_set.stage, with_report=with_report, before_each=before_each)
         interrupt.check()
+        trial_record = (trial_path, digest.hexdigest(), len(trial))
+        _write_run_json(result_set, args, command_line, kwargs["params"], trial_record, started_utc, t0)
         paths = result_set.commit()
     summarize(result)
     print(f"wrote {len(paths)} files to {args.out}", file=sys.stderr)
@@ -288,6 +364,23 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int
         print(f"{failed} frames have no valid result; see the status columns", file=sys.stderr)
         return EXIT_FRAMES_FAILED
     return EXIT_OK
+
+
+def _write_run_json(result_set, args, command_line, params, trial_record, started_utc: str, t0: float) -> None:
+    """Write run.json into the result set's staging directory, describing the files staged there.
+
+    ``trial_record`` is (trial path, SHA-256 of the bytes read, frames); ``t0`` the run's start (perf_counter, s).
+    """
+    trial_path, trial_sha256, frames = trial_record
+    from limbmodel.io import run_record
+
+    staged = [n for n in result_set.names if n != run_record.RUN_RECORD]
+    record = run_record.build_run_record(
+        directory=result_set.stage, files=staged, command_line=command_line, options=args,
+        subject=run_record.subject_record(args.subject, params), trial_path=trial_path,
+        trial_sha256=trial_sha256, frames=frames, started_utc=started_utc, wall_s=time.perf_counter() - t0,
+    )  # fmt: skip
+    run_record.write_run_record(result_set.stage, record)
 
 
 def _export_opensim_command(args: argparse.Namespace, interrupt: InterruptGuard) -> int:
@@ -366,7 +459,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return EXIT_FRAMES_FAILED if failed and args.html is not None else EXIT_OK
         if args.command == "export-opensim":
             return _export_opensim_command(args, interrupt)
-        return _analyze_command(args, interrupt)
+        command_line = list(sys.argv) if argv is None else ["limbmodel", *map(str, argv)]
+        if args.command == "batch":
+            return _batch_command(args, interrupt, command_line)
+        return _analyze_command(args, interrupt, command_line)
     except OutputBusyError as e:
         print(f"limbmodel: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -194,9 +194,9 @@ def assert_complete_results(
 
 
 def populate_old_results(out: Path) -> dict[str, tuple[bytes, int, int]]:
-    """An output directory from an earlier run: the three result files and unrelated files."""
+    """An output directory from an earlier run: the three result files, run.json and unrelated files."""
     out.mkdir()
-    for name in RESULT_FILES:
+    for name in (*RESULT_FILES, "run.json"):
         (out / name).write_text(f"old {name}\n", encoding="utf-8")
     (out / "notes.txt").write_text("keep me\n", encoding="utf-8")
     (out / ".hidden").write_bytes(b"\x00keep")
@@ -522,8 +522,8 @@ def test_analyze_slice_exit_0_with_spec_headers(tmp_path: Path, capsys) -> None:
     assert res.code == 0, res.err
     assert res.out == ""
     assert_no_traceback(res.err)
-    assert "wrote 3 files" in res.err
-    assert sorted(p.name for p in out.iterdir()) == sorted(RESULT_FILES)
+    assert "wrote 4 files" in res.err
+    assert sorted(p.name for p in out.iterdir()) == sorted([*RESULT_FILES, "run.json"])
     assert_complete_results(out, 50)
     for name in RESULT_FILES:
         assert set(assert_status_consistent(out / name)) == {"ok"}
@@ -627,7 +627,7 @@ def test_progress_and_summary_follow_sys_stderr(tmp_path: Path, capsys) -> None:
     trial = write_trial(tmp_path / "good.csv", rows(5))
     res = run(["analyze", trial, "--out", tmp_path / "o"], capsys)
     assert res.code == 0
-    assert "wrote 3 files" in res.err
+    assert "wrote 4 files" in res.err
     assert "displacement: 5/5 frames ok" in res.err
 
 

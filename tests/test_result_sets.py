@@ -163,7 +163,7 @@ def test_overwrite_replaces_the_whole_set(tmp_path: Path, capsys) -> None:
     os.symlink("notes.txt", out / "link")
     res = run(["analyze", write_trial(tmp_path / "good.csv", rows()), "--out", out, "--overwrite", "--quiet"], capsys)
     assert res.code == 0, res.err
-    assert sorted(os.listdir(out)) == sorted([*RESULT_FILES, "notes.txt", "sub", "link"])
+    assert sorted(os.listdir(out)) == sorted([*RESULT_FILES, "run.json", "notes.txt", "sub", "link"])
     assert (out / "notes.txt").read_text() == "mine\n" and (out / "sub" / "data.bin").read_bytes() == b"\x00\x01"
     assert os.readlink(out / "link") == "notes.txt"
     assert_complete_results(out, 12)

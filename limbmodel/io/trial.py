@@ -20,11 +20,14 @@ from array import array
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO
+from typing import TYPE_CHECKING, BinaryIO
 
 import numpy as np
 
 from limbmodel.errors import TrialFormatError
+
+if TYPE_CHECKING:
+    from hashlib import _Hash
 
 R1Z_TOLERANCE_M = 1e-9
 """How far r1z (a constant of the F_R joint) may vary over a trial, m."""
@@ -129,8 +132,10 @@ def _file_kind(mode: int) -> str:
     return "socket" if stat.S_ISSOCK(mode) else "special file"
 
 
-def _text_lines(path: Path, f: BinaryIO) -> Iterator[str]:
+def _text_lines(path: Path, f: BinaryIO, digest: _Hash | None = None) -> Iterator[str]:
     """The file's lines as text (UTF-8, optional BOM, line ends kept), checked while reading.
+
+    ``digest`` (if given) is updated with every byte read.
 
     Raises a TrialFormatError for a NUL byte, invalid UTF-8, a line over MAX_LINE_BYTES or a file
     over MAX_TRIAL_BYTES, naming the line. Only one line is held at a time.
@@ -140,6 +145,8 @@ def _text_lines(path: Path, f: BinaryIO) -> Iterator[str]:
         raw = f.readline(MAX_LINE_BYTES + 1)
         if not raw:
             return
+        if digest is not None:
+            digest.update(raw)
         line_no += 1
         total += len(raw)
         if len(raw) > MAX_LINE_BYTES:
@@ -211,7 +218,7 @@ def _parse_value(path: Path, text: str, line: int, column: str) -> float:
     return value
 
 
-def read_trial(path: str | os.PathLike[str]) -> Trial:
+def read_trial(path: str | os.PathLike[str], digest: _Hash | None = None) -> Trial:
     """Read a spec §6 trial CSV and convert it to SI.
 
     Column order is free, extra columns are ignored, whitespace around names and values
@@ -219,10 +226,13 @@ def read_trial(path: str | os.PathLike[str]) -> Trial:
     the file, the row (file line number, header = 1) and the column: among them a file that is
     not a regular file (FIFO, device), larger than MAX_TRIAL_BYTES, and |theta11| beyond
     THETA11_LIMIT_RAD. The file is streamed: memory grows by 88 bytes per row, not with its text.
+
+    ``digest`` (a ``hashlib`` object, optional) is updated with the exact bytes read: after a
+    successful read, the whole file as it was read (run.json records its SHA-256).
     """
     path = Path(path)
     with _open_regular(path) as f:
-        values = _read_values(path, _records(path, _text_lines(path, f)))
+        values = _read_values(path, _records(path, _text_lines(path, f, digest)))
     a = np.frombuffer(values, dtype=float).reshape(-1, len(TRIAL_QUANTITIES))
     a.setflags(write=False)
     return Trial(path=path, t_s=a[:, 0], r1_m=a[:, 1:4], theta11_rad=a[:, 4], Fd_N=a[:, 5:8], Td7_Nm=a[:, 8:11])

@@ -1,0 +1,121 @@
+"""Planning a batch: folder names, and every trial read and checked before any work starts."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections import Counter
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from limbmodel.errors import LimbModelError
+from limbmodel.io.files import is_result_file
+from limbmodel.io.run_record import analysis_options, read_run_record
+from limbmodel.io.trial import Trial, read_trial
+
+PENDING, BAD_INPUT, SKIPPED = "pending", "bad_input", "skipped"
+
+
+@dataclass
+class PlannedTrial:
+    """One trial of a batch: its file, its output folder's name, and (once read) its arrays and SHA-256.
+
+    ``state`` is 'pending' (to analyse), 'bad_input' (``message`` says why) or 'skipped' (``--resume``).
+    """
+
+    path: Path
+    folder: str
+    trial: Trial | None = None
+    sha256: str | None = None
+    state: str = PENDING
+    message: str = ""
+
+    @property
+    def frames(self) -> int | None:
+        """Number of samples, once read."""
+        return None if self.trial is None else len(self.trial)
+
+
+def folder_names(paths: Sequence[str | os.PathLike[str]]) -> tuple[list[str], list[str]]:
+    """One output folder name per trial (its file stem) and notes on the names made unique.
+
+    A stem used by several trials keeps its name for the first (command-line order); the later
+    ones get ``-2``, ``-3``... (the first suffix not already taken): the same list always gives the
+    same names.
+    """
+    stems = [Path(p).stem for p in paths]
+    taken = set(stems)
+    seen: Counter[str] = Counter()
+    names, notes = [], []
+    for path, stem in zip(paths, stems, strict=True):
+        seen[stem] += 1
+        if seen[stem] == 1:
+            names.append(stem)
+            continue
+        i = seen[stem]
+        while f"{stem}-{i}" in taken:
+            i += 1
+        name = f"{stem}-{i}"
+        taken.add(name)
+        names.append(name)
+        notes.append(f"trials share the name '{stem}': {os.fspath(path)} is written to folder '{name}'")
+    return names, notes
+
+
+def is_up_to_date(folder: Path, sha256: str, options: Mapping[str, Any], subject_sha256: str | None) -> bool:
+    """Whether ``folder`` holds a complete result set made from these trial bytes, options and subject."""
+    record = read_run_record(folder)
+    if record is None:
+        return False
+    try:
+        same = (
+            record["trial"]["sha256"] == sha256
+            and analysis_options(record["options"]) == analysis_options(options)
+            and record["subject"]["sha256"] == subject_sha256
+        )
+        listed = list(record["files"])
+    except (KeyError, TypeError):
+        return False
+    return same and all((folder / name).is_file() for name in listed)
+
+
+def plan_batch(
+    paths: Sequence[str | os.PathLike[str]],
+    out: Path,
+    options: Mapping[str, Any],
+    subject_sha256: str | None,
+    overwrite: bool,
+    resume: bool,
+    interrupt: Callable[[], None] | None = None,
+) -> tuple[list[PlannedTrial], list[str]]:
+    """Read and check every trial; decide which to analyse, skip (``resume``) or report as bad input.
+
+    ``options`` is the run record's option set (JSON), compared with each folder's run.json on
+    ``resume``. Returns the planned trials (in the given order) and notes on renamed folders.
+    """
+    names, notes = folder_names(paths)
+    planned = []
+    for path, name in zip(paths, names, strict=True):
+        if interrupt is not None:
+            interrupt()
+        p = PlannedTrial(Path(path), name)
+        digest = hashlib.sha256()
+        try:
+            p.trial = read_trial(p.path, digest=digest)
+        except LimbModelError as e:
+            p.state, p.message = BAD_INPUT, str(e)
+            planned.append(p)
+            continue
+        p.sha256 = digest.hexdigest()
+        folder = out / name
+        if resume and is_up_to_date(folder, p.sha256, options, subject_sha256):
+            p.state, p.message = SKIPPED, "up to date (same trial bytes and options in its run.json)"
+        elif not overwrite and folder.is_dir() and any(is_result_file(n) for n in os.listdir(folder)):
+            hint = "" if resume else " (or --resume to keep those made from the same trial and options)"
+            what = "results made from other trial bytes or options" if resume else "results"
+            p.state = BAD_INPUT
+            p.message = f"output folder '{folder}' already holds {what}; pass --overwrite to replace them{hint}"
+        planned.append(p)
+    return planned, notes

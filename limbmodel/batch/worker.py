@@ -1,0 +1,71 @@
+"""The work of one trial, run wherever the batch runs it (this process, a local pool, a Dask worker).
+
+A job carries the trial's arrays, not its path, and returns arrays: workers need no shared filesystem.
+
+Test hook: if the environment variable ``LIMBMODEL_TEST_WORKER_EXIT`` is ``FOLDER`` the process
+running that trial's job exits at once (``os._exit(70)``) on every attempt; ``FOLDER:MARKER``
+exits only on the first attempt (the one that creates the file MARKER). The tests use it to kill
+a worker mid-trial deterministically; it has no other use.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from limbmodel.io.run_record import library_versions, utc_now
+
+if TYPE_CHECKING:
+    from limbmodel.io.trial import Trial
+    from limbmodel.pipeline import Progress, TrialAnalysis
+
+TEST_EXIT_HOOK = "LIMBMODEL_TEST_WORKER_EXIT"
+
+
+@dataclass(frozen=True)
+class TrialJob:
+    """One trial to analyse: its output folder's name, its arrays, and ``analyze``'s keyword arguments."""
+
+    folder: str
+    trial: Trial
+    analysis: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class TrialOutcome:
+    """A job's results: the analysis, the worker's library versions, when it started (UTC) and its seconds."""
+
+    folder: str
+    result: TrialAnalysis
+    versions: dict[str, str | None]
+    started_utc: str
+    compute_s: float
+
+
+def run_job(job: TrialJob, progress: Progress | None = None) -> TrialOutcome:
+    """Analyse one trial (the whole displacement walk in this process: continuation is never split)."""
+    _test_exit_hook(job.folder)
+    from limbmodel.pipeline import analyze
+
+    started, t0 = utc_now(), time.perf_counter()
+    result = analyze(job.trial, **job.analysis, progress=progress)
+    return TrialOutcome(job.folder, result, library_versions(), started, time.perf_counter() - t0)
+
+
+def _test_exit_hook(folder: str) -> None:
+    """The test hook of the module docstring."""
+    spec = os.environ.get(TEST_EXIT_HOOK)
+    if not spec:
+        return
+    name, _, marker = spec.partition(":")
+    if name != folder:
+        return
+    if marker:
+        try:
+            os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        except FileExistsError:
+            return  # not the first attempt
+    os._exit(70)

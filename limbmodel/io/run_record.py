@@ -1,0 +1,200 @@
+"""run.json: the record that makes a result folder self-describing.
+
+Every ``analyze``, ``demo`` and ``batch`` trial folder holds a ``run.json`` (written into the
+result set's staging directory, so it is swapped in with the CSVs). It records what produced
+the files: the package and library versions, the command line, every option after defaults
+(taken generically from the parsed options: paths as strings, tuples as lists), the subject,
+the trial's path and the SHA-256 of the exact bytes read, the per-file counts of ok and
+flagged frames (read back from the written CSVs' ``status`` columns), the start time (UTC,
+ISO 8601) and the wall time in seconds. Keys carry units where the value has one.
+
+This module imports only the standard library.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import enum
+import hashlib
+import importlib
+import json
+import math
+import os
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from limbmodel.io.atomic import atomic_write_text
+
+if TYPE_CHECKING:
+    from limbmodel.model.params import LimbParameters
+
+RUN_RECORD = "run.json"
+"""File name of the run record in a result folder."""
+
+RECORD_FORMAT = 1
+"""Version of the run.json layout (``record_format``); raised when a key changes meaning."""
+
+RUN_CONTROL_OPTIONS = frozenset(
+    {"command", "trial", "trials", "out", "overwrite", "quiet", "debug", "jobs", "scheduler", "resume"}
+)
+"""Options that say where and how a run goes, not what it computes: left out of :func:`analysis_options`."""
+
+_LIBRARIES = {"pinocchio": "pin", "proxsuite": "proxsuite", "numpy": "numpy"}
+
+
+def json_value(value: Any) -> Any:
+    """``value`` as plain JSON: paths as strings, tuples as lists, enums by value, non-finite floats as strings."""
+    if isinstance(value, enum.Enum):
+        return json_value(value.value)
+    if value is None or isinstance(value, (bool, int, str)):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else str(value)
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    if isinstance(value, Mapping):
+        return {str(k): json_value(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, set, frozenset)):
+        items = [json_value(v) for v in value]
+        return sorted(items, key=repr) if isinstance(value, (set, frozenset)) else items
+    if hasattr(value, "tolist"):  # NumPy arrays and scalars
+        return json_value(value.tolist())
+    if hasattr(value, "__dataclass_fields__"):
+        return {name: json_value(getattr(value, name)) for name in value.__dataclass_fields__}
+    return str(value)
+
+
+def options_record(options: argparse.Namespace | Mapping[str, Any]) -> dict[str, Any]:
+    """Every option (defaults included) as JSON, sorted by name; from a parsed Namespace or a mapping."""
+    items = vars(options) if isinstance(options, argparse.Namespace) else dict(options)
+    return {name: json_value(items[name]) for name in sorted(items)}
+
+
+def analysis_options(options: Mapping[str, Any]) -> dict[str, Any]:
+    """The options of a record that decide the numbers (everything but :data:`RUN_CONTROL_OPTIONS`)."""
+    return {k: v for k, v in options.items() if k not in RUN_CONTROL_OPTIONS}
+
+
+def library_versions() -> dict[str, str | None]:
+    """Versions of limbmodel, Pinocchio, ProxSuite and NumPy in this process (None if one is missing)."""
+    from limbmodel import __version__
+
+    versions: dict[str, str | None] = {"limbmodel": __version__}
+    for module, distribution in _LIBRARIES.items():
+        try:
+            versions[module] = str(importlib.import_module(module).__version__)
+        except (ImportError, AttributeError):
+            try:
+                versions[module] = metadata.version(distribution)
+            except metadata.PackageNotFoundError:
+                versions[module] = None
+    return versions
+
+
+def file_sha256(path: str | os.PathLike[str]) -> str:
+    """SHA-256 of a file's bytes, hex."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def subject_record(path: str | os.PathLike[str] | None, params: LimbParameters) -> dict[str, Any]:
+    """The subject: ``source`` 'paper' or 'file', the file's path and SHA-256, the masses (kg) and lengths (m)."""
+    return {
+        "source": "paper" if path is None else "file",
+        "path": None if path is None else os.fspath(path),
+        "sha256": None if path is None else file_sha256(path),
+        "body_mass_kg": params.operator_mass_kg,
+        "segment_masses_kg": {"humerus": params.m2_kg, "radius": params.m3_kg, "ulna": params.m4_kg},
+        "segment_lengths_m": dict(params.segment_lengths_m),
+        "gravity_m_s2": params.gravity_m_s2,
+    }
+
+
+def status_counts(directory: str | os.PathLike[str], names: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """Per CSV of ``names`` with a ``status`` column (keyed by file stem): frames, ok, flagged per status."""
+    counts: dict[str, dict[str, Any]] = {}
+    for name in names:
+        if not name.endswith(".csv"):
+            continue
+        with open(Path(directory) / name, encoding="utf-8", newline="") as f:
+            reader = csv.reader(f)
+            header = next(reader, [])
+            if "status" not in header:
+                continue
+            column = header.index("status")
+            statuses = Counter(row[column] for row in reader if row)
+        ok = statuses.pop("ok", 0)
+        counts[Path(name).stem] = {
+            "frames": ok + sum(statuses.values()),
+            "ok": ok,
+            "flagged": sum(statuses.values()),
+            "flagged_by_status": dict(sorted(statuses.items())),
+        }
+    return counts
+
+
+def utc_now() -> str:
+    """The current time, UTC, ISO 8601 to the second."""
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def build_run_record(
+    *,
+    directory: str | os.PathLike[str],
+    files: Sequence[str],
+    command_line: Sequence[str],
+    options: argparse.Namespace | Mapping[str, Any],
+    subject: Mapping[str, Any],
+    trial_path: str | os.PathLike[str] | None,
+    trial_sha256: str,
+    frames: int,
+    started_utc: str,
+    wall_s: float,
+    versions: Mapping[str, str | None] | None = None,
+) -> dict[str, Any]:
+    """The run record of the result files ``files`` already written into ``directory`` (the staging directory).
+
+    ``versions`` are those of the process that computed the results (default: this one's).
+    """
+    return {
+        "record_format": RECORD_FORMAT,
+        "limbmodel_version": (versions or library_versions())["limbmodel"],
+        "versions": dict(versions or library_versions()),
+        "command_line": list(command_line),
+        "options": options_record(options),
+        "subject": dict(subject),
+        "trial": {
+            "path": None if trial_path is None else os.fspath(trial_path),
+            "sha256": trial_sha256,
+            "frames": frames,
+        },
+        "results": status_counts(directory, files),
+        "files": sorted([*files, RUN_RECORD]),
+        "started_utc": started_utc,
+        "wall_s": round(wall_s, 6),
+    }
+
+
+def write_run_record(directory: str | os.PathLike[str], record: Mapping[str, Any]) -> Path:
+    """Write ``record`` as ``directory/run.json`` (atomically, UTF-8, sorted keys); return its path."""
+    path = Path(directory) / RUN_RECORD
+    atomic_write_text(path, json.dumps(record, indent=2, sort_keys=True, allow_nan=False) + "\n")
+    return path
+
+
+def read_run_record(directory: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """The run record in ``directory``, or None if there is none or it is unreadable."""
+    try:
+        with open(Path(directory) / RUN_RECORD, encoding="utf-8") as f:
+            record = json.load(f)
+    except (OSError, ValueError):
+        return None
+    return record if isinstance(record, dict) else None
