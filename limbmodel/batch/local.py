@@ -19,7 +19,7 @@ from limbmodel.batch.worker import TrialJob, TrialOutcome, run_job
 Outcomes = Iterator[tuple[TrialJob, "TrialOutcome | BaseException"]]
 
 POOL_ATTEMPTS = 2
-"""Times a trial is started in a pool whose worker process died (the pool is rebuilt in between)."""
+"""Times a trial is started when its worker process dies (the second time in a pool of its own)."""
 
 _POLL_S = 0.2
 
@@ -47,8 +47,11 @@ def run_in_process(jobs: Sequence[TrialJob], check: Callable[[], None]) -> Outco
         yield job, outcome
 
 
-def _worker_init() -> None:
-    """A pool worker leaves Ctrl-C to the parent (which stops the pool) and dies by SIGTERM."""
+def _worker_init(environment: dict[str, str]) -> None:
+    """A pool worker takes the parent's environment as it is now (the fork server's dates from its start),
+    leaves Ctrl-C to the parent (which stops the pool) and dies by SIGTERM."""
+    os.environ.clear()
+    os.environ.update(environment)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     for name in ("SIGTERM", "SIGHUP"):
         if hasattr(signal, name):
@@ -78,32 +81,42 @@ def _stop(pool: ProcessPoolExecutor) -> None:
 def run_in_pool(jobs: Sequence[TrialJob], n_workers: int, check: Callable[[], None]) -> Outcomes:
     """The jobs on a local process pool of ``n_workers``; each job runs whole in one worker.
 
-    If a worker process dies, the pool breaks and every unfinished job is started again in a
-    new pool, up to :data:`POOL_ATTEMPTS` times; then it is reported as :class:`WorkerDiedError`.
+    If a worker process dies, the pool breaks: every job it had not finished is started once
+    more, each in a pool of its own (``n_workers`` at a time), so a trial that kills its worker
+    again is told apart from the others and reported as :class:`WorkerDiedError`.
     """
-    remaining = list(jobs)
-    for attempt in range(1, POOL_ATTEMPTS + 1):
-        broken: list[TrialJob] = []
-        pool = ProcessPoolExecutor(max_workers=min(n_workers, len(remaining)), mp_context=_context(),
-                                   initializer=_worker_init)  # fmt: skip
-        try:
-            futures: dict[Future, TrialJob] = {pool.submit(run_job, job): job for job in remaining}
-            pending = set(futures)
-            while pending:
-                check()
-                done, pending = wait(pending, timeout=_POLL_S, return_when=FIRST_COMPLETED)
-                for f in sorted(done, key=lambda f: remaining.index(futures[f])):
-                    error = f.exception()
-                    if isinstance(error, BrokenProcessPool):
-                        broken.append(futures[f])
-                    else:
-                        yield futures[f], error if error is not None else f.result()
-        finally:
+    pool = _pool(min(n_workers, len(jobs)))
+    broken = yield from _run(jobs, [pool] * len(jobs), check)
+    for start in range(0, len(broken), n_workers):
+        chunk = broken[start : start + n_workers]
+        died = yield from _run(chunk, [_pool(1) for _ in chunk], check)
+        for job in died:
+            yield job, WorkerDiedError(f"the worker process died on each of {POOL_ATTEMPTS} attempts")
+
+
+def _pool(n_workers: int) -> ProcessPoolExecutor:
+    return ProcessPoolExecutor(
+        max_workers=n_workers, mp_context=_context(), initializer=_worker_init, initargs=(dict(os.environ),)
+    )
+
+
+def _run(jobs: Sequence[TrialJob], pools: Sequence[ProcessPoolExecutor], check: Callable[[], None]):
+    """Run ``jobs[i]`` on ``pools[i]``; yield outcomes as they come; return the jobs whose pool broke."""
+    broken: list[TrialJob] = []
+    try:
+        futures: dict[Future, TrialJob] = {p.submit(run_job, job): job for job, p in zip(jobs, pools, strict=True)}
+        order = {f: i for i, f in enumerate(futures)}
+        pending = set(futures)
+        while pending:
+            check()
+            done, pending = wait(pending, timeout=_POLL_S, return_when=FIRST_COMPLETED)
+            for f in sorted(done, key=order.__getitem__):
+                error = f.exception()
+                if isinstance(error, BrokenProcessPool):
+                    broken.append(futures[f])
+                else:
+                    yield futures[f], error if error is not None else f.result()
+    finally:
+        for pool in dict.fromkeys(pools):
             _stop(pool)
-        if not broken:
-            return
-        if attempt == POOL_ATTEMPTS:
-            for job in broken:
-                yield job, WorkerDiedError(f"the worker process died on each of {POOL_ATTEMPTS} attempts")
-            return
-        remaining = broken
+    return broken

@@ -2,10 +2,11 @@
 
 A job carries the trial's arrays, not its path, and returns arrays: workers need no shared filesystem.
 
-Test hook: if the environment variable ``LIMBMODEL_TEST_WORKER_EXIT`` is ``FOLDER`` the process
+Test hook: if the environment variable ``LIMBMODEL_TEST_WORKER_EXIT`` holds ``FOLDER`` the process
 running that trial's job exits at once (``os._exit(70)``) on every attempt; ``FOLDER:MARKER``
-exits only on the first attempt (the one that creates the file MARKER). The tests use it to kill
-a worker mid-trial deterministically; it has no other use.
+exits only on the first attempt (the one that creates the file MARKER). Several entries are
+separated by commas. The tests use it to kill a worker mid-trial deterministically; it has no
+other use.
 """
 
 from __future__ import annotations
@@ -57,15 +58,13 @@ def run_job(job: TrialJob, progress: Progress | None = None) -> TrialOutcome:
 
 def _test_exit_hook(folder: str) -> None:
     """The test hook of the module docstring."""
-    spec = os.environ.get(TEST_EXIT_HOOK)
-    if not spec:
-        return
-    name, _, marker = spec.partition(":")
-    if name != folder:
-        return
-    if marker:
-        try:
-            os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
-        except FileExistsError:
-            return  # not the first attempt
-    os._exit(70)
+    for entry in os.environ.get(TEST_EXIT_HOOK, "").split(","):
+        name, _, marker = entry.partition(":")
+        if name != folder:
+            continue
+        if marker:
+            try:
+                os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+            except FileExistsError:
+                return  # not the first attempt
+        os._exit(70)
