@@ -310,7 +310,10 @@ def dask_cluster(tmp_path_factory):
     old = os.environ.get(TEST_EXIT_HOOK)
     os.environ[TEST_EXIT_HOOK] = f"killed_once:{marker},always_killed"  # inherited by the worker processes
     try:
-        with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+        # One trial per worker at a time (saturation 1.0, 1 thread): a dying worker takes only its own trial
+        # with it (Dask counts a death against every task the worker holds).
+        config = {"distributed.scheduler.allowed-failures": 1, "distributed.scheduler.worker-saturation": 1.0}
+        with dask.config.set(config):
             cluster = distributed.LocalCluster(
                 n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
             )

@@ -6,6 +6,8 @@ client writes files. A job that raises is retried once (``retries=1``). A job wh
 is rescheduled by the scheduler up to its ``distributed.scheduler.allowed-failures`` setting
 (Dask's default 3; set ``DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=1`` where the scheduler
 starts for "retry once"); after that it is reported failed (``KilledWorker``) and the batch goes on.
+Dask counts a worker's death against every task that worker holds, running or queued; with
+``distributed.scheduler.worker-saturation`` 1.0 a worker holds only the trials it is running.
 """
 
 from __future__ import annotations
@@ -56,7 +58,8 @@ def run_on_dask(
         while pending:
             check()
             try:
-                done, not_done = distributed.wait(pending, timeout=_POLL_S, return_when="FIRST_COMPLETED")
+                with client.as_current():  # wait() uses the current client; this one is not made the default
+                    done, not_done = distributed.wait(pending, timeout=_POLL_S, return_when="FIRST_COMPLETED")
             except TimeoutError:
                 continue
             for f in sorted(done, key=lambda f: pending.index(f)):
