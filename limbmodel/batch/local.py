@@ -10,6 +10,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -48,8 +49,8 @@ def run_in_process(jobs: Sequence[TrialJob], check: Callable[[], None]) -> Outco
 
 
 def _worker_init(environment: dict[str, str]) -> None:
-    """A pool worker takes the parent's environment as it is now (the fork server's dates from its start),
-    leaves Ctrl-C to the parent (which stops the pool) and dies by SIGTERM."""
+    """A pool worker takes the parent's environment as it is now (a spawned one would have it, a fork
+    server's dates from its start), leaves Ctrl-C to the parent (which stops the pool) and dies by SIGTERM."""
     os.environ.clear()
     os.environ.update(environment)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -59,12 +60,13 @@ def _worker_init(environment: dict[str, str]) -> None:
 
 
 def _context() -> multiprocessing.context.BaseContext:
-    """forkserver where there is one: workers inherit no open files (result-set locks) from the parent."""
-    if "forkserver" not in multiprocessing.get_all_start_methods():
-        return multiprocessing.get_context("spawn")
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["limbmodel.batch.worker", "limbmodel.pipeline"])
-    return ctx
+    """fork where there is one: workers start with Pinocchio already imported (the parent has it).
+
+    A pool is created only between trial writes, when the parent holds no result-set lock, so a
+    forked worker inherits no lock; elsewhere (macOS, Windows) spawn.
+    """
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() and sys.platform == "linux" else "spawn"
+    return multiprocessing.get_context(method)
 
 
 def _stop(pool: ProcessPoolExecutor) -> None:
