@@ -105,7 +105,10 @@ def run_batch(
     job_list = [TrialJob(p.folder, p.trial, analysis) for p in todo]
     writer = _TrialWriter(out, plots, overwrite, command_line or [], options, subject_json, check)
     progress = TrialProgress(len(job_list), quiet=quiet)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"cannot create output directory '{out}': {e.strerror or e}") from e
     if scheduler is not None:
         from limbmodel.batch.dask_backend import run_on_dask
 
