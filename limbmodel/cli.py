@@ -248,7 +248,9 @@ BATCH_HELP = (
 def _add_batch_parser(sub, analyze_parser: argparse.ArgumentParser) -> None:
     """``batch``: every option of ``analyze`` (copied from its parser, so new ones come along), plus its own."""
     pb = sub.add_parser(
-        "batch", help=BATCH_HELP, description=f"{BATCH_HELP.capitalize()}. Every trial is read and checked before "
+        "batch", help=BATCH_HELP, description="Analyze many trials: DIR/<trial stem>/ gets the files analyze "
+        "writes (run.json included), DIR/summary.csv one row per trial (DIR is --out). Every trial is read and "
+        "checked before "
         "any work starts; a trial with bad input is reported in the summary and the others still run. The exit "
         "code is the worst of the trials' (0, 1, 2, 3, 4 as for analyze); 130/143 if interrupted.",
         epilog=f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}",
