@@ -310,10 +310,7 @@ def dask_cluster(tmp_path_factory):
     old = os.environ.get(TEST_EXIT_HOOK)
     os.environ[TEST_EXIT_HOOK] = f"killed_once:{marker},always_killed"  # inherited by the worker processes
     try:
-        # One trial per worker at a time (saturation 1.0, 1 thread): a dying worker takes only its own trial
-        # with it (Dask counts a death against every task the worker holds).
-        config = {"distributed.scheduler.allowed-failures": 1, "distributed.scheduler.worker-saturation": 1.0}
-        with dask.config.set(config):
+        with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
             cluster = distributed.LocalCluster(
                 n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
             )
@@ -341,17 +338,22 @@ def test_dask_cluster_writes_the_same_files_as_the_local_pool(dask_cluster, tmp_
 def test_dask_retries_a_killed_worker_and_reports_a_trial_that_fails_twice(
     dask_cluster, tmp_path: Path, capsys
 ) -> None:
+    """Two batches of two trials: Dask counts a worker's death against every trial the worker holds, queued ones
+    included, so an innocent trial meets at most one of the deaths (the killer is last in command-line order, the
+    order the backend prioritises) and never reaches the two deaths that fail a trial."""
     address, marker = dask_cluster
-    trials = make_trials(tmp_path, {"a.csv": 0, "killed_once.csv": 300, "always_killed.csv": 600})
-    out = tmp_path / "out"
-    report = run_batch(trials, out, scheduler=address, analysis={"load_scales": (1.0,)})
+    trials = make_trials(tmp_path, {"a.csv": 0, "killed_once.csv": 300, "b.csv": 500, "always_killed.csv": 600})
+    report = run_batch(trials[:2], tmp_path / "once", scheduler=address, analysis={"load_scales": (1.0,)})
     assert marker.exists()  # killed_once's first attempt did kill its worker
-    assert [t.status for t in report.trials] == ["ok", "ok", "failed"] and report.exit_code == 4
-    assert "KilledWorker" in report.trials[2].message
-    assert [r["status"] for r in read_summary(out)] == ["ok", "ok", "failed"]
-    assert not (out / "always_killed").exists()
-    expected = single_run(trials[1], tmp_path / "single", capsys)
-    assert csvs(out / "killed_once") == expected
+    assert [t.status for t in report.trials] == ["ok", "ok"] and report.exit_code == 0
+    assert csvs(tmp_path / "once" / "killed_once") == single_run(trials[1], tmp_path / "single", capsys)
+    out = tmp_path / "always"
+    report = run_batch(trials[2:], out, scheduler=address, analysis={"load_scales": (1.0,)})
+    messages = [t.message for t in report.trials]
+    assert [t.status for t in report.trials] == ["ok", "failed"] and report.exit_code == 4, messages
+    assert "KilledWorker" in report.trials[1].message
+    assert [r["status"] for r in read_summary(out)] == ["ok", "failed"]
+    assert not (out / "always_killed").exists() and (out / "b" / "run.json").is_file()
 
 
 def _free_port() -> int:

@@ -6,13 +6,15 @@ client writes files. A job that raises is retried once (``retries=1``). A job wh
 is rescheduled by the scheduler up to its ``distributed.scheduler.allowed-failures`` setting
 (Dask's default 3; set ``DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=1`` where the scheduler
 starts for "retry once"); after that it is reported failed (``KilledWorker``) and the batch goes on.
-Dask counts a worker's death against every task that worker holds, running or queued; with
-``distributed.scheduler.worker-saturation`` 1.0 a worker holds only the trials it is running.
+Dask counts a worker's death against every task that worker holds, running or queued behind it.
+A trial that finished but whose result died with its worker before the client fetched it is
+submitted again (up to :data:`LOST_RESUBMITS` times). Trials are prioritised in command-line order.
 """
 
 from __future__ import annotations
 
 import secrets
+from collections import Counter
 from collections.abc import Callable, Sequence
 from types import ModuleType
 
@@ -22,6 +24,8 @@ from limbmodel.errors import LimbModelError
 
 DASK_MISSING = 'dask.distributed is not installed: pip install "limbmodel[dask]"'
 CONNECT_TIMEOUT_S = 10.0
+LOST_RESUBMITS = 3
+"""Times a finished trial whose result was lost with its worker (before the client fetched it) is submitted again."""
 _POLL_S = 0.5
 
 
@@ -49,23 +53,35 @@ def run_on_dask(
     except Exception as e:  # a bad address (ValueError), a refused or timed-out connection (OSError)
         raise ClusterError(f"cannot reach the Dask scheduler at '{address}': {type(e).__name__}: {e}") from None
     run_id = secrets.token_hex(4)
-    futures = {}
+    rank = {job.folder: i for i, job in enumerate(jobs)}
+    futures: dict = {}  # every future submitted -> its job
+
+    def submit(job: TrialJob):
+        key = f"limbmodel-trial-{run_id}-{len(futures)}-{job.folder}"
+        # Earlier trials first (higher priority): a worker runs its trials in command-line order.
+        future = client.submit(run_job, job, key=key, retries=1, pure=False, priority=len(jobs) - rank[job.folder])
+        futures[future] = job
+        return future
+
     try:
-        for job in jobs:
-            key = f"limbmodel-trial-{run_id}-{len(futures)}-{job.folder}"
-            futures[client.submit(run_job, job, key=key, retries=1, pure=False)] = job
-        pending = list(futures)
+        pending = [submit(job) for job in jobs]
+        lost: Counter[str] = Counter()
         while pending:
             check()
             try:
                 with client.as_current():  # wait() uses the current client; this one is not made the default
-                    done, not_done = distributed.wait(pending, timeout=_POLL_S, return_when="FIRST_COMPLETED")
+                    done, _ = distributed.wait(pending, timeout=_POLL_S, return_when="FIRST_COMPLETED")
             except TimeoutError:
                 continue
-            for f in sorted(done, key=lambda f: pending.index(f)):
-                yield futures[f], _outcome(f)
+            for f in [f for f in pending if f in done]:
+                pending.remove(f)
+                job = futures[f]
+                if f.status == "lost" and lost[job.folder] < LOST_RESUBMITS:
+                    lost[job.folder] += 1  # finished, but its worker died before the result was fetched
+                    pending.append(submit(job))
+                else:
+                    yield job, _outcome(f)
                 f.release()
-            pending = [f for f in pending if f in not_done]
     finally:
         if futures:
             client.cancel([f for f in futures if not f.done()])
@@ -73,9 +89,12 @@ def run_on_dask(
 
 
 def _outcome(future):
-    """The job's outcome or its exception (a trial the cluster dropped, e.g. on a scheduler restart, too)."""
-    if future.status == "finished":
-        return future.result()
+    """The job's outcome or its exception (a trial whose result the cluster lost or dropped, too)."""
     if future.status == "error":
         return future.exception()
-    return RuntimeError(f"the cluster dropped the trial (task {future.status})")
+    if future.status != "finished":
+        return RuntimeError(f"the cluster lost the trial's result (task {future.status})")
+    try:
+        return future.result()
+    except Exception as e:  # lost between the status and the fetch
+        return e
