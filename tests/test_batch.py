@@ -150,6 +150,19 @@ def test_bad_options_exit_2_before_any_work(tmp_path: Path, capsys) -> None:
     assert res.code == 2 and "--jobs" in res.err and not out.exists()
 
 
+def test_a_trial_whose_folder_cannot_be_written_fails_with_3_and_the_others_run(tmp_path: Path, capsys) -> None:
+    a, b = make_trials(tmp_path, {"a.csv": 0, "b.csv": 300})
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "a").write_text("a regular file where the folder should go\n", encoding="utf-8")
+    res = run(["batch", a, b, "--out", out, "--quiet", "--jobs", "1"], capsys)
+    assert res.code == 3, res.err
+    summary = read_summary(out)
+    assert [(r["status"], r["exit_code"]) for r in summary] == [("failed", "3"), ("ok", "0")]
+    assert "not a directory" in summary[0]["message"] and (out / "b" / "run.json").is_file()
+    assert (out / "a").read_text(encoding="utf-8").startswith("a regular file")
+
+
 # --------------------------------------------------------------------------- resume and existing results
 
 

@@ -285,7 +285,7 @@ def test_save_figure_is_atomic(result, tmp_path, monkeypatch):
 def test_cli_demo_writes_results_figures_and_report(tmp_path):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--quiet"]) == 0
-    expected = planned_files(DEMO_LOAD_SCALES) + planned_report_files(DEMO_LOAD_SCALES, with_report=True)
+    expected = [*planned_files(DEMO_LOAD_SCALES), *planned_report_files(DEMO_LOAD_SCALES, with_report=True), "run.json"]
     assert sorted(os.listdir(out)) == sorted(expected)
     for name in FIGURE_FILES:
         _check_png(out / name)
