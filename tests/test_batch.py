@@ -139,6 +139,22 @@ def test_subject_reaches_every_trial(tmp_path: Path, capsys) -> None:
         assert record["subject"]["sha256"] == hashlib.sha256(subject.read_bytes()).hexdigest()
 
 
+def test_api_with_parameters_in_python(tmp_path: Path, capsys) -> None:
+    import dataclasses
+
+    from limbmodel.model.params import PAPER
+
+    (p,) = make_trials(tmp_path, {"p.csv": 0})
+    subject = tmp_path / "s.toml"
+    subject.write_text("mass_kg = 60.0\n", encoding="utf-8")
+    params = dataclasses.replace(PAPER, operator_mass_kg=60.0)
+    report = run_batch([p], tmp_path / "api", analysis={"params": params}, jobs=1)
+    assert report.exit_code == 0 and [t.status for t in report.trials] == ["ok"]
+    record = json.loads((tmp_path / "api" / "p" / "run.json").read_text(encoding="utf-8"))
+    assert record["subject"]["source"] == "parameters" and record["subject"]["body_mass_kg"] == 60.0
+    assert csvs(tmp_path / "api" / "p") == single_run(p, tmp_path / "single", capsys, "--subject", str(subject))
+
+
 def test_bad_options_exit_2_before_any_work(tmp_path: Path, capsys) -> None:
     trials = make_trials(tmp_path, {"p.csv": 0})
     out = tmp_path / "out"

@@ -63,7 +63,7 @@ def run_batch(
     """Analyse every trial into ``out/<trial stem>/`` (the files of ``analyze``, run.json included); write summary.csv.
 
     ``analysis``: keyword arguments of :func:`limbmodel.analyze` (actuators, load_scales, weights,
-    bounds, singular_cond...); ``params`` comes from ``subject`` (a TOML file; default the paper's).
+    bounds, singular_cond, params...); ``subject`` (a TOML file) sets ``params`` (default the paper's).
     Every trial is read and checked first; a bad one is reported in the summary, the others run.
     ``jobs`` trials run at once in a local process pool (default: the CPU cores), or on the
     dask.distributed cluster at ``scheduler``. ``resume`` skips a trial whose folder's run.json
@@ -81,7 +81,7 @@ def run_batch(
     if out.exists() and not out.is_dir():
         raise OutputError(f"output '{out}' exists and is not a directory")
     analysis = dict(analysis or {})
-    analysis["params"] = PAPER if subject is None else read_subject(subject)
+    analysis["params"] = read_subject(subject) if subject is not None else analysis.get("params", PAPER)
     check_options(analysis.get("actuators", DEFAULT_ACTUATORS), analysis.get("load_scales", (1.0,)),
                   analysis.get("bounds"), analysis.get("singular_cond", DEFAULT_SINGULAR_COND))  # fmt: skip
     if options is None:

@@ -106,9 +106,12 @@ def file_sha256(path: str | os.PathLike[str]) -> str:
 
 
 def subject_record(path: str | os.PathLike[str] | None, params: LimbParameters) -> dict[str, Any]:
-    """The subject: ``source`` 'paper' or 'file', the file's path and SHA-256, the masses (kg) and lengths (m)."""
+    """The subject: ``source`` 'file', 'paper' or 'parameters' (given in Python), the file's path and SHA-256,
+    the masses (kg) and lengths (m)."""
+    from limbmodel.model.params import PAPER
+
     return {
-        "source": "paper" if path is None else "file",
+        "source": "file" if path is not None else "paper" if params is PAPER else "parameters",
         "path": None if path is None else os.fspath(path),
         "sha256": None if path is None else file_sha256(path),
         "body_mass_kg": params.operator_mass_kg,
