@@ -69,8 +69,13 @@ def _context() -> multiprocessing.context.BaseContext:
     return multiprocessing.get_context(method)
 
 
-def _stop(pool: ProcessPoolExecutor) -> None:
-    """Stop the pool now: cancel queued jobs and end the worker processes it started."""
+def _stop(pool: ProcessPoolExecutor, now: bool) -> None:
+    """Shut the pool down: after the last job, cleanly; ``now`` (interrupted), cancel queued jobs and end the
+    worker processes it started (a worker ended while sending a result can leave the pool's manager thread
+    waiting, so this is for interrupts only)."""
+    if not now:
+        pool.shutdown(wait=True)
+        return
     processes = list((getattr(pool, "_processes", None) or {}).values())
     pool.shutdown(wait=False, cancel_futures=True)
     for p in processes:
@@ -118,7 +123,10 @@ def _run(jobs: Sequence[TrialJob], pools: Sequence[ProcessPoolExecutor], check: 
                     broken.append(futures[f])
                 else:
                     yield futures[f], error if error is not None else f.result()
-    finally:
+    except BaseException:
         for pool in dict.fromkeys(pools):
-            _stop(pool)
+            _stop(pool, now=True)
+        raise
+    for pool in dict.fromkeys(pools):
+        _stop(pool, now=False)
     return broken
