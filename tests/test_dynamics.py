@@ -418,7 +418,7 @@ def test_cli_dynamics_writes_the_rates_files(limb, small_trial, tmp_path, capsys
     out = tmp_path / "out"
     res = run(["analyze", small_trial, "--out", out, "--dynamics", "--quiet"], capsys)
     assert res.code == 0, res.err
-    assert sorted(p.name for p in out.iterdir()) == sorted(planned_files([1.0], dynamics=True))
+    assert sorted(p.name for p in out.iterdir()) == sorted([*planned_files([1.0], dynamics=True), "run.json"])
     expected = analyze(read_trial(small_trial), dynamics=True)
     for name, suffix, residual, values in (
         ("velocities.csv", "s", "velocity_residual", expected.rates.velocity),
@@ -447,7 +447,7 @@ def test_cli_static_output_is_the_static_code_path_byte_for_byte(limb, small_tri
     write_displacement(direct / "displacement.csv", motion)
     write_three_actuator(direct / "forces_three_actuator.csv", three_actuator(limb, motion, trial.Fd_N, trial.Td7_Nm))
     write_multi_actuator(direct / "forces_multi_actuator.csv", multi_actuator(limb, motion, trial.Fd_N, trial.Td7_Nm))
-    assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in direct.iterdir())
+    assert sorted(p.name for p in out.iterdir()) == sorted([*(p.name for p in direct.iterdir()), "run.json"])
     for p in direct.iterdir():
         assert (out / p.name).read_bytes() == p.read_bytes(), p.name
     dynamic = tmp_path / "dynamic"

@@ -137,7 +137,7 @@ def test_quiet_prints_nothing_on_success_and_only_the_reason_on_exit_1(tmp_path,
     assert bad.code == 1 and bad.err_lines == ["1 frames have no valid result; see the status columns"]
     loud = run(["analyze", write_trial(tmp_path / "far2.csv", data), "--out", tmp_path / "c"], capsys)
     assert any(line.startswith("displacement: 5/6 frames ok") for line in loud.err_lines)
-    assert any(line.startswith("wrote 3 files") for line in loud.err_lines)
+    assert any(line.startswith("wrote 4 files") for line in loud.err_lines)  # the 3 CSVs and run.json
 
 
 def test_load_scale_list_writes_one_file_pair_per_scale(tmp_path, capsys):
@@ -147,7 +147,7 @@ def test_load_scale_list_writes_one_file_pair_per_scale(tmp_path, capsys):
     assert res.code == 0, res.err
     names = sorted(p.name for p in out.iterdir())
     expected = ["displacement.csv"] + [f"forces_{a}_actuator{s}.csv" for a in ("multi", "three")
-                                       for s in ("", "_k1.5", "_k2")]  # fmt: skip
+                                       for s in ("", "_k1.5", "_k2")] + ["run.json"]  # fmt: skip
     assert names == expected
     # each scale is its own analysis: the robot load enters linearly into the joint wrenches at fixed gravity
     with (out / "forces_three_actuator_k2.csv").open() as f:

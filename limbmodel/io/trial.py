@@ -20,11 +20,14 @@ from array import array
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO
+from typing import TYPE_CHECKING, BinaryIO
 
 import numpy as np
 
 from limbmodel.errors import TrialFormatError
+
+if TYPE_CHECKING:
+    from hashlib import _Hash
 
 R1Z_TOLERANCE_M = 1e-9
 """How far r1z (a constant of the F_R joint) may vary over a trial, m."""
@@ -143,8 +146,10 @@ def _file_kind(mode: int) -> str:
     return "socket" if stat.S_ISSOCK(mode) else "special file"
 
 
-def _text_lines(path: Path, f: BinaryIO) -> Iterator[str]:
+def _text_lines(path: Path, f: BinaryIO, digest: _Hash | None = None) -> Iterator[str]:
     """The file's lines as text (UTF-8, optional BOM, line ends kept), checked while reading.
+
+    ``digest`` (if given) is updated with every byte read.
 
     Raises a TrialFormatError for a NUL byte, invalid UTF-8, a line over MAX_LINE_BYTES or a file
     over MAX_TRIAL_BYTES, naming the line. Only one line is held at a time.
@@ -154,6 +159,8 @@ def _text_lines(path: Path, f: BinaryIO) -> Iterator[str]:
         raw = f.readline(MAX_LINE_BYTES + 1)
         if not raw:
             return
+        if digest is not None:
+            digest.update(raw)
         line_no += 1
         total += len(raw)
         if line_no == 1 and raw.startswith(_UTF16_BOMS):
@@ -270,7 +277,7 @@ def _parse_value(path: Path, text: str, line: int, column: str) -> float:
     return value
 
 
-def read_trial(path: str | os.PathLike[str]) -> Trial:
+def read_trial(path: str | os.PathLike[str], digest: _Hash | None = None) -> Trial:
     """Read a spec §6 trial CSV and convert it to SI.
 
     Column order is free, extra columns are ignored, whitespace around names and values
@@ -278,10 +285,13 @@ def read_trial(path: str | os.PathLike[str]) -> Trial:
     the file, the row (file line number, header = 1) and the column: among them a file that is
     not a regular file (FIFO, device), larger than MAX_TRIAL_BYTES, and |theta11| beyond
     THETA11_LIMIT_RAD. The file is streamed: memory grows by 88 bytes per row, not with its text.
+
+    ``digest`` (a ``hashlib`` object, optional) is updated with the exact bytes read: after a
+    successful read, the whole file as it was read (run.json records its SHA-256).
     """
     path = Path(path)
     with _open_regular(path) as f:
-        values, units = _read_values(path, _records(path, _text_lines(path, f)))
+        values, units = _read_values(path, _records(path, _text_lines(path, f, digest)))
     a = np.frombuffer(values, dtype=float).reshape(-1, len(TRIAL_QUANTITIES))
     a.setflags(write=False)
     return Trial(path, a[:, 0], a[:, 1:4], a[:, 4], a[:, 5:8], a[:, 8:11], units=units)
