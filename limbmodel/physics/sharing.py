@@ -42,7 +42,7 @@ from limbmodel.names import MULTI_ACTUATOR_JOINTS, PAPER_S1_M
 from limbmodel.names import QP_VARIABLES as VARIABLES
 from limbmodel.physics.kinematics import Motion
 from limbmodel.physics.results import JointWrenches, MultiActuatorResult
-from limbmodel.physics.statics import OpenTree, Statics, check_load_scale, check_rates, frame_chunks
+from limbmodel.physics.statics import OpenTree, Statics, as_one_frame, check_load_scale, check_rates, frame_chunks
 from limbmodel.status import Status
 
 N_VARIABLES = len(VARIABLES)  # 24
@@ -180,10 +180,7 @@ class SharingProblemBuilder:
         ``Fd_N`` frame 0 (N); ``Td7_Nm`` frame 7 (N·m); optional joint ``velocity`` and
         ``acceleration`` (nv, Pinocchio order, rad/s, m/s and /s²; None = static).
         """
-
-        def one(x):
-            return None if x is None else np.asarray(x, float)[None]
-
+        one = as_one_frame
         return self.build_frames(one(q), one(Fd_N), one(Td7_Nm), one(velocity), one(acceleration))
 
     def build_frames(

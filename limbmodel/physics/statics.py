@@ -404,10 +404,7 @@ class ThreeActuatorSolver:
         ``cond`` is the dimensionless singularity measure, ``cond_si`` the unscaled one; both
         are inf, with NaN efforts, loop wrenches and ``wrenches``, where ``J_f`` is exactly singular.
         """
-
-        def one(x):
-            return None if x is None else np.asarray(x, float)[None]
-
+        one = as_one_frame
         tree = self.statics.open_tree(one(q), one(Fd_N), one(Td7_Nm), one(velocity), one(acceleration), None, True)
         efforts, lam, cond, cond_si, w = self.solve_frames(tree, one(generalized_force))
         wrenches[:] = w[0]
@@ -536,6 +533,11 @@ def three_actuator(
 FRAMES_PER_CHUNK = 2048
 """Frames solved together by the batched analyses: large enough to amortize NumPy's per-call cost, small
 enough that their working arrays (≈ 10 kB a frame) stay a few tens of MB whatever the trial's length."""
+
+
+def as_one_frame(x: np.ndarray | None) -> np.ndarray | None:
+    """One frame's array as a batch of one (1, ...) for the batched analyses; None stays None."""
+    return None if x is None else np.asarray(x, float)[None]
 
 
 def frame_chunks(n: int, progress: Callable[[int, int], None] | None = None):

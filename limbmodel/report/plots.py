@@ -419,10 +419,7 @@ def plot_comparison(
                 ax.text(0.5, 0.04, f"{name} |{kind}{joint}| ≡ 0", transform=ax.transAxes, ha="center",
                         va="bottom", fontsize=SMALL_FONT_SIZE, color=THREE_COLOR if name[0] == "t" else "tab:blue",
                         bbox={"facecolor": "white", "edgecolor": "0.8", "alpha": 0.85})  # fmt: skip
-            who, where = JOINT_WORDS[joint]
-            ax.set_title(f"|{kind}{joint}|: {who} ({where})", fontsize=FONT_SIZE)
-            ax.set_ylabel(f"|{kind}{joint}| ({unit})", fontsize=FONT_SIZE)
-            _style(ax)
+            _label_magnitude_panel(ax, kind, joint, unit)
     for ax in axes[-1]:
         ax.set_xlabel("time t (s)", fontsize=FONT_SIZE)
     handles = _shade_invalid(axes.ravel(), t, [three, multi])
@@ -480,10 +477,7 @@ def plot_static_vs_dynamic(
             ax.text(0.98, 0.96, "\n".join(notes), transform=ax.transAxes, ha="right", va="top",
                     fontsize=SMALL_FONT_SIZE, bbox={"facecolor": "white", "edgecolor": "0.8", "alpha": 0.85}
                     ).set_in_layout(False)  # fmt: skip
-            who, where = JOINT_WORDS[joint]
-            ax.set_title(f"|{kind}{joint}|: {who} ({where})", fontsize=FONT_SIZE)
-            ax.set_ylabel(f"|{kind}{joint}| ({unit})", fontsize=FONT_SIZE)
-            _style(ax)
+            _label_magnitude_panel(ax, kind, joint, unit)
     for ax in axes[-1]:
         ax.set_xlabel("time t (s)", fontsize=FONT_SIZE)
     handles = _shade_invalid(axes.ravel(), t, [static_three, dynamic_three, static_multi, dynamic_multi])
@@ -502,6 +496,14 @@ def plot_static_vs_dynamic(
         fontsize=FONT_SIZE + 2,
     )
     return fig
+
+
+def _label_magnitude_panel(ax: Axes, kind: str, joint: str, unit: str) -> None:
+    """Title and y label of a |F_ij| or |T_ij| panel, in the style of the comparison pages."""
+    who, where = JOINT_WORDS[joint]
+    ax.set_title(f"|{kind}{joint}|: {who} ({where})", fontsize=FONT_SIZE)
+    ax.set_ylabel(f"|{kind}{joint}| ({unit})", fontsize=FONT_SIZE)
+    _style(ax)
 
 
 def _limit_with_marks(
