@@ -7,10 +7,11 @@ from the previous frame's solution, to a closure accuracy of 1e-10. OpenSim: the
 by :func:`limbmodel.interop.build_osim`, r1x, r1y and θ11 locked at the frame's values (set
 between the timed calls), then ``AssemblySolver.assemble`` (which builds a new Simbody Assembler
 each call) or ``AssemblySolver.track`` (which reuses it). limbmodel: one
-``DisplacementSolver.solve`` per frame, from its secant predictor (as ``solve_displacement``)
-and from the previous frame alone. Reported: median and p95 per frame in µs over all frames and
-repeats, the ratio of each to limbmodel's secant median, and the largest difference between
-OpenSim's and limbmodel's coordinates (rad, m).
+``BranchTracker.step`` per frame (the branch-tracking continuation ``solve_displacement`` runs),
+and plain Newton (``DisplacementSolver.solve``) from the previous frame alone, with no branch
+check. Reported: median and p95 per frame in µs over all frames and repeats, the ratio of each
+to limbmodel's continuation median, and the largest difference between OpenSim's and
+limbmodel's coordinates (rad, m).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import numpy as np
 
 import limbmodel
 from limbmodel.interop import build_osim
-from limbmodel.physics.kinematics import DisplacementSolver
+from limbmodel.physics.kinematics import BranchTracker, DisplacementSolver, natural_home
 
 ACCURACY = 1e-10
 
@@ -36,20 +37,25 @@ def _stats(samples_ns: list[int]) -> dict[str, float]:
     return {"median_us": float(np.median(us)), "p95_us": float(np.percentile(us, 95)), "frames": int(us.size)}
 
 
-def time_limbmodel(limb, inputs: np.ndarray, secant: bool) -> tuple[list[int], np.ndarray]:
-    """One pass: per-frame solve times (ns) and the solutions (N, 15) in limbmodel's q order."""
+def time_limbmodel(limb, inputs: np.ndarray, tracked: bool) -> tuple[list[int], np.ndarray]:
+    """One pass: per-frame solve times (ns) and the solutions (N, 15) in limbmodel's q order.
+
+    ``tracked``: the continuation of ``solve_displacement``; otherwise plain Newton from the previous frame.
+    """
     solver, clock = DisplacementSolver(limb), time.perf_counter_ns
     n = len(inputs)
     qs, samples = np.zeros((n, limb.nq)), []
-    q, q_before = limb.natural_posture(*inputs[0]), None
+    q = limb.natural_posture(*inputs[0])
+    tracker = BranchTracker(solver, q)
+    if tracked:
+        tracker.start_at(*natural_home(limb))  # as solve_displacement
     for k in range(n):
         t0 = clock()
-        guess = q if (q_before is None or not secant) else 2.0 * q - q_before
-        sol = solver.solve(guess, inputs[k])
+        sol = tracker.step(inputs[k]) if tracked else solver.solve(q, inputs[k])
         samples.append(clock() - t0)
         if sol.status != "ok":
             raise RuntimeError(f"limbmodel: frame {k} did not converge: {sol.status}")
-        q_before, q = q, sol.q
+        q = sol.q
         qs[k] = sol.q
     return samples, qs
 
@@ -92,16 +98,16 @@ def run(repeat: int) -> dict:
     trial = limbmodel.read_trial(limbmodel.demo_trial_path())
     limb = limbmodel.load(r1z_m=trial.r1z_m)
     inputs = trial.inputs
-    names = ("limbmodel_secant", "limbmodel_previous", "opensim_assemble", "opensim_track")
+    names = ("limbmodel_continuation", "limbmodel_newton_previous", "opensim_assemble", "opensim_track")
     results: dict[str, list[int]] = {k: [] for k in names}
     worst = {"opensim_assemble": 0.0, "opensim_track": 0.0}
     with tempfile.TemporaryDirectory() as tmp:
         model_path = Path(tmp) / "model.osim"
         model_path.write_text(build_osim(limb=limb))
         for _ in range(repeat):
-            for secant in (True, False):
-                samples, q_ref = time_limbmodel(limb, inputs, secant)
-                results["limbmodel_secant" if secant else "limbmodel_previous"] += samples
+            for tracked in (False, True):  # the continuation last: its solutions are the reference
+                samples, q_ref = time_limbmodel(limb, inputs, tracked)
+                results["limbmodel_continuation" if tracked else "limbmodel_newton_previous"] += samples
             reference = q_ref[:, limb.indices(limbmodel.COORDINATES)]
             first = dict(zip(limbmodel.COORDINATES, reference[0], strict=True))
             for mode in ("assemble", "track"):
@@ -109,7 +115,7 @@ def run(repeat: int) -> dict:
                 results[f"opensim_{mode}"] += samples
                 worst[f"opensim_{mode}"] = max(worst[f"opensim_{mode}"], float(np.abs(q_os - reference).max()))
     stats = {k: _stats(v) for k, v in results.items()}
-    base = stats["limbmodel_secant"]["median_us"]
+    base = stats["limbmodel_continuation"]["median_us"]
     for k, s in stats.items():
         s["x_limbmodel"] = s["median_us"] / base
         if k in worst:
@@ -129,11 +135,13 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None, help="also write the numbers here")
     args = ap.parse_args()
     out = run(args.repeat)
-    print(f"{'solver':<22}{'median µs':>11}{'p95 µs':>10}{'× limbmodel':>13}{'max |Δq|':>11}")
+    print(f"{'solver':<26}{'median µs':>11}{'p95 µs':>10}{'× limbmodel':>13}{'max |Δq|':>11}")
     for name, s in out["stages"].items():
         diff = f"{s['max_abs_diff_vs_limbmodel']:.1e}" if "max_abs_diff_vs_limbmodel" in s else ""
-        print(f"{name:<22}{s['median_us']:>11.1f}{s['p95_us']:>10.1f}{s['x_limbmodel']:>13.1f}{diff:>11}")
-    print(f"({out['stages']['limbmodel_secant']['frames']} frames each; OpenSim {out['opensim']}, {out['machine']})")
+        print(f"{name:<26}{s['median_us']:>11.1f}{s['p95_us']:>10.1f}{s['x_limbmodel']:>13.1f}{diff:>11}")
+    print(
+        f"({out['stages']['limbmodel_continuation']['frames']} frames each; OpenSim {out['opensim']}, {out['machine']})"
+    )
     if args.json:
         args.json.write_text(json.dumps(out, indent=2))
 
