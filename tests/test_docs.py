@@ -128,3 +128,9 @@ def test_readme_documents_the_options_a_new_user_needs():
         assert text in README, text
     assert "MODEL_SPEC" not in README  # the contract users read is docs/conventions.md
     assert (ROOT / "docs" / "conventions.md").is_file()
+
+
+def test_citation_cff_names_the_package_version():
+    """CITATION.cff's software version follows limbmodel.__version__ (the one version string)."""
+    cff = (ROOT / "CITATION.cff").read_text()
+    assert re.search(r"^version: (\S+)$", cff, flags=re.M).group(1) == limbmodel.__version__
