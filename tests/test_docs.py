@@ -132,5 +132,7 @@ def test_readme_documents_the_options_a_new_user_needs():
 
 def test_citation_cff_names_the_package_version():
     """CITATION.cff's software version follows limbmodel.__version__ (the one version string)."""
+    import limbmodel
+
     cff = (ROOT / "CITATION.cff").read_text()
     assert re.search(r"^version: (\S+)$", cff, flags=re.M).group(1) == limbmodel.__version__
