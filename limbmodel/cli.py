@@ -286,7 +286,9 @@ def get_argument_parser() -> argparse.ArgumentParser:
         dynamics_options(p)
 
     epilog = f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}"
-    pa = sub.add_parser("analyze", help="analyze a trial CSV (spec §6 columns, units in the names)", epilog=epilog)
+    pa = sub.add_parser(
+        "analyze", help="analyze a trial CSV (columns as in the README, units in the names)", epilog=epilog
+    )
     pa.add_argument("trial", type=Path, help="trial CSV file")
     pa.add_argument("--load-scale", type=_load_scales, default=(1.0,), metavar="K[,K...]",
                     help="factor k on the robot load F_d, T_d (default 1); several, comma-separated (1,1.5,2), "

@@ -22,7 +22,7 @@ DEFAULT_ACTUATORS: tuple[str, str, str] = ("theta1", "theta2", "theta3")
 """The paper's default three actuators: the shoulder."""
 
 THREE_ACTUATOR_JOINTS: tuple[str, ...] = ("12", "32", "42", "43", "13")
-"""Joints whose wrenches the three-actuator analysis reports, spec §7 order."""
+"""Joints whose wrenches the three-actuator analysis reports, in the result files' order."""
 
 MULTI_ACTUATOR_JOINTS: tuple[str, ...] = ("12", "32", "42", "43")
 """Joints whose wrenches the multi-actuator analysis reports (F13 = T13 = 0 there)."""

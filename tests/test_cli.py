@@ -1003,5 +1003,8 @@ def test_any_non_numeric_cell_is_named(row: int, column: str, text: str, capsys)
         data[row][COL[column]] = text
         trial = write_trial(tmp / "cell.csv", data)
         res = run(["analyze", trial, "--out", tmp / "out"], capsys)
-        assert_bad_input(res, ("cell.csv", f"row {row + 2}", f"column '{column}'"))
+        if COL[column] == 0 and text.strip().startswith("#"):  # the row reads as a comment line: named so
+            assert_bad_input(res, ("cell.csv", f"row {row + 2}", "comment line"))
+        else:
+            assert_bad_input(res, ("cell.csv", f"row {row + 2}", f"column '{column}'"))
         assert not (tmp / "out").exists()

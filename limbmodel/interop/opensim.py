@@ -240,7 +240,9 @@ def _weld(parent: ET.Element, name: str, frame1: str, body1: str, offset1: np.nd
 
 
 def closed_default_posture(limb: LimbModel) -> dict[str, float] | None:
-    """A closed posture near the spec's natural one, rad and m (None if it does not solve).
+    """A closed posture near the natural one, rad and m (None if it does not solve).
+
+    The natural posture: docs/conventions.md, "The assembly branch".
 
     The inputs are the natural posture's own: θ11, and r1x, r1y of its wrist J_E.
     """

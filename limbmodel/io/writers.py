@@ -66,7 +66,7 @@ def write_displacement(path: str | os.PathLike[str], motion: Motion) -> None:
     """Write displacement.csv: t_s, theta1_deg..theta12_deg, hD_mm, closure_residual, status, iterations, closure_cond.
 
     ``closure_cond`` is the unit-free condition number of the closure's free Jacobian (see ``Motion``); it
-    comes last so the spec's leading columns (..., closure_residual, status) keep their places.
+    comes last so the documented leading columns (..., closure_residual, status) keep their places.
     """
     _write_columns(path, displacement_columns(motion))
 
@@ -105,7 +105,7 @@ def three_actuator_columns(result: ThreeActuatorResult) -> list[Column]:
         ("cond", result.cond, "%.3e"),
         ("singular", np.where(np.asarray(result.singular, dtype=bool), "true", "false"), "%s"),
         ("status", result.status, "%s"),
-        ("cond_si", result.cond_si, "%.3e"),  # after the spec's columns: an extra diagnostic
+        ("cond_si", result.cond_si, "%.3e"),  # after the documented columns: an extra diagnostic
     ]
     return cols
 

@@ -1,4 +1,4 @@
-"""The paper's numbers (MODEL_SPEC §3), converted once to SI.
+"""The paper's numbers (docs/conventions.md, "Geometry and masses"), converted once to SI.
 
 Every length is in metres, every mass in kilograms. Vectors are given in the
 body frame named by their prefix: ``r3_AB`` is ³r_AB, in the humerus frame 3.
@@ -75,7 +75,7 @@ class LimbParameters:
 
     @property
     def elbow_rotation(self) -> np.ndarray:
-        """R_3_4 = R_3_13 (spec §2): X4 points from J_B to J_C, Z4 ≈ Z3."""
+        """R_3_4 = R_3_13 (docs/conventions.md, "Frames"): X4 points from J_B to J_C, Z4 ≈ Z3."""
         e = self.r3_AB - self.r3_AC
         e = e / np.linalg.norm(e)
         x = np.array([1.0, 0.0, 0.0])

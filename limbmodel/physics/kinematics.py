@@ -422,7 +422,9 @@ class Motion(FrameSeries):
 
 
 def natural_home(limb: LimbModel) -> tuple[np.ndarray, np.ndarray]:
-    """The natural posture (spec §4) and the inputs (r1x m, r1y m, theta11 rad) it nearly closes at.
+    """The natural posture and the inputs (r1x m, r1y m, theta11 rad) it nearly closes at.
+
+    The natural posture: docs/conventions.md, "The assembly branch".
 
     The wrist inputs are where the natural posture puts J_E = J_B + R_0_7 ⁷r_BE; theta11 is the posture's own.
     """
@@ -466,7 +468,9 @@ def solve_displacement(
             home = natural_home(limb)
     tracker = BranchTracker(solver, q0)
     if home is not None:
-        tracker.start_at(*home)  # the anatomical branch is the one through the natural posture (spec §4)
+        tracker.start_at(
+            *home
+        )  # the anatomical branch is the one through the natural posture (docs/conventions.md, "The assembly branch")
     q_out = np.full((n, limb.nq), np.nan)
     res = np.full(n, np.nan)
     cond = np.full(n, np.nan)

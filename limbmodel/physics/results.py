@@ -15,7 +15,7 @@ from limbmodel.names import THREE_ACTUATOR_JOINTS as THREE_ACTUATOR_JOINTS
 from limbmodel.status import Status, status_counts
 
 MOMENT_POINTS: dict[str, str] = {"12": "J_A", "32": "J_B", "42": "J_C", "43": "J_Dr", "13": "J_E"}
-"""The point each joint torque is taken about (spec §5)."""
+"""The point each joint torque is taken about (docs/conventions.md, "Joint wrenches and signs")."""
 
 
 @dataclass(repr=False)

@@ -1,4 +1,6 @@
-"""Multi-actuator force analysis: the load-sharing QP of spec §5, on the model's own Pinocchio physics.
+"""Multi-actuator force analysis: the load-sharing QP, on the model's own Pinocchio physics.
+
+The problem and its conventions: docs/conventions.md, "Multi-actuator analysis".
 
 Every joint direction is actuated. The 24 variables x are F12, T12, F32, T32, F42, T42,
 F43, T43 (frame 0; N, N·m; :data:`limbmodel.names.QP_VARIABLES`). The objective is
@@ -215,7 +217,8 @@ class SharingProblemBuilder:
         x0[:, _Y:] = 0.0
         maps = self.statics.loop_wrench_maps(self._loop, tree.placements)
         np.negative(maps[:, :3].reshape(n, _Y, N_LOOP), out=N[:, :_Y])
-        # F43, T43 are y itself: what the radius receives at J_Dr (c1's origin), T43 about J_Dr (spec §5).
+        # F43, T43 are y itself: what the radius receives at J_Dr (c1's origin), T43 about J_Dr
+        # (docs/conventions.md, "Joint wrenches and signs").
         # (Statics reports the Cr joint's wrench about the ulna-side point, equal only on a closed loop.)
         N[:, _Y:] = np.eye(N_LOOP)
         x0[~tree.evaluated], N[~tree.evaluated] = np.nan, np.nan

@@ -5,9 +5,9 @@ Equilibrium of the cut tree reads ``tau = g(q) - J_load^T w_load - J_c^T lambda`
 the relative-twist Jacobian of the two loop closures and ``lambda`` (12) their
 constraint wrenches. In the three-actuator analysis, ``tau = 0`` on the 12
 frictionless coordinates fixes ``lambda``; ``rnea``'s ``data.f`` then carries every
-joint wrench, converted here to frame 0 about each joint centre (spec §5).
+joint wrench, converted here to frame 0 about each joint centre (docs/conventions.md, "Joint wrenches and signs").
 Given joint velocities and accelerations, ``rnea(q, v, a, f_ext)`` adds each body's
-inertial wrench and the same equations are Newton–Euler's (spec §8).
+inertial wrench and the same equations are Newton–Euler's (docs/conventions.md, "Rates").
 """
 
 from __future__ import annotations

@@ -75,7 +75,7 @@ COORDINATE_LABELS: dict[str, str] = {
     "r1x": "r1x (wrist plane X10)",
     "r1y": "r1y (wrist plane Y10)",
 }
-"""Coordinate -> symbol with the joint in words and its axis (spec §1)."""
+"""Coordinate -> symbol with the joint in words and its axis (docs/conventions.md, "Bodies and joints")."""
 
 DISPLACEMENT_LAYOUT: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("shoulder J_A", ("theta1", "theta2", "theta3")),
