@@ -135,7 +135,7 @@ def test_both_shipped_copies_exist_in_the_expected_places():
 
 @pytest.mark.parametrize("path", SHIPPED_PATHS, ids=lambda p: p.parent.name)
 def test_shipped_urdf_is_build_urdf_of_paper(path: Path):
-    assert path.read_text() == build_urdf(PAPER), f"{path} is stale: run `python -m limbmodel.model.urdf`"
+    assert path.read_text() == build_urdf(PAPER), f"{path} is stale: run `python -m limbmodel.model`"
 
 
 # ---------------------------------------------------------------- 2. the three tools load it

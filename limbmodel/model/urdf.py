@@ -2,7 +2,7 @@
 
 The shipped files ``urdf/fr_sucr_s.urdf`` and ``limbmodel/data/fr_sucr_s.urdf`` are
 this module's output for :data:`limbmodel.model.params.PAPER`; regenerate them with
-``python -m limbmodel.model.urdf``.
+``python -m limbmodel.model``.
 """
 
 from __future__ import annotations
