@@ -481,3 +481,14 @@ def test_cli_bad_dynamics_options_exit_2(options, needles, small_trial, tmp_path
     out = tmp_path / "bad"
     res = run(["analyze", small_trial, "--out", out, "--quiet", *options], capsys)
     assert_bad_input(res, needles)
+
+
+def test_report_says_whether_the_analysis_was_dynamic(brisk_damped):
+    """report.md names the mode: quasi-static, or dynamic with its rates' filter and damping."""
+    from limbmodel.report.markdown import render_report
+
+    line = next(s for s in render_report(brisk_damped).splitlines() if s.startswith("- analysis:"))
+    assert line.startswith("- analysis: dynamic (Newton–Euler") and "damping theta" in line
+    assert f"rates ok on {int(brisk_damped.rates.ok.sum())}/{len(brisk_damped.rates)} frames" in line
+    static = dataclasses.replace(brisk_damped, rates=None, damping=None)
+    assert "- analysis: quasi-static (no inertia, frictionless joints)" in render_report(static).splitlines()

@@ -228,6 +228,19 @@ def _peak_table(result: TrialAnalysis, kind: str, runs_by_k: dict[float, list[Si
     return lines
 
 
+def _analysis_kind(result: TrialAnalysis) -> str:
+    """One line: quasi-static, or dynamic with its rates' filter and damping."""
+    if result.rates is None:
+        return "analysis: quasi-static (no inertia, frictionless joints)"
+    rates = result.rates
+    cutoff = "unfiltered inputs" if rates.lowpass_hz is None else f"inputs low-passed at {rates.lowpass_hz:g} Hz"
+    damping = f"damping {result.damping}" if result.damping is not None else "frictionless joints"
+    return (
+        "analysis: dynamic (Newton–Euler along the measured motion; rates from a not-a-knot cubic spline, "
+        f"{cutoff}; {damping}); rates ok on {int(rates.ok.sum())}/{len(rates)} frames"
+    )
+
+
 def render_report(result: TrialAnalysis) -> str:
     """The markdown text of report.md."""
     trial, motion = result.trial, result.motion
@@ -244,6 +257,7 @@ def render_report(result: TrialAnalysis) -> str:
     )
     L.append(f"- load scales analysed: k = {', '.join(map(_k, scales))} (k multiplies the robot load F_d, T_d; "
              "not gravity)")  # fmt: skip
+    L.append(f"- {_analysis_kind(result)}")
     L.append("")
 
     L += ["## Displacement analysis", ""]
