@@ -24,7 +24,6 @@ import os
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from datetime import datetime, timezone
-from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -89,6 +88,8 @@ def library_versions() -> dict[str, str | None]:
         try:
             versions[module] = str(importlib.import_module(module).__version__)
         except (ImportError, AttributeError):
+            from importlib import metadata  # only then: importing it costs ~10 ms of start-up
+
             try:
                 versions[module] = metadata.version(distribution)
             except metadata.PackageNotFoundError:
