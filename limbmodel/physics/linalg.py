@@ -59,33 +59,15 @@ class LU:
         inverse, info = lapack.dgetri(self._lu, self._piv)
         return inverse
 
-    def cond(self) -> float:
-        """1-norm condition number of ``a^T`` (= the inf-norm condition number of ``a``); inf if singular.
+    def cond_of_scaled(self, scale: np.ndarray) -> float:
+        """1-norm condition number of ``(a ∘ scale)^T``; inf if singular.
 
-        Exact, from the inverse: ``||a^T||_1 · ||a^-T||_1``.
+        ``scale = outer(r, c)`` (r, c > 0) scales the rows of ``a`` by r and its columns by c; the
+        inverse of ``(a ∘ scale)^T`` is then ``a^-T ∘ (1 / scale)``, so no second factorization is needed.
         """
         if self.singular:
             return float("inf")
-        return float(lapack.dlange("1", self._source) * lapack.dlange("1", self.inverse()))
-
-    def cond_scaled(self, scale: np.ndarray) -> tuple[float, float]:
-        """1-norm condition numbers of ``a^T`` and of ``(a ∘ scale)^T``, from one inverse; inf if singular.
-
-        ``scale = outer(r, c)`` (r, c > 0) scales the rows of ``a`` by r and its columns by c;
-        the inverse of ``(a ∘ scale)^T`` is then ``a^-T ∘ (1 / scale)``, so no second factorization is needed.
-        """
-        if self.singular:
-            return float("inf"), float("inf")
-        inverse, at = self.inverse(), self._source
-        plain = lapack.dlange("1", at) * lapack.dlange("1", inverse)
-        return float(plain), self._cond_scaled(scale, inverse)
-
-    def cond_of_scaled(self, scale: np.ndarray) -> float:
-        """The 1-norm condition number of ``(a ∘ scale)^T`` alone, as :meth:`cond_scaled`; inf if singular."""
-        return float("inf") if self.singular else self._cond_scaled(scale, self.inverse())
-
-    def _cond_scaled(self, scale: np.ndarray, inverse: np.ndarray) -> float:
-        return float(lapack.dlange("1", self._source * scale.T) * lapack.dlange("1", inverse / scale))
+        return float(lapack.dlange("1", self._source * scale.T) * lapack.dlange("1", self.inverse() / scale))
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
