@@ -457,7 +457,7 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard, comman
             write_figures_and_report(result, result_set.stage, with_report=with_report, before_each=before_each)
         interrupt.check()
         trial_record = (trial_path, digest.hexdigest(), len(trial))
-        _write_run_json(result_set, args, command_line, kwargs["params"], trial_record, started_utc, t0)
+        _write_run_json(result_set, result, args, command_line, kwargs["params"], trial_record, started_utc, t0)
         paths = result_set.commit()
     if not args.quiet:
         summarize(result)
@@ -475,17 +475,17 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard, comman
     return EXIT_OK
 
 
-def _write_run_json(result_set, args, command_line, params, trial_record, started_utc: str, t0: float) -> None:
+def _write_run_json(result_set, result, args, command_line, params, trial_record, started_utc: str, t0: float) -> None:
     """Write run.json into the result set's staging directory, describing the files staged there.
 
     ``trial_record`` is (trial path, SHA-256 of the bytes read, frames); ``t0`` the run's start (perf_counter, s).
     """
     trial_path, trial_sha256, frames = trial_record
-    from limbmodel.io import run_record
+    from limbmodel.io import files, run_record
 
     staged = [n for n in result_set.names if n != run_record.RUN_RECORD]
     record = run_record.build_run_record(
-        directory=result_set.stage, files=staged, command_line=command_line, options=args,
+        files=staged, statuses=files.output_statuses(result), command_line=command_line, options=args,
         subject=run_record.subject_record(args.subject, params), trial_path=trial_path,
         trial_sha256=trial_sha256, frames=frames, started_utc=started_utc, wall_s=time.perf_counter() - t0,
     )  # fmt: skip

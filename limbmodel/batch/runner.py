@@ -177,7 +177,8 @@ class _TrialWriter:
 
                 write_figures_and_report(result, rs.stage, with_report=self.report, before_each=before_each)
             record = run_record.build_run_record(
-                directory=rs.stage, files=names, command_line=self.command_line, options=self.options,
+                files=names, statuses=files.output_statuses(result), command_line=self.command_line,
+                options=self.options,
                 subject=self.subject_json, trial_path=planned.path, trial_sha256=planned.sha256 or "",
                 frames=len(result.trial), started_utc=outcome.started_utc,
                 wall_s=outcome.compute_s + time.perf_counter() - t0, versions=outcome.versions,

@@ -47,11 +47,13 @@ import shutil
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from limbmodel.errors import OutputBusyError, OutputError, ResultsExistError
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from limbmodel.pipeline import TrialAnalysis
 
 _RESULT_NAME = re.compile(
@@ -66,8 +68,8 @@ def _scale_tag(k: float) -> str:
     return "" if k == 1.0 else f"_k{k:g}"
 
 
-def output_writers(result: TrialAnalysis) -> dict[str, Callable[[Path], None]]:
-    """File name -> writer for every result file; load scales other than 1 get a ``_k{K}`` suffix."""
+def _outputs(result: TrialAnalysis) -> dict[str, tuple[Callable[[Path, Any], None], Any]]:
+    """File name -> (its writer, the result it writes) for every result file, in :func:`planned_files` order."""
     from limbmodel.io.writers import (
         write_accelerations,
         write_displacement,
@@ -76,14 +78,24 @@ def output_writers(result: TrialAnalysis) -> dict[str, Callable[[Path], None]]:
         write_velocities,
     )
 
-    writes: list[Callable[[Path], None]] = [lambda p: write_displacement(p, result.motion)]
+    items: list[tuple[Callable[[Path, Any], None], Any]] = [(write_displacement, result.motion)]
     rates = result.rates
     if rates is not None:
-        writes += [lambda p: write_velocities(p, rates), lambda p: write_accelerations(p, rates)]
-    writes += [lambda p, r=r: write_three_actuator(p, r) for r in result.three.values()]
-    writes += [lambda p, r=r: write_multi_actuator(p, r) for r in result.multi.values()]
+        items += [(write_velocities, rates), (write_accelerations, rates)]
+    items += [(write_three_actuator, r) for r in result.three.values()]
+    items += [(write_multi_actuator, r) for r in result.multi.values()]
     # analyze() runs both force analyses at the same load scales, in the order planned_files names them.
-    return dict(zip(planned_files(list(result.three), dynamics=rates is not None), writes, strict=True))
+    return dict(zip(planned_files(list(result.three), dynamics=rates is not None), items, strict=True))
+
+
+def output_writers(result: TrialAnalysis) -> dict[str, Callable[[Path], None]]:
+    """File name -> writer for every result file; load scales other than 1 get a ``_k{K}`` suffix."""
+    return {name: (lambda p, w=write, r=res: w(p, r)) for name, (write, res) in _outputs(result).items()}
+
+
+def output_statuses(result: TrialAnalysis) -> dict[str, np.ndarray]:
+    """File name -> the per-frame ``status`` column each result file carries (for run.json's counts)."""
+    return {name: res.status for name, (_, res) in _outputs(result).items()}
 
 
 def planned_files(load_scales: Sequence[float], dynamics: bool = False) -> list[str]:

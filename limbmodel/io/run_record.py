@@ -14,7 +14,6 @@ This module imports only the standard library.
 from __future__ import annotations
 
 import argparse
-import csv
 import enum
 import hashlib
 import importlib
@@ -122,25 +121,17 @@ def subject_record(path: str | os.PathLike[str] | None, params: LimbParameters) 
     }
 
 
-def status_counts(directory: str | os.PathLike[str], names: Sequence[str]) -> dict[str, dict[str, Any]]:
-    """Per CSV of ``names`` with a ``status`` column (keyed by file stem): frames, ok, flagged per status."""
+def status_counts(statuses: Mapping[str, Sequence[str]]) -> dict[str, dict[str, Any]]:
+    """Per result CSV (file name -> its per-frame status column), keyed by file stem: frames, ok, flagged per status."""
     counts: dict[str, dict[str, Any]] = {}
-    for name in names:
-        if not name.endswith(".csv"):
-            continue
-        with open(Path(directory) / name, encoding="utf-8", newline="") as f:
-            reader = csv.reader(f)
-            header = next(reader, [])
-            if "status" not in header:
-                continue
-            column = header.index("status")
-            statuses = Counter(row[column] for row in reader if row)
-        ok = statuses.pop("ok", 0)
+    for name, column in statuses.items():
+        flagged = Counter(str(s) for s in column)
+        ok = flagged.pop("ok", 0)
         counts[Path(name).stem] = {
-            "frames": ok + sum(statuses.values()),
+            "frames": ok + sum(flagged.values()),
             "ok": ok,
-            "flagged": sum(statuses.values()),
-            "flagged_by_status": dict(sorted(statuses.items())),
+            "flagged": sum(flagged.values()),
+            "flagged_by_status": dict(sorted(flagged.items())),
         }
     return counts
 
@@ -152,8 +143,8 @@ def utc_now() -> str:
 
 def build_run_record(
     *,
-    directory: str | os.PathLike[str],
     files: Sequence[str],
+    statuses: Mapping[str, Sequence[str]],
     command_line: Sequence[str],
     options: argparse.Namespace | Mapping[str, Any],
     subject: Mapping[str, Any],
@@ -164,7 +155,7 @@ def build_run_record(
     wall_s: float,
     versions: Mapping[str, str | None] | None = None,
 ) -> dict[str, Any]:
-    """The run record of the result files ``files`` already written into ``directory`` (the staging directory).
+    """The run record of the result files ``files``; ``statuses`` maps each result CSV to the status column it holds.
 
     ``versions`` are those of the process that computed the results (default: this one's).
     """
@@ -180,7 +171,7 @@ def build_run_record(
             "sha256": trial_sha256,
             "frames": frames,
         },
-        "results": status_counts(directory, files),
+        "results": status_counts(statuses),
         "files": sorted([*files, RUN_RECORD]),
         "started_utc": started_utc,
         "wall_s": round(wall_s, 6),
