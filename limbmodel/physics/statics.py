@@ -49,9 +49,8 @@ class Statics:
 
     Call :meth:`update` with q and the robot load (and optionally the joint velocity and
     acceleration), then read ``open_tree_torque`` (nq, ``g(q) - J_loadᵀ w_load``, plus the
-    inertial terms ``M(q) a + C(q, v) v`` when moving; N·m or N) and ``constraint_jacobian``
-    (12, nq). :meth:`joint_wrenches` runs ``rnea`` with given loop-closure wrenches and
-    returns the joint wrenches in frame 0.
+    inertial terms ``M(q) a + C(q, v) v`` when moving; N·m or N). :meth:`joint_wrenches` runs
+    ``rnea`` with given loop-closure wrenches and returns the joint wrenches in frame 0.
     """
 
     def __init__(self, limb: LimbModel):
@@ -95,11 +94,6 @@ class Statics:
             if c.model.joint1_id not in (0, *self._placement_ids):  # joint 0, the universe, is not moved
                 self._placement_ids.append(c.model.joint1_id)
 
-    @property
-    def constraint_jacobian(self) -> np.ndarray:
-        """Relative-twist Jacobian of the two loop closures (12, nq) at the last update."""
-        return self.closure.twist_jacobian
-
     def update(
         self,
         q: np.ndarray,
@@ -117,7 +111,7 @@ class Statics:
         would carry with both loops cut. :meth:`joint_wrenches` uses the same v and a.
         """
         model, data = self.limb.model, self.limb.data
-        self.closure.twist_jacobian_at(q)
+        self.closure.twist_jacobian_at(q)  # the placements and cut data joint_wrenches reads
         self._apply_robot_load(Fd_N, Td7_Nm)
         self._v = self._zero if velocity is None else np.asarray(velocity, float)
         self._a = self._zero if acceleration is None else np.asarray(acceleration, float)
@@ -202,9 +196,8 @@ class Statics:
         the bones' inertial wrenches. ``out`` rows as in :meth:`joint_wrenches`. Leaves ``data``
         at q, ready for :meth:`loop_wrench_map`.
         """
-        v = None if velocity is None else np.asarray(velocity, float)[None]
-        a = None if acceleration is None else np.asarray(acceleration, float)[None]
-        terms = self.open_tree(np.asarray(q, float)[None], np.asarray(Fd_N)[None], np.asarray(Td7_Nm)[None], v, a)
+        one = as_one_frame
+        terms = self.open_tree(one(q), one(Fd_N), one(Td7_Nm), one(velocity), one(acceleration))
         out[:] = terms.wrenches[0]
         return terms.torque[0]
 
