@@ -57,3 +57,7 @@ class ResultsExistError(LimbModelError):
 
 class MissingDependencyError(LimbModelError, ImportError):
     """An optional dependency that a call needs is not installed; the message gives the install command."""
+
+
+class KernelMismatchError(LimbModelError, ImportError):
+    """The compiled kernel was built against another Pinocchio than the one installed; says how to rebuild."""

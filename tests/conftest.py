@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -11,6 +12,11 @@ import pytest
 import limbmodel
 from limbmodel.model.limb import load
 from limbmodel.physics.kinematics import solve_displacement
+
+# Python subprocesses started by the tests (``python -c``, ``python -m limbmodel``) must run the installed
+# package too: without this, the current directory (the source checkout, which has no compiled kernel)
+# would come first on their sys.path (Python >= 3.11).
+os.environ["PYTHONSAFEPATH"] = "1"
 
 DATA = Path(limbmodel.__file__).parent / "data"
 DEMO_TRIAL = DATA / "paper_like_trial.csv"

@@ -195,3 +195,57 @@ def perturbed_configuration(
     if sol.status != Status.OK or abs(sol.q[limb.index("hD")]) > 5e-3:
         return None
     return sol.q
+
+
+class LoopWrenchRnea:
+    """The tests' other route to the joint wrenches: ``pinocchio.rnea`` with the loop wrenches as external forces.
+
+    The package adds the loop wrenches linearly to the cut tree's (``Statics.loop_wrench_maps``); here
+    they are applied as forces on the cut frames' bodies and Pinocchio carries them to every joint.
+    :meth:`update` sets q, the robot load (``Fd_N`` frame 0, N; ``Td7_Nm`` frame 7, N·m) and the rates;
+    :meth:`joint_wrenches` runs rnea with loop wrenches ``lam`` (12, each cut's c1 frame) and fills
+    ``out`` (5, 6) with the reported joints' (F, T) in frame 0, returning the joint efforts tau.
+    """
+
+    def __init__(self, limb: LimbModel):
+        from limbmodel.physics.statics import RADIUS_JOINT, WRENCH_JOINTS
+
+        self.limb = limb
+        model = limb.model
+        self.data = model.createData()
+        self.radius = model.getJointId(RADIUS_JOINT)
+        self.wrench_ids = [model.getJointId(WRENCH_JOINTS[k][0]) for k in JOINTS]
+        self.signs = [WRENCH_JOINTS[k][1] for k in JOINTS]
+        self.load = np.zeros(6)
+        self.v = self.a = np.zeros(model.nv)
+
+    def update(self, q, Fd_N, Td7_Nm, velocity=None, acceleration=None) -> None:
+        model, data = self.limb.model, self.data
+        pin.forwardKinematics(model, data, q)
+        f7 = data.oMi[self.radius].rotation.T @ np.asarray(Fd_N, float)
+        self.load = np.r_[f7, np.asarray(Td7_Nm, float) + np.cross(self.limb.params.r7_BE, f7)]
+        self.v = np.zeros(model.nv) if velocity is None else np.asarray(velocity, float)
+        self.a = np.zeros(model.nv) if acceleration is None else np.asarray(acceleration, float)
+
+    def joint_wrenches(self, q, lam, out) -> np.ndarray:
+        model, data = self.limb.model, self.data
+        pin.forwardKinematics(model, data, q)
+        f = np.zeros((model.njoints, 6))
+        f[self.radius] += self.load
+        for k, c in enumerate(self.limb.closures):
+            cm, cd = c.model, c.data
+            cm.calc(model, data, cd)
+            lam_k = np.asarray(lam[6 * k : 6 * k + 6], float)
+            # J_cᵀ λ: frame c2's body receives λ carried from c1 to c2, frame c1's body receives −λ.
+            f[cm.joint2_id] += cm.joint2_placement.dualAction @ (cd.c1Mc2.action.T @ lam_k)
+            if cm.joint1_id > 0:
+                f[cm.joint1_id] -= cm.joint1_placement.dualAction @ lam_k
+        fext = pin.StdVec_Force()
+        for row in f:
+            fext.append(pin.Force(row))
+        tau = pin.rnea(model, data, q, self.v, self.a, fext).copy()
+        for i, (jid, sign) in enumerate(zip(self.wrench_ids, self.signs, strict=True)):
+            rot = data.oMi[jid].rotation
+            out[i, :3] = sign * rot @ data.f[jid].linear
+            out[i, 3:] = sign * rot @ data.f[jid].angular
+        return tau

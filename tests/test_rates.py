@@ -361,16 +361,15 @@ def test_bad_damping_is_refused_clearly(text, error, message):
 
 def test_a_non_finite_frame_is_never_ok(limb, demo_motion, monkeypatch):
     """A frame whose rates come out non-finite (e.g. an exactly singular J_free) is 'non_finite' and NaN."""
-    solve = RatesSolver.solve
-    calls = iter(range(len(demo_motion)))
+    solve_frames = RatesSolver.solve_frames
 
     def solve_with_one_singular_frame(self, q, locked_velocity, locked_acceleration):
-        result = solve(self, q, locked_velocity, locked_acceleration)
-        if next(calls) == 100:
-            result.acceleration[3] = np.inf
-        return result
+        v, a, vr, ar = solve_frames(self, q, locked_velocity, locked_acceleration)
+        a[100, 3] = np.inf  # frame 100 of the demo's one run of good frames
+        return v, a, vr, ar
 
-    monkeypatch.setattr(RatesSolver, "solve", solve_with_one_singular_frame)
+    assert demo_motion.ok.all()
+    monkeypatch.setattr(RatesSolver, "solve_frames", solve_with_one_singular_frame)
     out = solve_rates(limb, demo_motion)
     assert out.status[100] == Status.NON_FINITE and (out.status != Status.OK).sum() == 1
     assert np.isnan(out.velocity[100]).all() and np.isnan(out.acceleration[100]).all()

@@ -15,6 +15,7 @@ import time
 import independent as ind
 import numpy as np
 import physics as ph
+import pinocchio as pin
 import pytest
 import scipy.linalg
 import scipy.optimize
@@ -149,9 +150,9 @@ def test_feasible_set_is_spec_equilibrium(limb, demo_motion, k, y, load):
 
 
 def test_loop_wrench_map_is_the_linear_part_of_joint_wrenches(limb, demo_motion, demo_trial):
-    """Statics.loop_wrench_map: joint_wrenches(q, lam) = open_tree_wrenches + map @ lam0, for both loops."""
+    """Statics.loop_wrench_map: rnea with loop wrenches lam = open_tree_wrenches + map @ lam0, for both loops."""
     rng = np.random.default_rng(3)
-    statics = Statics(limb)
+    statics, rnea = Statics(limb), ph.LoopWrenchRnea(limb)
     for k in (0, 300, 700):
         q, Fd, Td7 = demo_motion.q[k], demo_trial.Fd_N[k], demo_trial.Td7_Nm[k]
         base = np.zeros((5, 6))
@@ -159,13 +160,14 @@ def test_loop_wrench_map_is_the_linear_part_of_joint_wrenches(limb, demo_motion,
         for c, closure in enumerate(limb.closures):
             m = statics.loop_wrench_map(c, np.zeros((5, 6, 6)))
             cm = closure.model
+            pin.forwardKinematics(limb.model, limb.data, q)
             R = (limb.data.oMi[cm.joint1_id] * cm.joint1_placement).rotation
             lam0 = rng.normal(size=6) * 10
             lam = np.zeros(12)
             lam[6 * c : 6 * c + 3], lam[6 * c + 3 : 6 * c + 6] = R.T @ lam0[:3], R.T @ lam0[3:]
-            statics.update(q, Fd, Td7)
+            rnea.update(q, Fd, Td7)
             out = np.zeros((5, 6))
-            statics.joint_wrenches(q, lam, out)
+            rnea.joint_wrenches(q, lam, out)
             assert np.abs(out - base - m @ lam0).max() <= 1e-12, (k, c)
 
 
@@ -210,10 +212,10 @@ def test_total_ground_force_is_fixed_by_gravity_and_load(limb, multi_default, de
 
 @pytest.mark.parametrize("k", range(0, N_DEMO, 49))
 def test_pinocchio_statics_reproduces_qp_wrenches(limb, demo_motion, demo_trial, x_default, k):
-    """Feed the QP's F43, T43 back as loop-2 wrench into Statics.joint_wrenches (loop 1 carries nothing).
+    """Feed the QP's F43, T43 back as loop-2 wrench into rnea as external forces (loop 1 carries nothing).
 
     The loop-2 cut is c1 = loop2_radius (on the radius, at J_Dr, parallel to frame 7) and
-    c2 = loop2_ulna (the Cr chain's tip). Statics applies +lambda at c2 and -lambda at c1, both
+    c2 = loop2_ulna (the Cr chain's tip). The loop wrench acts +lambda at c2 and -lambda at c1, both
     expressed in c1 about its origin. The Cr chain receives from the radius the wrench
     -(F43, T43) (T43 is about J_Dr = c1's origin), so lambda_2 = -(R_0_7^T F43, R_0_7^T T43), lambda_1 = 0.
     """
@@ -223,10 +225,10 @@ def test_pinocchio_statics_reproduces_qp_wrenches(limb, demo_motion, demo_trial,
     F43, T43 = w["43"]
     lam = np.zeros(12)
     lam[6:9], lam[9:12] = -R07.T @ F43, -R07.T @ T43
-    statics = Statics(limb)
-    statics.update(q, Fd, Td7)
+    rnea = ph.LoopWrenchRnea(limb)
+    rnea.update(q, Fd, Td7)
     out = np.zeros((5, 6))
-    tau = statics.joint_wrenches(q, lam, out)
+    tau = rnea.joint_wrenches(q, lam, out)
     mag = np.abs(x_default[k]).max()
     tol = ph.tolerance(mag, demo_motion.closure_residual[k]) + 1e-9  # + the QP's own residual (<= 1e-10)
     pin_w = ph.wrenches_from_frame(out)

@@ -257,15 +257,16 @@ def test_frictionless_random_actuator_sets(limb, demo_motion, subset, k, load):
 
 @pytest.mark.parametrize("actuators", [DEFAULT_ACTUATORS, ("r1x", "r1y", "theta11"), ("theta12", "hD", "theta7")])
 def test_rnea_efforts_vanish_on_free_coordinates(limb, demo_motion, demo_trial, actuators):
-    """Statics.joint_wrenches: rnea with the solved loop wrenches leaves tau = 0 off the actuators."""
+    """rnea with the solved loop wrenches as external forces leaves tau = 0 off the actuators."""
     out = np.zeros((5, 6))
     for k in range(0, N_DEMO, 37):
         eff, w, cond, solver, lam = solve_frame(
             limb, demo_motion.q[k], demo_trial.Fd_N[k], demo_trial.Td7_Nm[k], actuators
         )
         assert cond < DEFAULT_SINGULAR_COND
-        solver.statics.update(demo_motion.q[k], demo_trial.Fd_N[k], demo_trial.Td7_Nm[k])
-        tau = solver.statics.joint_wrenches(demo_motion.q[k], lam, out)
+        rnea = ph.LoopWrenchRnea(limb)
+        rnea.update(demo_motion.q[k], demo_trial.Fd_N[k], demo_trial.Td7_Nm[k])
+        tau = rnea.joint_wrenches(demo_motion.q[k], lam, out)
         mag = np.abs(out).max()
         assert np.abs(tau[solver.free_idx]).max() <= ph.tolerance(mag), (k, tau[solver.free_idx])
         np.testing.assert_allclose(tau[solver.act_idx], eff, atol=1e-12)
@@ -677,8 +678,9 @@ def test_batched_trial_equals_rnea_frame_by_frame(limb, demo_motion, demo_trial,
         q, Fd, Td = demo_motion.q[k], demo_trial.Fd_N[k], demo_trial.Td7_Nm[k]
         vk, ak = (None, None) if v is None else (v[k], a[k])
         eff, lam, cond, cond_si = solver.solve(q, Fd, Td, one, vk, ak)
-        solver.statics.update(q, Fd, Td, vk, ak)
-        tau = solver.statics.joint_wrenches(q, lam, out)  # rnea with the loop wrenches as external forces
+        rnea = ph.LoopWrenchRnea(limb)
+        rnea.update(q, Fd, Td, vk, ak)
+        tau = rnea.joint_wrenches(q, lam, out)  # rnea with the loop wrenches as external forces
         scale = 1.0 + np.abs(out).max()
         assert np.abs(batched[k].reshape(5, 6) - out).max() <= 1e-11 * scale, k
         assert np.abs(one - out).max() <= 1e-11 * scale, k
@@ -691,7 +693,7 @@ def test_batched_trial_equals_rnea_frame_by_frame(limb, demo_motion, demo_trial,
 
 def test_chunked_trial_equals_one_batch(limb, demo_motion, demo_trial, monkeypatch):
     """The batched analyses run in chunks of FRAMES_PER_CHUNK frames (bounded memory); chunk edges change
-    nothing, and progress still counts every frame of the trial once, in order."""
+    nothing, and progress reports the frames done over the whole trial after each chunk, in order."""
     import limbmodel.physics.statics as statics_module
     from limbmodel.physics.sharing import multi_actuator
 
@@ -707,7 +709,7 @@ def test_chunked_trial_equals_one_batch(limb, demo_motion, demo_trial, monkeypat
     monkeypatch.setattr(statics_module, "FRAMES_PER_CHUNK", 37)
     three, multi, calls = run()
     n = len(demo_motion)
-    assert calls["three"] == calls["multi"] == [(k, n) for k in range(1, n + 1)]
+    assert calls["three"] == calls["multi"] == [(min(k + 37, n), n) for k in range(0, n, 37)]
     np.testing.assert_array_equal(stacked(three), stacked(three_one))
     np.testing.assert_array_equal(three.efforts, three_one.efforts)
     np.testing.assert_array_equal(three.cond, three_one.cond)

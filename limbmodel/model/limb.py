@@ -11,6 +11,7 @@ import numpy as np
 import pinocchio as pin
 
 from limbmodel.errors import InvalidParameterError, UnknownCoordinateError
+from limbmodel.model.kernel import kernel_module
 from limbmodel.model.params import PAPER, LimbParameters
 from limbmodel.model.subject import read_subject
 from limbmodel.model.urdf import URDF_NAME, build_urdf
@@ -51,12 +52,19 @@ class LoopClosure:
     frame2: str
 
 
+def _cut(cm: pin.FrameAnchorConstraintModel) -> tuple[int, np.ndarray, int, np.ndarray]:
+    """A loop closure as the kernel takes it: (joint1 id, placement1 4×4, joint2 id, placement2 4×4)."""
+    return cm.joint1_id, cm.joint1_placement.homogeneous, cm.joint2_id, cm.joint2_placement.homogeneous
+
+
 class LimbModel:
     """The Pinocchio model of the limb, with its loop closures and named coordinates.
 
     ``model``/``data`` are the open tree; ``closures`` are the two 6D loop closures
     (loop 1 at the robot plane, loop 2 at the radioulnar joint J_D). Use
     :meth:`index` to find a paper coordinate in Pinocchio's configuration vector.
+    ``kernel`` is the same tree and closures in the compiled kernel (``limbmodel._kernel.Limb``,
+    built from the same URDF text), on which the per-frame solvers run.
     """
 
     def __init__(self, params: LimbParameters = PAPER, urdf_text: str | None = None, r1z_m: float = 0.0):
@@ -75,6 +83,7 @@ class LimbModel:
             cm.name = name
             self.closures.append(LoopClosure(name, cm, cm.createData(), f1, f2))
         self._ground_placement = self.closures[0].model.joint1_placement.copy()
+        self.kernel = kernel_module().Limb(self.urdf_text, params.gravity, [_cut(c.model) for c in self.closures])
         self.r1z_m = 0.0
         self.set_r1z(r1z_m)
 
@@ -116,6 +125,7 @@ class LimbModel:
         placement = self._ground_placement.copy()
         placement.translation = placement.translation + np.array([0.0, 0.0, float(r1z_m)])
         self.closures[0].model.joint1_placement = placement
+        self.kernel.set_cut_placement1(0, placement.homogeneous)
         self.r1z_m = float(r1z_m)
 
     def at_r1z(self, r1z_m: float) -> LimbModel:
@@ -126,6 +136,7 @@ class LimbModel:
         """
         other = copy.copy(self)
         other.data = self.model.createData()
+        other.kernel = self.kernel.copy()
         other.closures = []
         for c in self.closures:
             m = c.model

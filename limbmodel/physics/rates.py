@@ -50,14 +50,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import pinocchio as pin
 
 from limbmodel.errors import InvalidParameterError, UnknownCoordinateError
+from limbmodel.model.kernel import kernel_module
 from limbmodel.model.limb import LimbModel
 from limbmodel.names import COORDINATES
-from limbmodel.physics.closure import ClosureEvaluator
 from limbmodel.physics.kinematics import Motion
-from limbmodel.physics.linalg import LU
 from limbmodel.physics.results import FrameSeries
 from limbmodel.status import Status, status_counts
 
@@ -197,40 +195,38 @@ class FrameRates:
 
 
 class RatesSolver:
-    """Velocity and acceleration of the closed loops at one configuration, given the locked rates.
+    """Velocity and acceleration of the closed loops at closed configurations, given the locked rates.
 
-    Reuses one Pinocchio Data. ``locked`` are 3 coordinates, as in the displacement analysis.
+    ``locked`` are 3 coordinates, as in the displacement analysis. The per-frame solve runs in the
+    compiled kernel (``cpp/rates.hpp``): Pinocchio's relative-twist Jacobian and, after
+    forward kinematics at (q, q̇, q̈), FrameAnchor's ``constraint_acceleration_error``.
     """
 
     def __init__(self, limb: LimbModel, locked: tuple[str, ...]):
         self.limb = limb
         self.locked_idx = limb.indices(locked)
         self.free_idx = limb.other_indices(locked)
-        self.evaluator = ClosureEvaluator(limb)
-        self._errors = np.zeros((2, 12))
+        self._locked = tuple(self.locked_idx.tolist())
+        self._free = tuple(self.free_idx.tolist())
 
-    def constraint_errors(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
-        """(2, 12): J q̇ (m/s, rad/s) and J q̈ + J̇ q̇ (m/s², rad/s²) of both loops, from Pinocchio."""
-        model, data = self.limb.model, self.limb.data
-        pin.forwardKinematics(model, data, q, v, a)
-        for k, c in enumerate(self.limb.closures):
-            c.model.calc(model, data, c.data)
-            self._errors[0, 6 * k : 6 * k + 6] = c.data.constraint_velocity_error
-            self._errors[1, 6 * k : 6 * k + 6] = c.data.constraint_acceleration_error
-        return self._errors
+    def solve_frames(
+        self, q: np.ndarray, locked_velocity: np.ndarray, locked_acceleration: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """q̇, q̈ (n, nv) and the max-abs velocity and acceleration residuals (n,) at closed q (n, nq).
+
+        ``locked_velocity`` and ``locked_acceleration`` (n, 3) are the locked coordinates' rates (SI).
+        """
+        c = np.ascontiguousarray
+        return kernel_module().closed_loop_rates(
+            self.limb.kernel, self._locked, self._free, c(q, dtype=float), c(locked_velocity, dtype=float),
+            c(locked_acceleration, dtype=float),
+        )  # fmt: skip
 
     def solve(self, q: np.ndarray, locked_velocity: np.ndarray, locked_acceleration: np.ndarray) -> FrameRates:
         """q̇ and q̈ at the closed configuration q with the locked coordinates' rates prescribed."""
-        nv = self.limb.model.nv
-        jt = self.evaluator.twist_jacobian_at(q)
-        lu = LU(jt[:, self.free_idx])
-        v, a = np.zeros(nv), np.zeros(nv)
-        v[self.locked_idx] = locked_velocity
-        v[self.free_idx] = lu.solve(-(jt[:, self.locked_idx] @ locked_velocity))
-        a[self.locked_idx] = locked_acceleration
-        a[self.free_idx] = lu.solve(-self.constraint_errors(q, v, a)[1])  # J a + J̇ v with a_free = 0
-        errors = self.constraint_errors(q, v, a)
-        return FrameRates(v, a, float(np.abs(errors[0]).max()), float(np.abs(errors[1]).max()))
+        one = np.atleast_2d
+        v, a, vr, ar = self.solve_frames(one(q), one(locked_velocity), one(locked_acceleration))
+        return FrameRates(v[0], a[0], float(vr[0]), float(ar[0]))
 
 
 @dataclass(repr=False)
@@ -325,13 +321,11 @@ def solve_rates(limb: LimbModel, motion: Motion, lowpass_hz: float | None = None
             continue
         run = slice(start, stop)
         xd, xdd = input_rates(t[run], motion.q[run][:, solver.locked_idx], lowpass_hz)
-        for k, i in enumerate(range(start, stop)):
-            fr = solver.solve(motion.q[i], xd[k], xdd[k])
-            values = (fr.velocity, fr.acceleration, fr.velocity_residual, fr.acceleration_residual)
-            if not all(np.all(np.isfinite(x)) for x in values):
-                status[i] = Status.NON_FINITE
-                continue
-            velocity[i], acceleration[i], vel_res[i], acc_res[i] = values
+        v, a, vr, ar = solver.solve_frames(motion.q[run], xd, xdd)
+        finite = np.isfinite(v).all(axis=1) & np.isfinite(a).all(axis=1) & np.isfinite(vr) & np.isfinite(ar)
+        status[start:stop][~finite] = Status.NON_FINITE
+        keep = np.flatnonzero(finite) + start
+        velocity[keep], acceleration[keep], vel_res[keep], acc_res[keep] = v[finite], a[finite], vr[finite], ar[finite]
     return Rates(
         t_s=t.copy(),
         velocity=velocity,

@@ -19,12 +19,12 @@ import numpy as np
 import pinocchio as pin
 
 from limbmodel.errors import InvalidParameterError
+from limbmodel.model.kernel import kernel_module
 from limbmodel.model.limb import LimbModel
 from limbmodel.names import DEFAULT_ACTUATORS, THREE_ACTUATOR_JOINTS, TRANSLATIONS
 from limbmodel.names import DEFAULT_SINGULAR_COND as DEFAULT_SINGULAR_COND
-from limbmodel.physics.closure import ClosureEvaluator
 from limbmodel.physics.kinematics import Motion, validate_coordinate_set
-from limbmodel.physics.linalg import LU, cross, norm_inf
+from limbmodel.physics.linalg import LU, norm_inf
 from limbmodel.physics.results import JointWrenches, ThreeActuatorResult
 from limbmodel.status import Status
 
@@ -45,46 +45,20 @@ WORKING_PRECISION_COND = 1.0 / np.finfo(float).eps
 
 
 class Statics:
-    """Equilibrium terms of the limb at a closed configuration, reusing one Pinocchio Data.
+    """Equilibrium terms of the limb's cut tree, from the compiled kernel's Pinocchio pass.
 
-    Call :meth:`update` with q and the robot load (and optionally the joint velocity and
-    acceleration), then read ``open_tree_torque`` (nq, ``g(q) - J_loadᵀ w_load``, plus the
-    inertial terms ``M(q) a + C(q, v) v`` when moving; N·m or N). :meth:`joint_wrenches` runs
-    ``rnea`` with given loop-closure wrenches and returns the joint wrenches in frame 0.
+    :meth:`open_tree` runs, per frame, forward kinematics (and the closures' relative-twist
+    Jacobian) and ``rnea(q, v, a, f_load)`` with the robot's load on the radius, in the kernel
+    (``cpp/open_tree.hpp``); the loop wrenches enter linearly (:meth:`loop_wrench_maps`).
     """
 
     def __init__(self, limb: LimbModel):
         self.limb = limb
         model = limb.model
-        self.closure = ClosureEvaluator(limb)
         self.radius_joint = model.getJointId(RADIUS_JOINT)
-        self.r7_BE = limb.params.r7_BE
-        self.fext = pin.StdVec_Force()
-        for _ in range(model.njoints):
-            self.fext.append(pin.Force.Zero())
-        self._zero = np.zeros(model.nv)
-        self._zero6 = np.zeros(6)
-        self._v = self._a = self._zero  # joint velocity and acceleration of the last update
-
-        # Per closure: its rows in lambda, its data, then each side's joint and the dual action of its
-        # placement (the force map from the cut frame to the joint; None when it is the identity).
-        # A side on the universe (joint 0) is dropped: rnea ignores forces on it.
-        def dual(placement: pin.SE3) -> np.ndarray | None:
-            return None if placement.isIdentity() else placement.dualAction
-
-        self._closure_maps = [
-            (slice(6 * k, 6 * k + 6), c.data, c.model.joint1_id, dual(c.model.joint1_placement),
-             c.model.joint2_id, dual(c.model.joint2_placement))
-            for k, c in enumerate(limb.closures)
-        ]  # fmt: skip
-        loaded = {self.radius_joint}
-        loaded |= {j for c in limb.closures for j in (c.model.joint1_id, c.model.joint2_id)}
-        self._loaded = sorted(loaded - {0})  # joint 0 is the universe: rnea ignores forces on it
-        self._fext_local = np.zeros((model.njoints, 6))  # row 0: the universe, ignored by rnea
+        self.r7_BE = np.asarray(limb.params.r7_BE, dtype=float)
         self._wrench_ids = [model.getJointId(WRENCH_JOINTS[k][0]) for k in THREE_ACTUATOR_JOINTS]
         self._wrench_signs = np.array([[[WRENCH_JOINTS[k][1]]] for k in THREE_ACTUATOR_JOINTS])
-        self.open_tree_torque = np.zeros(model.nv)
-        self._load_local = np.zeros(6)  # the robot's wrench on the radius, frame 7 about J_B
         self._loop_maps = [
             _loop_wrench_coefficients(model, c, self._wrench_ids, self._wrench_signs) for c in limb.closures
         ]
@@ -93,84 +67,7 @@ class Statics:
         for c in limb.closures:
             if c.model.joint1_id not in (0, *self._placement_ids):  # joint 0, the universe, is not moved
                 self._placement_ids.append(c.model.joint1_id)
-
-    def update(
-        self,
-        q: np.ndarray,
-        Fd_N: np.ndarray,
-        Td7_Nm: np.ndarray,
-        velocity: np.ndarray | None = None,
-        acceleration: np.ndarray | None = None,
-    ) -> None:
-        """Evaluate the closure Jacobian and the open tree's joint efforts at q.
-
-        ``Fd_N`` is the robot force on the wrist J_E in frame 0 (N); ``Td7_Nm`` its
-        torque in frame-7 components (N·m). ``velocity`` and ``acceleration`` (nv,
-        Pinocchio's order; rad/s, m/s and rad/s², m/s²) default to zero: statics.
-        ``open_tree_torque`` (nq) is then ``rnea(q, v, a, f_load)``: what the joints
-        would carry with both loops cut. :meth:`joint_wrenches` uses the same v and a.
-        """
-        model, data = self.limb.model, self.limb.data
-        self.closure.twist_jacobian_at(q)  # the placements and cut data joint_wrenches reads
-        self._apply_robot_load(Fd_N, Td7_Nm)
-        self._v = self._zero if velocity is None else np.asarray(velocity, float)
-        self._a = self._zero if acceleration is None else np.asarray(acceleration, float)
-        self.open_tree_torque[:] = pin.rnea(model, data, q, self._v, self._a, self.fext)
-
-    def _apply_robot_load(self, Fd_N: np.ndarray, Td7_Nm: np.ndarray, others_zero: bool = False) -> None:
-        """Make the robot's load on the radius the only external force, at the placements in ``data``.
-
-        ``others_zero``: the other loaded joints' forces are known to be zero already.
-        """
-        f7 = self.limb.data.oMi[self.radius_joint].rotation.T @ Fd_N
-        self._load_local[:3] = f7
-        self._load_local[3:] = Td7_Nm + cross(self.r7_BE, f7)
-        fext = self.fext
-        if not others_zero:
-            for i in self._loaded:
-                fext[i].vector = self._zero6
-        fext[self.radius_joint].vector = self._load_local
-
-    def joint_wrenches(self, q: np.ndarray, lam: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """Run ``rnea`` with the robot load and loop wrenches ``lam`` (12); fill ``out`` (5, 6).
-
-        The load, velocity and acceleration are those of the last :meth:`update`.
-        Returns the joint efforts tau (nq). ``out[k]`` is (F, T) of
-        :data:`limbmodel.physics.results.THREE_ACTUATOR_JOINTS`[k] in frame 0, N and N·m.
-        """
-        model, data = self.limb.model, self.limb.data
-        f = self._fext_local
-        f[:] = 0.0
-        f[self.radius_joint] = self._load_local
-        for rows, cd, j1, d1, j2, d2 in self._closure_maps:
-            lam_k = lam[rows]
-            # J_c^T lam: frame c2 receives lam carried from c1 to c2, frame c1 receives -lam.
-            f2 = cd.c1Mc2.action.T @ lam_k
-            f[j2] += f2 if d2 is None else d2 @ f2
-            if j1 > 0:
-                f[j1] -= lam_k if d1 is None else d1 @ lam_k
-        fext = self.fext
-        for i in self._loaded:
-            fext[i].vector = f[i]  # in place: fext[i] is a reference into the vector
-        tau = pin.rnea(model, data, q, self._v, self._a, fext)
-        self._frame0_wrenches(out)
-        return tau
-
-    def _frame0_wrenches(self, out: np.ndarray) -> None:
-        """Fill ``out`` (5, 6) from the last ``rnea``'s ``data.f``: each joint's (F, T) in frame 0, with its sign."""
-        local, placements = np.empty((1, len(self._wrench_ids), 6)), np.empty((1, len(self._placement_ids), 4, 4))
-        self._read_frame(local[0], placements[0])
-        self._rotate_to_frame0(local, placements, out[None])
-
-    def _read_frame(self, local: np.ndarray, placements: np.ndarray) -> None:
-        """Copy the last ``rnea``'s ``data.f`` of the reported joints into ``local`` (5, 6) and the placements
-        of ``_placement_ids`` (homogeneous, frame 0) into ``placements`` (m, 4, 4): whole vectors, one call each."""
-        data = self.limb.data
-        forces, oMi = data.f.tolist(), data.oMi.tolist()
-        for i, jid in enumerate(self._wrench_ids):
-            local[i] = forces[jid].vector
-        for i, jid in enumerate(self._placement_ids):
-            placements[i] = oMi[jid].homogeneous
+        self._placements: np.ndarray | None = None  # of the last open_tree_wrenches frame
 
     def _rotate_to_frame0(self, local: np.ndarray, placements: np.ndarray, out: np.ndarray) -> None:
         """Joint wrenches (n, 5, 6) in frame 0, with each joint's sign, from ``local`` (n, 5, 6) data.f rows."""
@@ -189,16 +86,19 @@ class Statics:
         velocity: np.ndarray | None = None,
         acceleration: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Joint wrenches (5, 6) of the cut tree, both loops carrying nothing, into ``out``; returns tau (nv).
+        """Joint wrenches (5, 6) of the cut tree at one frame, both loops carrying nothing, into ``out``; returns
+        tau (nv).
 
-        ``rnea(q, v, a)`` with the robot load (as in :meth:`update`) and no loop wrench: gravity,
-        the load and, with joint ``velocity``/``acceleration`` (nv, Pinocchio order; None = 0),
-        the bones' inertial wrenches. ``out`` rows as in :meth:`joint_wrenches`. Leaves ``data``
-        at q, ready for :meth:`loop_wrench_map`.
+        ``rnea(q, v, a)`` with the robot load and no loop wrench: gravity, the load (``Fd_N`` in
+        frame 0, N; ``Td7_Nm`` in frame-7 components, N·m) and, with joint ``velocity``/``acceleration``
+        (nv, Pinocchio order; None = 0), the bones' inertial wrenches. ``out[k]`` is (F, T) of
+        :data:`limbmodel.names.THREE_ACTUATOR_JOINTS`[k] in frame 0, N and N·m. The frame's placements
+        are kept for :meth:`loop_wrench_map`.
         """
         one = as_one_frame
         terms = self.open_tree(one(q), one(Fd_N), one(Td7_Nm), one(velocity), one(acceleration))
         out[:] = terms.wrenches[0]
+        self._placements = terms.placements
         return terms.torque[0]
 
     def open_tree(
@@ -212,34 +112,27 @@ class Statics:
         with_jacobian: bool = False,
         progress: Callable[[int, int], None] | None = None,
     ) -> OpenTree:
-        """The cut tree of every frame, from one Pinocchio pass per frame: :class:`OpenTree`.
+        """The cut tree of every frame, from one Pinocchio pass per frame in the kernel: :class:`OpenTree`.
 
-        q (n, nq), loads (n, 3) as in :meth:`update`, optional rates (n, nv; None = 0). Only the
-        frames in the boolean mask ``frames`` (default all) are evaluated; the others are NaN.
-        ``with_jacobian`` also keeps the closure's relative-twist Jacobian (as in :meth:`update`).
-        ``progress(done, n)`` is called once per frame.
+        q (n, nq), ``Fd_N`` (n, 3) the robot force on the wrist in frame 0 (N), ``Td7_Nm`` (n, 3) its
+        torque in frame-7 components (N·m), optional rates (n, nv; None = 0). Only the frames in the
+        boolean mask ``frames`` (default all) are evaluated; the others are NaN. ``with_jacobian`` also
+        keeps the closures' relative-twist Jacobian. ``progress(n, n)`` is called when done.
         """
-        model, data = self.limb.model, self.limb.data
-        n, nv = len(q), model.nv
-        torque = np.full((n, nv), np.nan)
-        local = np.full((n, len(self._wrench_ids), 6), np.nan)
-        placements = np.full((n, len(self._placement_ids), 4, 4), np.nan)
-        jacobian = np.full((n, 12, model.nq), np.nan) if with_jacobian else None
-        for i in self._loaded:  # then only the radius's load changes from frame to frame
-            self.fext[i].vector = self._zero6
-        for k in range(n):
-            if frames is None or frames[k]:
-                if with_jacobian:
-                    jacobian[k] = self.closure.twist_jacobian_at(q[k])
-                else:
-                    pin.forwardKinematics(model, data, q[k])
-                self._apply_robot_load(Fd_N[k], Td7_Nm[k], others_zero=True)
-                v = self._zero if velocities is None else velocities[k]
-                a = self._zero if accelerations is None else accelerations[k]
-                torque[k] = pin.rnea(model, data, q[k], v, a, self.fext)
-                self._read_frame(local[k], placements[k])
-            if progress is not None:
-                progress(k + 1, n)
+        n = len(q)
+        c = np.ascontiguousarray
+
+        def rates(x):
+            return None if x is None else c(x, dtype=float)
+
+        mask = None if frames is None else c(frames, dtype=bool)
+        torque, local, placements, jacobian = kernel_module().open_tree(
+            self.limb.kernel, self.radius_joint, self.r7_BE, self._wrench_ids, self._placement_ids,
+            c(q, dtype=float), c(Fd_N, dtype=float), c(Td7_Nm, dtype=float), rates(velocities), rates(accelerations),
+            mask, with_jacobian,
+        )  # fmt: skip
+        if progress is not None:
+            progress(n, n)
         wrenches = np.empty_like(local)
         self._rotate_to_frame0(local, placements, wrenches)
         evaluated = np.ones(n, dtype=bool) if frames is None else np.asarray(frames, dtype=bool)
@@ -248,16 +141,16 @@ class Statics:
     def loop_wrench_map(self, k: int, out: np.ndarray) -> np.ndarray:
         """How closure k's wrench enters the joint wrenches: fill and return ``out`` (5, 6, 6).
 
-        ``lam0`` is closure k's wrench of :meth:`joint_wrenches` (the one cut frame c2's body
-        receives; c1's body receives −lam0) in frame-0 components, torque about c1's origin. Then
-        ``joint_wrenches(q, lam) = open_tree_wrenches + out @ lam0`` with lam_k = (R_0c1ᵀ F, R_0c1ᵀ T):
+        ``lam0`` is closure k's wrench (the one cut frame c2's body receives; c1's body receives
+        −lam0) in frame-0 components, torque about c1's origin. Then the joint wrenches with loop
+        wrenches lam are ``open_tree_wrenches + out @ lam0`` with lam_k = (R_0c1ᵀ F, R_0c1ᵀ T):
         ``rnea`` carries an external wrench down to every joint that supports its body, here a
-        rigid shift from c1's origin to each joint centre. Uses the placements in ``data``
-        (call after :meth:`open_tree_wrenches` or :meth:`joint_wrenches` at the same q).
+        rigid shift from c1's origin to each joint centre. Uses the placements of the last
+        :meth:`open_tree_wrenches` frame.
         """
-        oMi = self.limb.data.oMi.tolist()
-        placements = np.array([[oMi[jid].homogeneous for jid in self._placement_ids]])
-        out[:] = self.loop_wrench_maps(k, placements)[0]
+        if self._placements is None:
+            raise InvalidParameterError("loop_wrench_map needs the placements of an open_tree_wrenches call first")
+        out[:] = self.loop_wrench_maps(k, self._placements)[0]
         return out
 
     def loop_wrench_maps(self, k: int, placements: np.ndarray) -> np.ndarray:
