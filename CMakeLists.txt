@@ -29,7 +29,7 @@ find_library(PINOCCHIO_DEFAULT pinocchio_default PATHS ${cmeel_prefixes} PATH_SU
 find_library(PINOCCHIO_PARSERS pinocchio_parsers PATHS ${cmeel_prefixes} PATH_SUFFIXES lib REQUIRED NO_DEFAULT_PATH)
 message(STATUS "Pinocchio: ${PINOCCHIO_INCLUDE}, ${PINOCCHIO_DEFAULT}")
 
-nanobind_add_module(_kernel NB_STATIC cpp/bindings.cpp cpp/csv_format.cpp)
+nanobind_add_module(_kernel NB_STATIC cpp/bindings.cpp)
 target_include_directories(_kernel SYSTEM PRIVATE
   ${PINOCCHIO_INCLUDE} ${EIGEN_INCLUDE} ${BOOST_INCLUDE} ${URDFDOM_HEADERS_INCLUDE})
 # The definitions Pinocchio's own CMake targets export (pinocchio_headers, pinocchio_default, pinocchio_parsers).
@@ -43,3 +43,8 @@ target_link_libraries(_kernel PRIVATE ${PINOCCHIO_DEFAULT} ${PINOCCHIO_PARSERS})
 # At run time the libraries are those of the installed pin wheel: site-packages/cmeel.prefix/lib.
 set_target_properties(_kernel PROPERTIES INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib" BUILD_WITH_INSTALL_RPATH ON)
 install(TARGETS _kernel LIBRARY DESTINATION limbmodel)
+
+# The result files' row formatter: plain C++, no Pinocchio.
+nanobind_add_module(_rows NB_STATIC cpp/rows_module.cpp cpp/csv_format.cpp)
+target_compile_options(_rows PRIVATE -O2 -Wall)
+install(TARGETS _rows LIBRARY DESTINATION limbmodel/io)

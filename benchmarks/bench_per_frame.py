@@ -1,152 +1,196 @@
-"""Per-frame timings of limbmodel's analyses on the bundled demo trial.
+"""Amortized per-frame timings of limbmodel's analyses, stage by stage, as the analyses run them.
 
-Run: ``python benchmarks/bench_per_frame.py [--repeat 5] [--json FILE]``.
+Run: ``python benchmarks/bench_per_frame.py [--repeat 5] [--tiles 5] [--json FILE]``.
 
-Each frame's solve is timed on its own (``time.perf_counter_ns``) inside one
-trial-long pass per stage that reuses one Pinocchio Data, as the analyses run; the
-three- and multi-actuator stages are each frame's Pinocchio pass plus an equal share of
-their linear algebra, batched over the trial as ``three_actuator`` and ``multi_actuator`` do.
-Reported: median and p95 in µs over all frames and repeats. The baseline, measured in the same run, is one
-``pinocchio.computeJointJacobians`` call per frame on the same model and solved
-configurations. The ``rates`` stage (closed-loop q̇ and q̈, optional in the analysis and
-not part of ``pipeline``) times each frame's velocity and acceleration solve, plus an
-equal share of the trial-wide spline fit of the inputs. ``three_actuator_dynamic`` and
-``multi_actuator_dynamic`` are the same stages with those rates (Newton–Euler), and
-``dynamic_pipeline`` is displacement + rates + both dynamic stages, frame by frame: what
-``analyze(..., dynamics=True)`` costs next to ``pipeline`` (target: at most
-:data:`DYNAMIC_TARGET_RATIO` times it).
+Each stage is one call of its public function over the whole trial, timed with
+``time.perf_counter_ns`` in this process, and divided by the trial's frames (µs a frame):
+``solve_displacement``, ``three_actuator`` and ``multi_actuator`` (static), ``solve_rates``,
+and both force analyses again with its velocities and accelerations (dynamic). ``pipeline``
+is :func:`limbmodel.pipeline.analyze` on the trial object, called as the command line and the
+batch worker call it (the model is loaded inside, no progress callback); ``dynamic_pipeline``
+is ``analyze(trial, dynamics=True)``. The ``*_stages`` rows sum the separate stages of a pass,
+for comparison. The baseline, measured in the same run the same way, is one
+``pinocchio.computeJointJacobians`` per frame over the solved configurations, the loop's time
+divided by its frames. One untimed pass first loads what is loaded on first use (SciPy's
+interpolate, for the rates), then ``--repeat`` timed passes; reported: the median over the
+passes with their min and max, and the median as a multiple of the baseline's median.
+
+Trials: the bundled demo (889 frames) and, unless ``--tiles`` is below 2, the demo played
+forwards and backwards ``--tiles`` times as :mod:`bench_cli` builds it (4443 frames for 5),
+where the per-trial fixed costs weigh less.
+
+Targets: ``pipeline`` at most :data:`PIPELINE_TARGET_X_BASELINE` times the baseline, and
+``dynamic_pipeline`` at most :data:`DYNAMIC_TARGET_RATIO` times ``pipeline`` (medians, same
+run). Missing a target is printed, not an error: the script exits 0.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import platform
+import sys
+import tempfile
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
 import limbmodel
 from limbmodel.io.demo import demo_trial_path
-from limbmodel.physics.kinematics import BranchTracker, DisplacementSolver, natural_home
-from limbmodel.physics.rates import RatesSolver, input_rates
-from limbmodel.physics.sharing import LoadSharingSolver, SharingProblemBuilder
-from limbmodel.physics.statics import ThreeActuatorSolver
+from limbmodel.io.trial import Trial
+from limbmodel.physics.kinematics import solve_displacement
+from limbmodel.physics.rates import solve_rates
+from limbmodel.physics.sharing import multi_actuator
+from limbmodel.physics.statics import three_actuator
+from limbmodel.pipeline import analyze
 
-TARGETS_US = {"displacement": 60.0, "three_actuator": 40.0, "multi_actuator": 60.0, "pipeline": 150.0}
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_cli import _write_trials  # noqa: E402  (the long trial, built as bench_cli builds it)
+
+PIPELINE_TARGET_X_BASELINE = 40.0
+"""Target of the static pipeline's median per frame, as a multiple of the baseline's (same run)."""
 DYNAMIC_TARGET_RATIO = 1.3
 """Target of the dynamic pipeline's median per frame, relative to the static pipeline's (same run)."""
-DYNAMIC_STAGES = ("three_actuator_dynamic", "multi_actuator_dynamic", "dynamic_pipeline")
+BASELINE = "baseline_computeJointJacobians"
+STAGES = (
+    BASELINE,
+    "displacement",
+    "three_actuator",
+    "multi_actuator",
+    "pipeline_stages",
+    "pipeline",
+    "rates",
+    "three_actuator_dynamic",
+    "multi_actuator_dynamic",
+    "dynamic_pipeline_stages",
+    "dynamic_pipeline",
+)
 
 
-def _stats(samples_ns: list[int]) -> dict[str, float]:
-    us = np.asarray(samples_ns, dtype=float) / 1e3
-    return {"median_us": float(np.median(us)), "p95_us": float(np.percentile(us, 95)), "frames": int(us.size)}
+def _timed(call: Callable[[], object]) -> tuple[int, object]:
+    """(ns, result) of one call."""
+    gc.collect()  # garbage of the previous stage is not this one's
+    t0 = time.perf_counter_ns()
+    out = call()
+    return time.perf_counter_ns() - t0, out
 
 
-def run(repeat: int) -> dict[str, dict[str, float]]:
-    """Time every stage frame by frame over the demo trial, ``repeat`` times.
+def one_pass(trial: Trial, limb) -> dict[str, float]:
+    """One pass of every stage over ``trial``: µs a frame (each stage's time / frames)."""
+    Fd, Td = trial.Fd_N, trial.Td7_Nm
+    ns: dict[str, int] = {}
+    ns["displacement"], motion = _timed(lambda: solve_displacement(limb, trial.inputs, trial.t_s))
+    if not np.all(motion.status == "ok"):
+        raise RuntimeError(f"{int(np.sum(motion.status != 'ok'))} frames of the displacement are not 'ok'")
+    ns["three_actuator"], _ = _timed(lambda: three_actuator(limb, motion, Fd, Td))
+    ns["multi_actuator"], _ = _timed(lambda: multi_actuator(limb, motion, Fd, Td))
+    ns["pipeline"], _ = _timed(lambda: analyze(trial))
+    ns["rates"], rates = _timed(lambda: solve_rates(limb, motion))
+    v, a = rates.velocity, rates.acceleration
+    ns["three_actuator_dynamic"], _ = _timed(
+        lambda: three_actuator(limb, motion, Fd, Td, velocities=v, accelerations=a)
+    )
+    ns["multi_actuator_dynamic"], _ = _timed(
+        lambda: multi_actuator(limb, motion, Fd, Td, velocities=v, accelerations=a)
+    )
+    ns["dynamic_pipeline"], _ = _timed(lambda: analyze(trial, dynamics=True))
+    ns["pipeline_stages"] = ns["displacement"] + ns["three_actuator"] + ns["multi_actuator"]
+    ns["dynamic_pipeline_stages"] = (
+        ns["displacement"] + ns["rates"] + ns["three_actuator_dynamic"] + ns["multi_actuator_dynamic"]
+    )
+    model, data, qs, jacobians = limb.model, limb.data, list(motion.q), pin.computeJointJacobians
 
-    Like :func:`limbmodel.analyze`, each stage makes its own pass over the trial; the
-    pipeline's time for a frame is the sum of its three stages.
-    """
-    trial = limbmodel.read_trial(demo_trial_path())
-    limb = limbmodel.load(r1z_m=trial.r1z_m)
-    clock = time.perf_counter_ns
-    n = len(trial)
-    inputs, Fd, Td = trial.inputs, trial.Fd_N, trial.Td7_Nm
-    stages = ("baseline_computeJointJacobians", *TARGETS_US, "rates", *DYNAMIC_STAGES)
-    samples: dict[str, list[int]] = {k: [] for k in stages}
+    def baseline() -> None:
+        for q in qs:
+            jacobians(model, data, q)
+
+    ns[BASELINE], _ = _timed(baseline)
+    return {k: ns[k] / 1e3 / len(trial) for k in STAGES}
+
+
+def run(repeat: int, tiles: int) -> dict:
+    """Per-trial results: frames, per-stage statistics over ``repeat`` passes, and the two target ratios."""
+    trials = {"demo": limbmodel.read_trial(demo_trial_path())}
+    with tempfile.TemporaryDirectory() as tmp:
+        if tiles >= 2:
+            long_path, _, _ = _write_trials(Path(tmp), tiles)
+            trials[f"demo_x{tiles}"] = limbmodel.read_trial(long_path)
+    limbs = {name: limbmodel.load(r1z_m=trial.r1z_m) for name, trial in trials.items()}
+    for name, trial in trials.items():
+        one_pass(trial, limbs[name])  # warm-up, not reported
+    samples: dict[str, dict[str, list[float]]] = {name: {k: [] for k in STAGES} for name in trials}
     for _ in range(repeat):
-        times = np.zeros((3, n), dtype=np.int64)
-        qs = np.zeros((n, limb.nq))
-        tracker = BranchTracker(DisplacementSolver(limb), limb.natural_posture(*inputs[0]))
-        tracker.start_at(*natural_home(limb))  # as solve_displacement
-        for k in range(n):
-            t0 = clock()
-            sol = tracker.step(inputs[k])  # continuation along the branch, as solve_displacement
-            times[0, k] = clock() - t0
-            if sol.status != "ok":
-                raise RuntimeError(f"frame {k} did not converge: {sol.status}")
-            qs[k] = sol.q
-        stamps = np.zeros(n + 1, dtype=np.int64)
+        for name, trial in trials.items():
+            for k, us in one_pass(trial, limbs[name]).items():
+                samples[name][k].append(us)
+    out = {}
+    for name, by_stage in samples.items():
+        base = float(np.median(by_stage[BASELINE]))
+        stages = {
+            k: {
+                "median_us": float(np.median(v)),
+                "min_us": float(np.min(v)),
+                "max_us": float(np.max(v)),
+                "x_baseline": float(np.median(v)) / base,
+                "passes_us": v,
+            }
+            for k, v in by_stage.items()
+        }
+        out[name] = {
+            "frames": len(trials[name]),
+            "stages": stages,
+            "pipeline_x_baseline": stages["pipeline"]["x_baseline"],
+            "dynamic_over_static": stages["dynamic_pipeline"]["median_us"] / stages["pipeline"]["median_us"],
+        }
+    return out
 
-        def stamp(done: int, total: int, stamps=stamps) -> None:
-            stamps[done] = clock()
 
-        # Three-actuator: each frame's Pinocchio pass timed between its progress calls, plus an
-        # equal share of the linear algebra, batched over the trial as ``three_actuator`` does.
-        three = ThreeActuatorSolver(limb)
-        stamps[0] = clock()
-        tree = three.statics.open_tree(qs, Fd, Td, with_jacobian=True, progress=stamp)
-        t0 = clock()
-        three.solve_frames(tree)
-        times[1] = np.diff(stamps) + (clock() - t0) // n
-        # Multi-actuator: likewise, its build's pass and an equal share of the batched build and exact solve.
-        builder, qp = SharingProblemBuilder(limb), LoadSharingSolver()
-        stamps[0] = clock()
-        problem = builder.build_frames(qs, Fd, Td, progress=stamp)
-        t0 = clock()
-        qp.solve(problem)
-        times[2] = np.diff(stamps) + (clock() - t0) // n
-        input_rates(trial.t_s[:8], inputs[:8])  # warm-up: SciPy's interpolate loads on first use, not timed
-        t0 = clock()
-        xd, xdd = input_rates(trial.t_s, inputs)  # one spline for the trial, shared among its frames
-        spline_share = (clock() - t0) // n
-        rates = RatesSolver(limb, tracker.solver.locked)
-        rate_times = np.zeros(n, dtype=np.int64)
-        v, a = np.zeros((n, limb.nq)), np.zeros((n, limb.nq))
-        for k in range(n):
-            t0 = clock()
-            fr = rates.solve(qs[k], xd[k], xdd[k])
-            rate_times[k] = clock() - t0 + spline_share
-            v[k], a[k] = fr.velocity, fr.acceleration
-        samples["rates"] += rate_times.tolist()
-        dynamic = np.zeros((2, n), dtype=np.int64)
-        stamps[0] = clock()  # dynamic three-actuator: as the static one, with the rates
-        tree = three.statics.open_tree(qs, Fd, Td, v, a, with_jacobian=True, progress=stamp)
-        t0 = clock()
-        three.solve_frames(tree)
-        dynamic[0] = np.diff(stamps) + (clock() - t0) // n
-        stamps[0] = clock()
-        problem = builder.build_frames(qs, Fd, Td, v, a, progress=stamp)
-        t0 = clock()
-        qp.solve(problem)
-        dynamic[1] = np.diff(stamps) + (clock() - t0) // n
-        samples["three_actuator_dynamic"] += dynamic[0].tolist()
-        samples["multi_actuator_dynamic"] += dynamic[1].tolist()
-        samples["dynamic_pipeline"] += (times[0] + rate_times + dynamic.sum(axis=0)).tolist()
-        for k in range(n):
-            t0 = clock()
-            pin.computeJointJacobians(limb.model, limb.data, qs[k])
-            samples["baseline_computeJointJacobians"].append(clock() - t0)
-        samples["displacement"] += times[0].tolist()
-        samples["three_actuator"] += times[1].tolist()
-        samples["multi_actuator"] += times[2].tolist()
-        samples["pipeline"] += times.sum(axis=0).tolist()
-    return {k: _stats(v) for k, v in samples.items()}
+def _verdict(value: float, target: float) -> str:
+    return "meets" if value <= target else "MISSES"
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=5, help="passes over the trial (default 5)")
+    parser.add_argument("--repeat", type=int, default=5, help="timed passes over each trial (default 5)")
+    parser.add_argument(
+        "--tiles", type=int, default=5, help="demo passes in the long trial (default 5: 4443 frames; < 2: demo only)"
+    )
     parser.add_argument("--json", help="also write the results to this JSON file")
     args = parser.parse_args(argv)
-    stats = run(args.repeat)
-    base = stats["baseline_computeJointJacobians"]["median_us"]
+    if args.repeat < 1:
+        parser.error("--repeat must be >= 1")
+    results = run(args.repeat, args.tiles)
     machine = platform.processor() or platform.machine()
-    print(f"limbmodel {limbmodel.__version__}, pinocchio {pin.__version__}, {machine}")
-    print(f"{'stage':34s} {'median µs':>10s} {'p95 µs':>10s} {'target µs':>10s} {'× baseline':>11s}")
-    for name, s in stats.items():
-        target = TARGETS_US.get(name)
-        tgt = f"{target:10.0f}" if target else f"{'':10s}"
-        print(f"{name:34s} {s['median_us']:10.1f} {s['p95_us']:10.1f} {tgt} {s['median_us'] / base:11.1f}")
-    ratio = stats["dynamic_pipeline"]["median_us"] / stats["pipeline"]["median_us"]
-    print(f"dynamic_pipeline / pipeline (medians): {ratio:.2f} (target <= {DYNAMIC_TARGET_RATIO:g})")
+    print(f"limbmodel {limbmodel.__version__}, pinocchio {pin.__version__}, {machine}, {args.repeat} timed passes")
+    for name, r in results.items():
+        print(f"\n{name} ({r['frames']} frames), µs a frame (stage time / frames)")
+        print(f"{'stage':32s} {'median':>9s} {'min':>9s} {'max':>9s} {'× baseline':>11s}")
+        for stage, s in r["stages"].items():
+            print(f"{stage:32s} {s['median_us']:9.2f} {s['min_us']:9.2f} {s['max_us']:9.2f} {s['x_baseline']:11.1f}")
+        x, ratio = r["pipeline_x_baseline"], r["dynamic_over_static"]
+        print(
+            f"pipeline / baseline:         {x:5.1f}  "
+            f"(target <= {PIPELINE_TARGET_X_BASELINE:g}: {_verdict(x, PIPELINE_TARGET_X_BASELINE)})"
+        )
+        print(
+            f"dynamic_pipeline / pipeline: {ratio:5.2f}  "
+            f"(target <= {DYNAMIC_TARGET_RATIO:g}: {_verdict(ratio, DYNAMIC_TARGET_RATIO)})"
+        )
     if args.json:
+        record = {
+            "limbmodel": limbmodel.__version__,
+            "pinocchio": pin.__version__,
+            "machine": platform.platform(),
+            "repeat": args.repeat,
+            "targets": {"pipeline_x_baseline": PIPELINE_TARGET_X_BASELINE, "dynamic_over_static": DYNAMIC_TARGET_RATIO},
+            "trials": results,
+        }
         with open(args.json, "w") as f:
-            json.dump(stats, f, indent=2)
+            json.dump(record, f, indent=2)
 
 
 if __name__ == "__main__":

@@ -14,11 +14,11 @@
 #include <nanobind/stl/tuple.h>
 #include <nanobind/stl/vector.h>
 
-#include "csv_format.hpp"
 #include "displacement.hpp"
 #include "limb.hpp"
 #include "open_tree.hpp"
 #include "rates.hpp"
+#include "three_actuator.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;
@@ -30,6 +30,7 @@ template <typename T>
 using Array = nb::ndarray<nb::numpy, T>;
 using In1 = nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
 using In2 = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+using In3 = nb::ndarray<const double, nb::ndim<3>, nb::c_contig, nb::device::cpu>;
 using InMask = nb::ndarray<const bool, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
 using RowMat4 = Eigen::Matrix<double, 4, 4, Eigen::RowMajor>;
 
@@ -61,7 +62,7 @@ nb::tuple frame_tuple(const FrameResult& r) {
 }  // namespace
 
 NB_MODULE(_kernel, m) {
-  m.doc() = "limbmodel's compiled per-frame solvers (displacement, cut-tree statics, rates, CSV rows).";
+  m.doc() = "limbmodel's compiled per-frame solvers (displacement, cut-tree statics, rates).";
   m.attr("PINOCCHIO_VERSION") = PINOCCHIO_VERSION;
   m.attr("STATUS_NAMES") = nb::make_tuple("ok", "no_convergence", "unreachable", "branch_jump");
 
@@ -207,6 +208,32 @@ NB_MODULE(_kernel, m) {
       "placement_joints (n, np, 4, 4), relative-twist Jacobian (n, 12, nv) or None); NaN where frames is False.");
 
   m.def(
+      "loop_wrenches",
+      [](In3 jacobian, In2 torque, std::optional<In2> generalized_force, const std::array<int, 12>& free,
+         const std::array<int, 3>& actuated, const Mat12& scale) {
+        const size_t n = jacobian.shape(0), nv = jacobian.shape(2);
+        if (jacobian.shape(1) != 12) throw std::invalid_argument("jacobian must be (n, 12, nv)");
+        check_rows("torque", torque.shape(0), torque.shape(1), n, nv);
+        if (generalized_force)
+          check_rows("generalized_forces", generalized_force->shape(0), generalized_force->shape(1), n, nv);
+        for (int i : free)
+          if (i < 0 || i >= static_cast<int>(nv)) throw std::out_of_range("free index out of range");
+        for (int i : actuated)
+          if (i < 0 || i >= static_cast<int>(nv)) throw std::out_of_range("actuated index out of range");
+        auto efforts = new_array<double>({n, 3}, NaN);
+        auto lam = new_array<double>({n, 12}, NaN);
+        auto cond = new_array<double>({n}, NaN);
+        auto cond_si = new_array<double>({n}, NaN);
+        loop_wrenches(static_cast<long>(n), static_cast<int>(nv), jacobian.data(), torque.data(),
+                      generalized_force ? generalized_force->data() : nullptr, free, actuated, scale, efforts.data(),
+                      lam.data(), cond.data(), cond_si.data());
+        return nb::make_tuple(efforts, lam, cond, cond_si);
+      },
+      "jacobian"_a, "torque"_a, "generalized_forces"_a.none(), "free"_a, "actuated"_a, "scale"_a,
+      "Three-actuator loop wrenches of n frames: (efforts (n, 3), lambda (n, 12), cond (n), cond_si (n)) from the\n"
+      "cut tree's relative-twist Jacobian (n, 12, nv) and torque (n, nv); NaN where not finite, inf cond if singular.");
+
+  m.def(
       "closed_loop_rates",
       [](Limb& limb, const std::array<int, 3>& locked, const std::array<int, 12>& free, In2 q, In2 locked_velocity,
          In2 locked_acceleration) {
@@ -230,5 +257,4 @@ NB_MODULE(_kernel, m) {
       "limb"_a, "locked"_a, "free"_a, "q"_a, "locked_velocity"_a, "locked_acceleration"_a,
       "Closed-loop q̇, q̈ (n, nv) and the max-abs velocity and acceleration residuals (n) of both loops.");
 
-  bind_csv_format(m);
 }

@@ -48,7 +48,7 @@ void append_number(std::string& out, double x, const Format& f) {
     out += "nan";
     return;
   }
-  char buffer[400];  // %.99f of the largest double is 309 + 1 + 99 characters
+  char buffer[512];  // %.99f of the largest double: a sign, 309 digits, a point and 99 decimals
   const auto result = std::to_chars(buffer, buffer + sizeof buffer, x, f.kind, f.precision);
   if (result.ec != std::errc()) throw std::runtime_error("a number could not be formatted");
   out.append(buffer, result.ptr);

@@ -27,8 +27,14 @@ from limbmodel.physics.damping import DampingCoefficients, damping_torque
 from limbmodel.physics.kinematics import Motion, SolverSettings, solve_displacement, validate_coordinate_set
 from limbmodel.physics.rates import Rates, solve_rates
 from limbmodel.physics.results import MultiActuatorResult, ThreeActuatorResult
-from limbmodel.physics.sharing import SharingWeights, bounds_arrays, multi_actuator
-from limbmodel.physics.statics import check_load_scale, check_singular_cond, three_actuator
+from limbmodel.physics.sharing import MultiActuatorRun, SharingWeights, bounds_arrays
+from limbmodel.physics.statics import (
+    ThreeActuatorRun,
+    check_load_scale,
+    check_singular_cond,
+    frame_chunks,
+    open_tree_chunk,
+)
 from limbmodel.status import Status
 
 Progress = Callable[[str, int, int], None]
@@ -225,20 +231,24 @@ def _force_analyses(
     generalized_forces=None,
     label: str = "",
 ) -> tuple[dict[float, ThreeActuatorResult], dict[float, MultiActuatorResult]]:
-    """Both force analyses at each load scale; with ``rates``, Newton–Euler's along them."""
+    """Both force analyses at each load scale; with ``rates``, Newton–Euler's along them.
+
+    The two analyses share each chunk's cut tree (one Pinocchio pass per frame and load scale).
+    """
     v = None if rates is None else rates.velocity
     a = None if rates is None else rates.acceleration
     three, multi = {}, {}
     for k in load_scales:
-        three[k] = three_actuator(
-            limb, motion, trial.Fd_N, trial.Td7_Nm, actuators, k, singular_cond,
-            progress=stage(f"{label}three-actuator k={k:g}"), velocities=v, accelerations=a,
-            generalized_forces=generalized_forces,
-        )  # fmt: skip
-        multi[k] = multi_actuator(
-            limb, motion, trial.Fd_N, trial.Td7_Nm, weights, k, bounds,
-            progress=stage(f"{label}multi-actuator k={k:g}"), velocities=v, accelerations=a,
-        )  # fmt: skip
+        run3 = ThreeActuatorRun(
+            limb, motion, trial.Fd_N, trial.Td7_Nm, actuators, k, singular_cond, v, a, generalized_forces
+        )
+        run_multi = MultiActuatorRun(limb, motion, trial.Fd_N, trial.Td7_Nm, weights, k, bounds, v, a)
+        progress = stage(f"{label}three- and multi-actuator k={k:g}")
+        for rows, chunk_progress in frame_chunks(len(motion), progress):
+            tree = open_tree_chunk(run3.solver.statics, run3, rows, chunk_progress)
+            run3.add(rows, tree)
+            run_multi.add(rows, tree)
+        three[k], multi[k] = run3.result(), run_multi.result()
     return three, multi
 
 

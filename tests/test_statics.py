@@ -495,9 +495,10 @@ def test_infinite_threshold_never_reports_nan_as_ok(limb, demo_motion, demo_tria
     )
     _assert_never_ok_on_non_finite(r)
     exact = np.isinf(r.cond)
-    # the exactly singular frames of this set: how many meet an exactly zero pivot depends on the LAPACK build
-    # (395 with NumPy's, 420 with SciPy's); the others are singular to working precision, asserted below
-    assert exact.sum() >= 350
+    # the exactly singular frames of this set: how many meet an exactly zero pivot depends on the LU's rounding
+    # (46 with the kernel's Eigen, 395 with NumPy's LAPACK, 420 with SciPy's); the others are singular to
+    # working precision, asserted below
+    assert exact.sum() >= 20
     assert np.all(r.status[exact] == Status.SINGULAR) and np.all(r.singular[exact])
     # The other frames are singular to working precision (cond >= 1/eps): flagged too, not finite garbage.
     assert np.all(r.cond[~exact] >= WORKING_PRECISION_COND) and np.all(r.singular)

@@ -643,6 +643,30 @@ def test_chunked_writer_is_byte_identical_to_the_csv_module(tmp_path):
     assert (tmp_path / "new.csv").read_bytes() == buf.getvalue().encode("utf-8")
 
 
+@settings(max_examples=300, deadline=None)
+@given(
+    values=st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=1, max_size=40),
+    fmt=st.sampled_from(["%.9f", "%.3e", "%.9e", "%.0f", "%.1f", "%.17e"]),
+)
+def test_compiled_rows_equal_python_formatting_to_the_digit(values, fmt):
+    """format_rows prints every double (subnormal, huge, -0.0, ±inf, NaN of either sign) as Python's % does."""
+    from limbmodel.io._rows import format_rows
+
+    x = np.array(values)
+    x[::3] = -x[::3]  # negative NaNs and zeros too
+    labels = (["ok", "singular"] * len(x))[: len(x)]
+    expected = "".join(f"{fmt},%s\n" % (v, s) for v, s in zip(x.tolist(), labels, strict=True))
+    assert format_rows([x, labels], [fmt, "%s"]) == expected.encode()
+
+
+@pytest.mark.parametrize("fmt", ["%d", "%.9g", "%9f", "%.f", "%.100f", "f"])
+def test_compiled_rows_refuse_formats_they_do_not_print(fmt):
+    from limbmodel.io._rows import format_rows
+
+    with pytest.raises(ValueError, match="unsupported column format"):
+        format_rows([np.zeros(2)], [fmt])
+
+
 def test_chunked_writer_refuses_values_needing_quotes(tmp_path):
     import limbmodel.io.writers as writers
 

@@ -307,6 +307,7 @@ def _read_values(path: Path, lines: Iterator[tuple[int, list[str]]]) -> tuple[ar
     names = [name for _, name, _ in columns.values()]
     units = {q: name[len(q) + 1 :] for q, (_, name, _) in columns.items()}
     metres = [i for i, q in enumerate(TRIAL_QUANTITIES) if q.startswith("r1") and units[q] == "m"]
+    fast = [(i, factor) for i, _, factor in columns.values()]
     values = array("d")
     first_row: list[float] | None = None
     previous: list[float] = []
@@ -314,7 +315,13 @@ def _read_values(path: Path, lines: Iterator[tuple[int, list[str]]]) -> tuple[ar
         _check_comment(path, fields, line)
         if len(fields) != len(header):
             raise TrialFormatError(path, f"{len(fields)} fields, but the header has {len(header)}", row=line)
-        row = [_parse_value(path, fields[i], line, name) * factor for i, name, factor in columns.values()]
+        try:  # the common case at C speed; any doubt goes through _parse_value, which names the problem
+            row = [float(fields[i]) * factor for i, factor in fast]
+            clean = all(map(math.isfinite, row))
+        except ValueError:
+            clean = False
+        if not clean:
+            row = [_parse_value(path, fields[i], line, name) * factor for i, name, factor in columns.values()]
         if abs(row[4]) > THETA11_LIMIT_RAD:
             message = f"|theta11| = {math.degrees(abs(row[4])):.6g} deg is beyond the 720 deg bound"
             if units["theta11"] == "rad":

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from limbmodel.io._rows import format_rows
 from limbmodel.io.atomic import atomic_writer
 from limbmodel.names import COORDINATES, MULTI_ACTUATOR_JOINTS, THREE_ACTUATOR_JOINTS, TRANSLATIONS
 
@@ -28,25 +29,34 @@ _NEEDS_QUOTING = re.compile(r'[,"\r\n]')
 def _write_columns(path: str | os.PathLike[str], columns: Sequence[Column]) -> None:
     """Write the columns as one CSV (header first) with :func:`atomic_writer`, streamed in row chunks.
 
-    Each row is one ``%``-format of a chunk's values (Python floats, as ``tolist`` gives them), so
-    memory stays bounded by the chunk size. No value or name may need CSV quoting (none of the
-    result files' do); a ValueError says so rather than writing a file ``csv`` would read wrongly.
+    The rows are formatted by the compiled ``limbmodel.io._rows`` (the same text as Python's
+    ``%``-formatting of each value, to the digit), a chunk at a time, so memory stays bounded by the
+    chunk size. No value or name may need CSV quoting (none of the result files' do); a ValueError says
+    so rather than writing a file ``csv`` would read wrongly.
     """
     names = [name for name, _, _ in columns]
     arrays = [np.asarray(values) for _, values, _ in columns]
+    formats = [fmt for _, _, fmt in columns]
     n = len(arrays[0]) if arrays else 0
     if any(len(a) != n for a in arrays):
         raise ValueError(f"columns of unequal length: {[len(a) for a in arrays]}")
-    for name, a, (_, _, fmt) in zip(names, arrays, columns, strict=True):
+    for name, a, fmt in zip(names, arrays, formats, strict=True):
         texts = [name] + ([fmt % v for v in set(a.tolist())] if fmt == "%s" else [])  # (np.unique imports numpy.ma)
         if any(_NEEDS_QUOTING.search(t) for t in texts):
             raise ValueError(f"column {name!r} holds a value that would need CSV quoting")
-    row_format = ",".join(fmt for _, _, fmt in columns) + "\n"
     with atomic_writer(path) as f:
         f.write((",".join(names) + "\n").encode("utf-8"))
         for start in range(0, n, _ROWS_PER_CHUNK):
-            chunk = [a[start : start + _ROWS_PER_CHUNK].tolist() for a in arrays]
-            f.write("".join(row_format % row for row in zip(*chunk, strict=True)).encode("utf-8"))
+            rows = slice(start, start + _ROWS_PER_CHUNK)
+            chunk = [_column_chunk(a[rows], fmt) for a, fmt in zip(arrays, formats, strict=True)]
+            f.write(format_rows(chunk, formats))
+
+
+def _column_chunk(values: np.ndarray, fmt: str) -> np.ndarray | list[str]:
+    """One column's rows as ``format_rows`` takes them: float64 for numbers, a list of str for ``%s``."""
+    if fmt == "%s":
+        return values.tolist() if values.dtype.kind == "U" else [fmt % v for v in values.tolist()]
+    return np.ascontiguousarray(values, dtype=float)
 
 
 def _wrench_columns(wrenches: JointWrenches, joints: Sequence[str]) -> list[Column]:

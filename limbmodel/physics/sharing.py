@@ -210,6 +210,13 @@ class SharingProblemBuilder:
             self._fill(tree, x0[rows], N[rows])
         return SharingProblem(x0, N, self.hessian_diagonal, self.lower, self.upper)
 
+    def problem(self, tree: OpenTree) -> SharingProblem:
+        """The QP of the frames of a cut tree (:meth:`Statics.open_tree`); NaN where it was not evaluated."""
+        n = len(tree.wrenches)
+        x0, N = np.empty((n, N_VARIABLES)), np.empty((n, N_VARIABLES, N_LOOP))
+        self._fill(tree, x0, N)
+        return SharingProblem(x0, N, self.hessian_diagonal, self.lower, self.upper)
+
     def _fill(self, tree: OpenTree, x0: np.ndarray, N: np.ndarray) -> None:
         """x0 (n, 24) and N (n, 24, 6) of the frames of ``tree``; NaN where it was not evaluated."""
         n = len(tree.wrenches)
@@ -436,6 +443,73 @@ def _proven_infeasible(C: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
     return lp.status == 2  # 2: infeasible
 
 
+class MultiActuatorRun:
+    """A multi-actuator analysis of a solved motion, fed chunk by chunk with its frames' cut tree.
+
+    The arguments are :func:`multi_actuator`'s; the attributes and :meth:`add` / :meth:`result` are
+    those of :class:`limbmodel.physics.statics.ThreeActuatorRun` (a tree with or without the
+    Jacobian will do). Chunks must be added in order: a bounded QP's warm start runs across them.
+    """
+
+    def __init__(
+        self,
+        limb: LimbModel,
+        motion: Motion,
+        Fd_N: np.ndarray,
+        Td7_Nm: np.ndarray,
+        weights: SharingWeights | None = None,
+        load_scale: float = 1.0,
+        bounds: Mapping[str, tuple[float, float]] | None = None,
+        velocities: np.ndarray | None = None,
+        accelerations: np.ndarray | None = None,
+        solver: LoadSharingSolver | None = None,
+    ):
+        check_load_scale(load_scale)
+        n, nv = len(motion), limb.model.nv
+        self.motion, self.load_scale = motion, float(load_scale)
+        self.velocities = check_rates(velocities, n, nv, "velocities")
+        self.accelerations = check_rates(accelerations, n, nv, "accelerations")
+        self.builder = SharingProblemBuilder(limb, weights, bounds)
+        self.solver = solver or LoadSharingSolver()
+        self.solver.reset()
+        self._status = np.array(motion.status, dtype=object)
+        self.frames = self._status == Status.OK
+        """The frames to evaluate: those the displacement analysis solved."""
+        self.Fd_N = load_scale * np.asarray(Fd_N, float)
+        """The robot force on the wrist, frame 0, times the load scale (N)."""
+        self.Td7_Nm = load_scale * np.asarray(Td7_Nm, float)
+        """The robot torque, frame-7 components, times the load scale (N·m)."""
+        self._x, self._objective = np.full((n, N_VARIABLES), np.nan), np.full(n, np.nan)
+        self._primal, self._dual = np.full(n, np.nan), np.full(n, np.nan)
+        self._iterations = np.zeros(n, dtype=int)
+
+    def add(self, rows: slice, tree: OpenTree) -> None:
+        """Solve the frames ``rows`` from their cut tree."""
+        problem = self.builder.problem(tree)
+        sol = self.solver.solve(problem)  # a skipped frame is NaN: the solver starts the next one cold
+        part = self.frames[rows]
+        self._status[rows][part] = sol.status[part]
+        self._x[rows], self._objective[rows], self._iterations[rows] = sol.x, sol.objective, sol.iterations
+        self._primal[rows] = np.where(part, sol.primal_residual, np.nan)
+        self._dual[rows] = np.where(part, sol.dual_residual, np.nan)
+
+    def result(self) -> MultiActuatorResult:
+        """The analysis of every frame added, with each frame's status."""
+        n, status, x_all, objective = len(self.motion), self._status, self._x, self._objective
+        bad = status != Status.OK
+        x_all[bad], objective[bad] = np.nan, np.nan
+        return MultiActuatorResult(
+            t_s=self.motion.t_s.copy(),
+            wrenches=JointWrenches.from_array(x_all.reshape(n, len(MULTI_ACTUATOR_JOINTS), 6), MULTI_ACTUATOR_JOINTS),
+            objective=objective,
+            primal_residual=self._primal,
+            dual_residual=self._dual,
+            iterations=self._iterations,
+            status=status.astype(str),
+            load_scale=self.load_scale,
+        )
+
+
 def multi_actuator(
     limb: LimbModel,
     motion: Motion,
@@ -458,39 +532,13 @@ def multi_actuator(
     ``solver`` sets ProxSuite's tolerance and caps (default :class:`LoadSharingSolver`).
     Frames the displacement analysis did not solve keep their status.
     """
-    check_load_scale(load_scale)
-    n, nv = len(motion), limb.model.nv
-    velocities = check_rates(velocities, n, nv, "velocities")
-    accelerations = check_rates(accelerations, n, nv, "accelerations")
-    builder = SharingProblemBuilder(limb, weights, bounds)
-    solver = solver or LoadSharingSolver()
-    status = np.array(motion.status, dtype=object)
-    run = status == Status.OK
-    Fd = load_scale * np.asarray(Fd_N, float)
-    Td = load_scale * np.asarray(Td7_Nm, float)
-    x_all, objective = np.full((n, N_VARIABLES), np.nan), np.full(n, np.nan)
-    primal, dual, iterations = np.full(n, np.nan), np.full(n, np.nan), np.zeros(n, dtype=int)
-    solver.reset()
-    for rows, chunk_progress in frame_chunks(n, progress):  # in chunks: memory bounded on long trials
-        v = None if velocities is None else velocities[rows]
-        a = None if accelerations is None else accelerations[rows]
+    run = MultiActuatorRun(limb, motion, Fd_N, Td7_Nm, weights, load_scale, bounds, velocities, accelerations, solver)
+    for rows, chunk_progress in frame_chunks(len(motion), progress):  # in chunks: memory bounded on long trials
+        v = None if run.velocities is None else run.velocities[rows]
+        a = None if run.accelerations is None else run.accelerations[rows]
         with np.errstate(all="ignore"):  # an absurd load is that frame's non_finite status, not a warning
-            problem = builder.build_frames(motion.q[rows], Fd[rows], Td[rows], v, a, run[rows], chunk_progress)
-        sol = solver.solve(problem)  # a skipped frame is NaN: the solver starts the next one cold
-        part = run[rows]
-        status[rows][part] = sol.status[part]
-        x_all[rows], objective[rows], iterations[rows] = sol.x, sol.objective, sol.iterations
-        primal[rows] = np.where(part, sol.primal_residual, np.nan)
-        dual[rows] = np.where(part, sol.dual_residual, np.nan)
-    bad = status != Status.OK
-    x_all[bad], objective[bad] = np.nan, np.nan
-    return MultiActuatorResult(
-        t_s=motion.t_s.copy(),
-        wrenches=JointWrenches.from_array(x_all.reshape(n, len(MULTI_ACTUATOR_JOINTS), 6), MULTI_ACTUATOR_JOINTS),
-        objective=objective,
-        primal_residual=primal,
-        dual_residual=dual,
-        iterations=iterations,
-        status=status.astype(str),
-        load_scale=float(load_scale),
-    )
+            tree = run.builder.statics.open_tree(
+                motion.q[rows], run.Fd_N[rows], run.Td7_Nm[rows], v, a, run.frames[rows], progress=chunk_progress
+            )
+        run.add(rows, tree)
+    return run.result()

@@ -24,7 +24,6 @@ from limbmodel.model.limb import LimbModel
 from limbmodel.names import DEFAULT_ACTUATORS, THREE_ACTUATOR_JOINTS, TRANSLATIONS
 from limbmodel.names import DEFAULT_SINGULAR_COND as DEFAULT_SINGULAR_COND
 from limbmodel.physics.kinematics import Motion, validate_coordinate_set
-from limbmodel.physics.linalg import LU, norm_inf
 from limbmodel.physics.results import JointWrenches, ThreeActuatorResult
 from limbmodel.status import Status
 
@@ -263,6 +262,7 @@ class ThreeActuatorSolver:
         self.statics = Statics(limb)
         self.act_idx = limb.indices(self.actuators)
         self.free_idx = limb.other_indices(self.actuators)
+        self._act, self._free = tuple(self.act_idx.tolist()), tuple(self.free_idx.tolist())
         self.length_m = characteristic_length_m(limb)
         # D_r J_f D_c = J_f ∘ scale: rows (linear, angular) × 2 closures, columns the free coordinates in q's order.
         translational_row = np.tile(np.repeat([True, False], 3), 2)
@@ -304,18 +304,11 @@ class ThreeActuatorSolver:
         Returns efforts (n, 3), lambda (n, 12), cond (n,), cond_si (n,) and the joint wrenches
         (n, 5, 6) as :meth:`solve`; a frame not evaluated (NaN) stays NaN.
         """
-        free, act = self.free_idx, self.act_idx
-        jc = tree.jacobian
-        jf = jc[:, :, free]
-        rhs = tree.torque[:, free]
-        if generalized_forces is not None:
-            rhs = rhs - generalized_forces[:, free]
-        inverse_t, singular = inverse_transposed(jf)  # J_f⁻ᵀ; NaN where singular or not evaluated
-        cond_si, cond = cond_inf(jf, inverse_t), cond_inf(jf * self._scale, inverse_t / self._scale)
-        cond_si[singular], cond[singular] = np.inf, np.inf
-        lam = np.matmul(inverse_t, rhs[..., None])[..., 0]  # J_fᵀ λ = τ_f
-        # tau = rnea(q, v, a, f_load) - J_cᵀ λ: the actuated coordinates' efforts
-        efforts = tree.torque[:, act] - np.matmul(jc[:, :, act].transpose(0, 2, 1), lam[..., None])[..., 0]
+        c = np.ascontiguousarray
+        g = None if generalized_forces is None else c(generalized_forces, dtype=float)
+        efforts, lam, cond, cond_si = kernel_module().loop_wrenches(
+            tree.jacobian, tree.torque, g, self._free, self._act, self._scale
+        )  # J_fᵀ λ = τ_f and the actuators' efforts τ_a − J_aᵀ λ, frame by frame (cpp/three_actuator.hpp)
         # the joint wrenches are linear in λ: the cut tree's plus each loop's, carried to the joints (rigidly)
         lam0 = self.statics.loop_wrenches_frame0(tree.placements, lam)
         wrenches = tree.wrenches.copy()
@@ -325,30 +318,76 @@ class ThreeActuatorSolver:
         return efforts, lam, cond, cond_si, wrenches
 
 
-def inverse_transposed(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``a⁻ᵀ`` of each matrix of a stack (n, m, m), NaN where exactly singular or not finite; and that mask.
+class ThreeActuatorRun:
+    """A three-actuator analysis of a solved motion, fed chunk by chunk with its frames' cut tree.
 
-    Each inverse is :class:`limbmodel.physics.linalg.LU`'s (the LU of ``aᵀ``), all in one call unless
-    one is singular.
+    The arguments are :func:`three_actuator`'s. Feed :meth:`add` the :meth:`Statics.open_tree` (with the
+    Jacobian) of each chunk of frames, evaluated at ``motion.q`` with :attr:`Fd_N`, :attr:`Td7_Nm`, the
+    rates and the mask :attr:`frames`, then take :meth:`result`. :func:`three_actuator` does exactly
+    that; :func:`limbmodel.pipeline.analyze` shares each chunk's tree with the multi-actuator analysis.
     """
-    at = a.transpose(0, 2, 1)
-    finite = np.isfinite(a).all(axis=(1, 2))
-    out = np.full(a.shape, np.nan)
-    singular = np.zeros(len(a), dtype=bool)
-    try:
-        out[finite] = np.linalg.inv(at[finite])
-    except np.linalg.LinAlgError:  # some frame exactly singular: factor one by one
-        for k in np.flatnonzero(finite):
-            lu = LU(a[k], transpose=True)
-            singular[k] = lu.singular
-            if not lu.singular:
-                out[k] = lu.solve(np.eye(a.shape[1]))
-    return out, singular
 
+    def __init__(
+        self,
+        limb: LimbModel,
+        motion: Motion,
+        Fd_N: np.ndarray,
+        Td7_Nm: np.ndarray,
+        actuators: Sequence[str] = DEFAULT_ACTUATORS,
+        load_scale: float = 1.0,
+        singular_cond: float = DEFAULT_SINGULAR_COND,
+        velocities: np.ndarray | None = None,
+        accelerations: np.ndarray | None = None,
+        generalized_forces: np.ndarray | None = None,
+    ):
+        check_load_scale(load_scale)
+        self.motion, self.load_scale = motion, float(load_scale)
+        self.solver = ThreeActuatorSolver(limb.at_r1z(motion.r1z_m), actuators, singular_cond)
+        n, nv = len(motion), self.solver.limb.model.nv
+        self.velocities = check_rates(velocities, n, nv, "velocities")
+        self.accelerations = check_rates(accelerations, n, nv, "accelerations")
+        self._g = check_rates(generalized_forces, n, nv, "generalized_forces")
+        self._status = np.array(motion.status, dtype=object)
+        self.frames = self._status == Status.OK
+        """The frames to evaluate: those the displacement analysis solved."""
+        self.Fd_N = load_scale * np.asarray(Fd_N, float)
+        """The robot force on the wrist, frame 0, times the load scale (N)."""
+        self.Td7_Nm = load_scale * np.asarray(Td7_Nm, float)
+        """The robot torque, frame-7 components, times the load scale (N·m)."""
+        self._values = np.full((n, len(THREE_ACTUATOR_JOINTS), 6), np.nan)
+        self._efforts, self._cond, self._cond_si = np.full((n, 3), np.nan), np.full(n, np.nan), np.full(n, np.nan)
 
-def cond_inf(a: np.ndarray, inverse_t: np.ndarray) -> np.ndarray:
-    """Inf-norm condition numbers (n,) of a stack (n, m, m) from its inverses transposed: ``‖a‖∞ ‖a⁻¹‖∞``."""
-    return norm_inf(a) * norm_inf(inverse_t.transpose(0, 2, 1))
+    def add(self, rows: slice, tree: OpenTree) -> None:
+        """Solve the frames ``rows`` from their cut tree (with the Jacobian)."""
+        g = None if self._g is None else self._g[rows]
+        with np.errstate(all="ignore"):  # an absurd load is that frame's non_finite status, not a warning
+            out = self.solver.solve_frames(tree, g)
+        self._efforts[rows], _, self._cond[rows], self._cond_si[rows], self._values[rows] = out
+
+    def result(self) -> ThreeActuatorResult:
+        """The analysis of every frame added, with each frame's status."""
+        values, efforts, cond, status = self._values, self._efforts, self._cond, self._status
+        status[self.frames & ~(np.isfinite(values).all(axis=(1, 2)) & np.isfinite(efforts).all(axis=1))] = (
+            Status.NON_FINITE
+        )
+        # inf (exactly singular) is flagged even with singular_cond = inf; NaN (frame not solved) compares False.
+        singular = (cond > self.solver.singular_cond) | (cond >= WORKING_PRECISION_COND)
+        status[singular] = Status.SINGULAR
+        bad = status != Status.OK
+        values[bad] = np.nan
+        efforts[bad] = np.nan
+        return ThreeActuatorResult(
+            t_s=self.motion.t_s.copy(),
+            wrenches=JointWrenches.from_array(values, THREE_ACTUATOR_JOINTS),
+            actuators=self.solver.actuators,
+            efforts=efforts,
+            cond=cond,
+            cond_si=self._cond_si,
+            singular=singular,
+            status=status.astype(str),
+            load_scale=self.load_scale,
+            singular_cond=self.solver.singular_cond,
+        )
 
 
 def three_actuator(
@@ -376,44 +415,26 @@ def three_actuator(
     forces there (a damped actuator's own share is effort + b q̇). Singular frames get status
     'singular' and NaN wrenches; frames whose numbers are not finite, 'non_finite'.
     """
-    check_load_scale(load_scale)
-    solver = ThreeActuatorSolver(limb.at_r1z(motion.r1z_m), actuators, singular_cond)
-    n = len(motion)
-    v = check_rates(velocities, n, solver.limb.model.nv, "velocities")
-    a = check_rates(accelerations, n, solver.limb.model.nv, "accelerations")
-    g = check_rates(generalized_forces, n, solver.limb.model.nv, "generalized_forces")
-    status = np.array(motion.status, dtype=object)
-    run = status == Status.OK
-    Fd = load_scale * np.asarray(Fd_N, float)
-    Td = load_scale * np.asarray(Td7_Nm, float)
-    values = np.full((n, len(THREE_ACTUATOR_JOINTS), 6), np.nan)
-    efforts, cond, cond_si = np.full((n, 3), np.nan), np.full(n, np.nan), np.full(n, np.nan)
-    for rows, chunk_progress in frame_chunks(n, progress):  # batched, in chunks: memory bounded on long trials
-        part = [None if x is None else x[rows] for x in (v, a, g)]
-        with np.errstate(all="ignore"):  # an absurd load is that frame's non_finite status, not a warning
-            tree = solver.statics.open_tree(
-                motion.q[rows], Fd[rows], Td[rows], part[0], part[1], run[rows], True, chunk_progress
-            )
-            efforts[rows], _, cond[rows], cond_si[rows], values[rows] = solver.solve_frames(tree, part[2])
-    status[run & ~(np.isfinite(values).all(axis=(1, 2)) & np.isfinite(efforts).all(axis=1))] = Status.NON_FINITE
-    # inf (exactly singular) is flagged even with singular_cond = inf; NaN (frame not solved) compares False.
-    singular = (cond > solver.singular_cond) | (cond >= WORKING_PRECISION_COND)
-    status[singular] = Status.SINGULAR
-    bad = status != Status.OK
-    values[bad] = np.nan
-    efforts[bad] = np.nan
-    return ThreeActuatorResult(
-        t_s=motion.t_s.copy(),
-        wrenches=JointWrenches.from_array(values, THREE_ACTUATOR_JOINTS),
-        actuators=solver.actuators,
-        efforts=efforts,
-        cond=cond,
-        cond_si=cond_si,
-        singular=singular,
-        status=status.astype(str),
-        load_scale=float(load_scale),
-        singular_cond=solver.singular_cond,
+    run = ThreeActuatorRun(
+        limb, motion, Fd_N, Td7_Nm, actuators, load_scale, singular_cond, velocities, accelerations, generalized_forces
     )
+    for rows, chunk_progress in frame_chunks(len(motion), progress):  # batched, in chunks: memory bounded
+        run.add(rows, open_tree_chunk(run.solver.statics, run, rows, chunk_progress))
+    return run.result()
+
+
+def open_tree_chunk(statics: Statics, run, rows: slice, progress: Callable[[int, int], None] | None = None) -> OpenTree:
+    """The cut tree (with the Jacobian) of the frames ``rows`` of a force analysis ``run``.
+
+    ``run`` has ``motion``, ``Fd_N``, ``Td7_Nm`` (load-scaled), ``velocities``, ``accelerations`` and
+    ``frames``, as :class:`ThreeActuatorRun` and :class:`limbmodel.physics.sharing.MultiActuatorRun` do.
+    """
+    v = None if run.velocities is None else run.velocities[rows]
+    a = None if run.accelerations is None else run.accelerations[rows]
+    with np.errstate(all="ignore"):  # an absurd load is that frame's non_finite status, not a warning
+        return statics.open_tree(
+            run.motion.q[rows], run.Fd_N[rows], run.Td7_Nm[rows], v, a, run.frames[rows], True, progress
+        )
 
 
 FRAMES_PER_CHUNK = 2048
