@@ -41,7 +41,12 @@ target_compile_definitions(_kernel PRIVATE
 target_compile_options(_kernel PRIVATE -O2 -Wall)
 target_link_libraries(_kernel PRIVATE ${PINOCCHIO_DEFAULT} ${PINOCCHIO_PARSERS})
 # At run time the libraries are those of the installed pin wheel: site-packages/cmeel.prefix/lib.
-set_target_properties(_kernel PROPERTIES INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib" BUILD_WITH_INSTALL_RPATH ON)
+if(APPLE)
+  set(origin "@loader_path")
+else()
+  set(origin "$ORIGIN")
+endif()
+set_target_properties(_kernel PROPERTIES INSTALL_RPATH "${origin}/../cmeel.prefix/lib" BUILD_WITH_INSTALL_RPATH ON)
 install(TARGETS _kernel LIBRARY DESTINATION limbmodel)
 
 # The result files' row formatter: plain C++, no Pinocchio.

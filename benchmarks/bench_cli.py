@@ -43,7 +43,8 @@ def _write_trials(folder: Path, tiles: int) -> tuple[Path, Path, int]:
     dt = float(rows[1].split(",")[t_col]) - float(rows[0].split(",")[t_col])
     played: list[str] = []
     for k in range(tiles):
-        played += rows if k % 2 == 0 else rows[::-1][1:]  # backwards without repeating the turning frame
+        tile = rows if k % 2 == 0 else rows[::-1]
+        played += tile if k == 0 else tile[1:]  # each turn without repeating the turning frame
     out = []
     for i, row in enumerate(played):
         cells = row.split(",")

@@ -16,7 +16,7 @@ interpolate, for the rates), then ``--repeat`` timed passes; reported: the media
 passes with their min and max, and the median as a multiple of the baseline's median.
 
 Trials: the bundled demo (889 frames) and, unless ``--tiles`` is below 2, the demo played
-forwards and backwards ``--tiles`` times as :mod:`bench_cli` builds it (4443 frames for 5),
+forwards and backwards ``--tiles`` times as :mod:`bench_cli` builds it (4441 frames for 5),
 where the per-trial fixed costs weigh less.
 
 Targets: ``pipeline`` at most :data:`PIPELINE_TARGET_X_BASELINE` times the baseline, and
@@ -157,7 +157,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5, help="timed passes over each trial (default 5)")
     parser.add_argument(
-        "--tiles", type=int, default=5, help="demo passes in the long trial (default 5: 4443 frames; < 2: demo only)"
+        "--tiles", type=int, default=5, help="demo passes in the long trial (default 5: 4441 frames; < 2: demo only)"
     )
     parser.add_argument("--json", help="also write the results to this JSON file")
     args = parser.parse_args(argv)

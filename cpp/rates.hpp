@@ -35,7 +35,10 @@ inline void closed_loop_rates(Limb& limb, const std::array<int, 3>& locked, cons
     limb.constraint_errors(qk, vk, ak, velocity_error, acceleration_error);  // J a + J̇ v with a_free = 0
     const Vec12 a_free = lu.solve(-acceleration_error);
     for (int c = 0; c < 12; ++c) ak[free[c]] = a_free[c];
-    limb.constraint_errors(qk, vk, ak, velocity_error, acceleration_error);
+    // The residuals at the solution: J q̇, and J q̈ + J̇ q̇, which is affine in q̈ (the error at a_free = 0
+    // plus J_free a_free). Both are exact; the tests check them against Pinocchio re-run at (q, q̇, q̈).
+    velocity_error.noalias() = jt * vk;
+    acceleration_error.noalias() += jf * a_free;
     Eigen::Map<Vec>(velocity + k * nv, nv) = vk;
     Eigen::Map<Vec>(acceleration + k * nv, nv) = ak;
     velocity_residual[k] = max_abs(velocity_error);

@@ -83,6 +83,25 @@ def drift_by_finite_differences(evaluator: ClosureEvaluator, q: np.ndarray, v: n
 # --- constraints -------------------------------------------------------------------------------
 
 
+def test_reported_residuals_are_pinocchios_at_the_solved_rates(limb, demo_motion, rates):
+    """Pinocchio re-run at every frame's (q, q̇, q̈): its J q̇ and J q̈ + J̇ q̇ are the reported residuals."""
+    import pinocchio as pin
+
+    model, data = limb.model, limb.model.createData()
+    errors = np.zeros((len(demo_motion), 2, 12))
+    for k in range(len(demo_motion)):
+        pin.forwardKinematics(model, data, demo_motion.q[k], rates.velocity[k], rates.acceleration[k])
+        for c, closure in enumerate(limb.closures):
+            cd = closure.model.createData()
+            closure.model.calc(model, data, cd)
+            errors[k, 0, 6 * c : 6 * c + 6] = cd.constraint_velocity_error
+            errors[k, 1, 6 * c : 6 * c + 6] = cd.constraint_acceleration_error
+    pinocchio_residuals = np.abs(errors).max(axis=2)
+    assert pinocchio_residuals.max() <= TOL
+    np.testing.assert_allclose(rates.velocity_residual, pinocchio_residuals[:, 0], rtol=0, atol=1e-13)
+    np.testing.assert_allclose(rates.acceleration_residual, pinocchio_residuals[:, 1], rtol=0, atol=1e-12)
+
+
 def test_demo_rates_satisfy_the_velocity_and_acceleration_constraints(limb, demo_motion, rates):
     assert rates.status.tolist() == [Status.OK] * len(demo_motion)
     assert rates.velocity_residual.max() <= TOL and rates.acceleration_residual.max() <= TOL

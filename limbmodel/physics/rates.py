@@ -35,8 +35,9 @@ J q̈ + J̇ q̇ = 0. The drift J̇ q̇ comes from Pinocchio: after
 ``pin.forwardKinematics(model, data, q, q̇, q̈)``, ``FrameAnchorConstraintModel.calc``
 gives ``constraint_velocity_error`` = J q̇ and ``constraint_acceleration_error`` =
 J q̈ + J̇ q̇ (the time derivative of the c1-frame relative twist), so its value with the
-free accelerations at zero is the right-hand side of J_free q̈_free = −(that). Both
-residuals are then re-evaluated by Pinocchio at the solved (q̇, q̈).
+free accelerations at zero is the right-hand side of J_free q̈_free = −(that). The
+residuals at the solution are J q̇ and, J q̈ + J̇ q̇ being affine in q̈, that error plus
+J_free q̈_free (the tests re-run Pinocchio at the solved (q, q̇, q̈) and find the same).
 
 **Failed frames.** Frames whose motion is not ``ok`` are NaN and keep their status. The
 spline needs contiguous good samples, so each run of consecutive ``ok`` frames is fitted
