@@ -128,30 +128,28 @@ class Limb {
     return residual;
   }
 
-  /// The residual and its exact Jacobian (12, nq) at q: Jlog6(c1Mc2) · Ad(c2Mc1) · J_twist per loop.
-  const Mat12N& evaluate_with_jacobian(const Vec& q) {
-    pinocchio::computeJointJacobians(model, data, q);
-    calc_anchors();
-    for (int k = 0; k < 2; ++k) {
-      anchor_jacobian(k);
-      twist.middleRows<6>(6 * k) = block;
-      const SE3& c1Mc2 = anchor_data[k].c1Mc2;
-      Mat6 jlog;
-      pinocchio::Jlog6(c1Mc2, jlog);
-      jacobian.middleRows<6>(6 * k).noalias() = jlog * (c1Mc2.inverse().toActionMatrix() * block);
-    }
-    return jacobian;
-  }
-
   /// Only the relative-twist Jacobian (12, nq) at q: each cut's frame-2 twist relative to frame 1, in frame 1.
   const Mat12N& twist_jacobian(const Vec& q) {
     pinocchio::computeJointJacobians(model, data, q);
     calc_anchors();
     for (int k = 0; k < 2; ++k) {
-      anchor_jacobian(k);
+      block.setZero();
+      anchors[k].jacobian(model, data, anchor_data[k], block);
       twist.middleRows<6>(6 * k) = block;
     }
     return twist;
+  }
+
+  /// The residual and its exact Jacobian (12, nq) at q: Jlog6(c1Mc2) · Ad(c2Mc1) · J_twist per loop.
+  const Mat12N& evaluate_with_jacobian(const Vec& q) {
+    twist_jacobian(q);
+    for (int k = 0; k < 2; ++k) {
+      const SE3& c1Mc2 = anchor_data[k].c1Mc2;
+      Mat6 jlog;
+      pinocchio::Jlog6(c1Mc2, jlog);
+      jacobian.middleRows<6>(6 * k).noalias() = jlog * (c1Mc2.inverse().toActionMatrix() * twist.middleRows<6>(6 * k));
+    }
+    return jacobian;
   }
 
   /// J q̇ and J q̈ + J̇ q̇ of both loops (12 each), after forward kinematics at (q, v, a).
@@ -178,10 +176,6 @@ class Limb {
       anchors[k].calc(model, data, anchor_data[k]);
       residual.segment<6>(6 * k) = anchor_data[k].constraint_position_error;
     }
-  }
-  void anchor_jacobian(int k) {
-    block.setZero();
-    anchors[k].jacobian(model, data, anchor_data[k], block);
   }
   Eigen::Matrix<double, 6, Eigen::Dynamic> block;
 };

@@ -33,7 +33,6 @@ from limbmodel.physics.statics import (
     check_load_scale,
     check_singular_cond,
     frame_chunks,
-    open_tree_chunk,
 )
 from limbmodel.status import Status
 
@@ -245,7 +244,7 @@ def _force_analyses(
         run_multi = MultiActuatorRun(limb, motion, trial.Fd_N, trial.Td7_Nm, weights, k, bounds, v, a)
         progress = stage(f"{label}three- and multi-actuator k={k:g}")
         for rows, chunk_progress in frame_chunks(len(motion), progress):
-            tree = open_tree_chunk(run3.solver.statics, run3, rows, chunk_progress)
+            tree = run3.cut_tree(rows, chunk_progress)
             run3.add(rows, tree)
             run_multi.add(rows, tree)
         three[k], multi[k] = run3.result(), run_multi.result()

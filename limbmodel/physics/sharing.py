@@ -44,7 +44,7 @@ from limbmodel.names import MULTI_ACTUATOR_JOINTS, PAPER_S1_M
 from limbmodel.names import QP_VARIABLES as VARIABLES
 from limbmodel.physics.kinematics import Motion
 from limbmodel.physics.results import JointWrenches, MultiActuatorResult
-from limbmodel.physics.statics import OpenTree, Statics, as_one_frame, check_load_scale, check_rates, frame_chunks
+from limbmodel.physics.statics import ForceAnalysisRun, OpenTree, Statics, as_one_frame, frame_chunks
 from limbmodel.status import Status
 
 N_VARIABLES = len(VARIABLES)  # 24
@@ -443,12 +443,12 @@ def _proven_infeasible(C: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
     return lp.status == 2  # 2: infeasible
 
 
-class MultiActuatorRun:
-    """A multi-actuator analysis of a solved motion, fed chunk by chunk with its frames' cut tree.
+class MultiActuatorRun(ForceAnalysisRun):
+    """A multi-actuator analysis of a solved motion, fed chunk by chunk (see
+    :class:`~limbmodel.physics.statics.ForceAnalysisRun`).
 
-    The arguments are :func:`multi_actuator`'s; the attributes and :meth:`add` / :meth:`result` are
-    those of :class:`limbmodel.physics.statics.ThreeActuatorRun` (a tree with or without the
-    Jacobian will do). Chunks must be added in order: a bounded QP's warm start runs across them.
+    The arguments are :func:`multi_actuator`'s; a tree with or without the Jacobian will do. Chunks must
+    be added in order: a bounded QP's warm start runs across them.
     """
 
     def __init__(
@@ -464,21 +464,12 @@ class MultiActuatorRun:
         accelerations: np.ndarray | None = None,
         solver: LoadSharingSolver | None = None,
     ):
-        check_load_scale(load_scale)
-        n, nv = len(motion), limb.model.nv
-        self.motion, self.load_scale = motion, float(load_scale)
-        self.velocities = check_rates(velocities, n, nv, "velocities")
-        self.accelerations = check_rates(accelerations, n, nv, "accelerations")
+        super().__init__(motion, Fd_N, Td7_Nm, load_scale, limb.model.nv, velocities, accelerations)
         self.builder = SharingProblemBuilder(limb, weights, bounds)
+        self.statics = self.builder.statics
         self.solver = solver or LoadSharingSolver()
         self.solver.reset()
-        self._status = np.array(motion.status, dtype=object)
-        self.frames = self._status == Status.OK
-        """The frames to evaluate: those the displacement analysis solved."""
-        self.Fd_N = load_scale * np.asarray(Fd_N, float)
-        """The robot force on the wrist, frame 0, times the load scale (N)."""
-        self.Td7_Nm = load_scale * np.asarray(Td7_Nm, float)
-        """The robot torque, frame-7 components, times the load scale (N·m)."""
+        n = len(motion)
         self._x, self._objective = np.full((n, N_VARIABLES), np.nan), np.full(n, np.nan)
         self._primal, self._dual = np.full(n, np.nan), np.full(n, np.nan)
         self._iterations = np.zeros(n, dtype=int)
@@ -488,14 +479,14 @@ class MultiActuatorRun:
         problem = self.builder.problem(tree)
         sol = self.solver.solve(problem)  # a skipped frame is NaN: the solver starts the next one cold
         part = self.frames[rows]
-        self._status[rows][part] = sol.status[part]
+        self.status[rows][part] = sol.status[part]
         self._x[rows], self._objective[rows], self._iterations[rows] = sol.x, sol.objective, sol.iterations
         self._primal[rows] = np.where(part, sol.primal_residual, np.nan)
         self._dual[rows] = np.where(part, sol.dual_residual, np.nan)
 
     def result(self) -> MultiActuatorResult:
         """The analysis of every frame added, with each frame's status."""
-        n, status, x_all, objective = len(self.motion), self._status, self._x, self._objective
+        n, status, x_all, objective = len(self.motion), self.status, self._x, self._objective
         bad = status != Status.OK
         x_all[bad], objective[bad] = np.nan, np.nan
         return MultiActuatorResult(
@@ -534,11 +525,5 @@ def multi_actuator(
     """
     run = MultiActuatorRun(limb, motion, Fd_N, Td7_Nm, weights, load_scale, bounds, velocities, accelerations, solver)
     for rows, chunk_progress in frame_chunks(len(motion), progress):  # in chunks: memory bounded on long trials
-        v = None if run.velocities is None else run.velocities[rows]
-        a = None if run.accelerations is None else run.accelerations[rows]
-        with np.errstate(all="ignore"):  # an absurd load is that frame's non_finite status, not a warning
-            tree = run.builder.statics.open_tree(
-                motion.q[rows], run.Fd_N[rows], run.Td7_Nm[rows], v, a, run.frames[rows], progress=chunk_progress
-            )
-        run.add(rows, tree)
+        run.add(rows, run.cut_tree(rows, chunk_progress, with_jacobian=False))
     return run.result()

@@ -318,13 +318,71 @@ class ThreeActuatorSolver:
         return efforts, lam, cond, cond_si, wrenches
 
 
-class ThreeActuatorRun:
-    """A three-actuator analysis of a solved motion, fed chunk by chunk with its frames' cut tree.
+class ForceAnalysisRun:
+    """Base of the force analyses fed chunk by chunk with the cut tree of their frames.
 
-    The arguments are :func:`three_actuator`'s. Feed :meth:`add` the :meth:`Statics.open_tree` (with the
-    Jacobian) of each chunk of frames, evaluated at ``motion.q`` with :attr:`Fd_N`, :attr:`Td7_Nm`, the
-    rates and the mask :attr:`frames`, then take :meth:`result`. :func:`three_actuator` does exactly
-    that; :func:`limbmodel.pipeline.analyze` shares each chunk's tree with the multi-actuator analysis.
+    Holds what every force analysis of a solved ``motion`` needs: the robot load times ``load_scale``
+    (:attr:`Fd_N`, frame 0, N; :attr:`Td7_Nm`, frame-7 components, N·m), the joint rates (N, nv or None)
+    and the frames to evaluate (:attr:`frames`: those the displacement analysis solved). Subclasses
+    have a :class:`Statics` (``statics``) and implement :meth:`add` and :meth:`result`; feed
+    :meth:`add` each chunk's :meth:`cut_tree` in order. Two analyses of the same motion, loads and rates
+    may share one chunk's tree, as :func:`limbmodel.pipeline.analyze` does.
+    """
+
+    statics: Statics
+
+    def __init__(
+        self,
+        motion: Motion,
+        Fd_N: np.ndarray,
+        Td7_Nm: np.ndarray,
+        load_scale: float,
+        nv: int,
+        velocities: np.ndarray | None,
+        accelerations: np.ndarray | None,
+    ):
+        check_load_scale(load_scale)
+        n = len(motion)
+        self.motion, self.load_scale = motion, float(load_scale)
+        self.velocities = check_rates(velocities, n, nv, "velocities")
+        self.accelerations = check_rates(accelerations, n, nv, "accelerations")
+        self.status = np.array(motion.status, dtype=object)
+        """Each frame's status so far (the motion's, then the analysis's)."""
+        self.frames = self.status == Status.OK
+        self.Fd_N = load_scale * np.asarray(Fd_N, float)
+        self.Td7_Nm = load_scale * np.asarray(Td7_Nm, float)
+
+    def cut_tree(
+        self, rows: slice, progress: Callable[[int, int], None] | None = None, with_jacobian: bool = True
+    ) -> OpenTree:
+        """The cut tree of the frames ``rows`` (:meth:`Statics.open_tree`), with the loops' Jacobian by default."""
+        v = None if self.velocities is None else self.velocities[rows]
+        a = None if self.accelerations is None else self.accelerations[rows]
+        with np.errstate(all="ignore"):  # an absurd load is that frame's non_finite status, not a warning
+            return self.statics.open_tree(
+                self.motion.q[rows],
+                self.Fd_N[rows],
+                self.Td7_Nm[rows],
+                v,
+                a,
+                self.frames[rows],
+                with_jacobian,
+                progress,
+            )
+
+    def add(self, rows: slice, tree: OpenTree) -> None:
+        """Solve the frames ``rows`` from their cut tree."""
+        raise NotImplementedError
+
+    def result(self):
+        """The analysis of every frame added, with each frame's status."""
+        raise NotImplementedError
+
+
+class ThreeActuatorRun(ForceAnalysisRun):
+    """A three-actuator analysis of a solved motion, fed chunk by chunk (see :class:`ForceAnalysisRun`).
+
+    The arguments are :func:`three_actuator`'s; the trees must carry the Jacobian.
     """
 
     def __init__(
@@ -340,20 +398,12 @@ class ThreeActuatorRun:
         accelerations: np.ndarray | None = None,
         generalized_forces: np.ndarray | None = None,
     ):
-        check_load_scale(load_scale)
-        self.motion, self.load_scale = motion, float(load_scale)
         self.solver = ThreeActuatorSolver(limb.at_r1z(motion.r1z_m), actuators, singular_cond)
-        n, nv = len(motion), self.solver.limb.model.nv
-        self.velocities = check_rates(velocities, n, nv, "velocities")
-        self.accelerations = check_rates(accelerations, n, nv, "accelerations")
+        self.statics = self.solver.statics
+        nv = self.solver.limb.model.nv
+        super().__init__(motion, Fd_N, Td7_Nm, load_scale, nv, velocities, accelerations)
+        n = len(motion)
         self._g = check_rates(generalized_forces, n, nv, "generalized_forces")
-        self._status = np.array(motion.status, dtype=object)
-        self.frames = self._status == Status.OK
-        """The frames to evaluate: those the displacement analysis solved."""
-        self.Fd_N = load_scale * np.asarray(Fd_N, float)
-        """The robot force on the wrist, frame 0, times the load scale (N)."""
-        self.Td7_Nm = load_scale * np.asarray(Td7_Nm, float)
-        """The robot torque, frame-7 components, times the load scale (N·m)."""
         self._values = np.full((n, len(THREE_ACTUATOR_JOINTS), 6), np.nan)
         self._efforts, self._cond, self._cond_si = np.full((n, 3), np.nan), np.full(n, np.nan), np.full(n, np.nan)
 
@@ -366,7 +416,7 @@ class ThreeActuatorRun:
 
     def result(self) -> ThreeActuatorResult:
         """The analysis of every frame added, with each frame's status."""
-        values, efforts, cond, status = self._values, self._efforts, self._cond, self._status
+        values, efforts, cond, status = self._values, self._efforts, self._cond, self.status
         status[self.frames & ~(np.isfinite(values).all(axis=(1, 2)) & np.isfinite(efforts).all(axis=1))] = (
             Status.NON_FINITE
         )
@@ -419,22 +469,8 @@ def three_actuator(
         limb, motion, Fd_N, Td7_Nm, actuators, load_scale, singular_cond, velocities, accelerations, generalized_forces
     )
     for rows, chunk_progress in frame_chunks(len(motion), progress):  # batched, in chunks: memory bounded
-        run.add(rows, open_tree_chunk(run.solver.statics, run, rows, chunk_progress))
+        run.add(rows, run.cut_tree(rows, chunk_progress))
     return run.result()
-
-
-def open_tree_chunk(statics: Statics, run, rows: slice, progress: Callable[[int, int], None] | None = None) -> OpenTree:
-    """The cut tree (with the Jacobian) of the frames ``rows`` of a force analysis ``run``.
-
-    ``run`` has ``motion``, ``Fd_N``, ``Td7_Nm`` (load-scaled), ``velocities``, ``accelerations`` and
-    ``frames``, as :class:`ThreeActuatorRun` and :class:`limbmodel.physics.sharing.MultiActuatorRun` do.
-    """
-    v = None if run.velocities is None else run.velocities[rows]
-    a = None if run.accelerations is None else run.accelerations[rows]
-    with np.errstate(all="ignore"):  # an absurd load is that frame's non_finite status, not a warning
-        return statics.open_tree(
-            run.motion.q[rows], run.Fd_N[rows], run.Td7_Nm[rows], v, a, run.frames[rows], True, progress
-        )
 
 
 FRAMES_PER_CHUNK = 2048
