@@ -30,11 +30,6 @@ import numpy as np
 from limbmodel.errors import SubjectFormatError
 from limbmodel.model.params import MM, PAPER, LimbParameters
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - exercised on Python 3.10 only
-    import tomli as tomllib
-
 UPPER_ARM_POINTS = ("r3_AB", "r3_AC", "r3_2m")
 FOREARM_POINTS = ("r7_BD", "r7_BE", "r7_3m", "r15_CD", "r15_4m")
 POINTS = UPPER_ARM_POINTS + FOREARM_POINTS
@@ -80,6 +75,10 @@ def read_subject(path: str | Path) -> LimbParameters:
         raise SubjectFormatError(path, f"cannot read: {e.strerror or e}") from None
     except UnicodeDecodeError as e:
         raise SubjectFormatError(path, f"not UTF-8 text ({e.reason} at byte {e.start})") from None
+    if sys.version_info >= (3, 11):  # imported here: a run without a subject file does not pay for it
+        import tomllib
+    else:  # pragma: no cover - exercised on Python 3.10 only
+        import tomli as tomllib
     try:
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
