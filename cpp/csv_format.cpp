@@ -1,10 +1,11 @@
 // format_rows: CSV rows from columns of floats or strings, each with a %-format of Python's
-// ('%.9f', '%.3e', '%.0f', '%s'). Floats are printed with std::to_chars, correctly rounded as
-// Python's own formatting is, so the text is the same to the last digit; NaN is 'nan' whatever
-// its sign bit, as in Python.
+// ('%.9f', '%.3e', '%.0f', '%s'). Every float is correctly rounded, as Python's own formatting is, so
+// the text is the same to the last digit: fixed formats by exact integer arithmetic where the value
+// fits 64 bits, the rest with std::to_chars. NaN is 'nan' whatever its sign bit, as in Python.
 #include "csv_format.hpp"
 
 #include <charconv>
+#include <cstdint>
 #include <cmath>
 #include <cstring>
 #include <stdexcept>
@@ -43,11 +44,73 @@ Format parse_format(const std::string& f) {
   return out;
 }
 
+// 5^0 .. 5^17: 10^p = 5^p · 2^p.
+constexpr uint64_t POW5[18] = {1ull,           5ull,           25ull,           125ull,           625ull,
+                               3125ull,        15625ull,       78125ull,        390625ull,        1953125ull,
+                               9765625ull,     48828125ull,    244140625ull,    1220703125ull,    6103515625ull,
+                               30517578125ull, 152587890625ull, 762939453125ull};
+
+// %.<precision>f of a finite x by exact integer arithmetic: |x| = m·2^k with m < 2^53, so |x|·10^p = m·5^p·2^(k+p),
+// rounded half to even as printf and Python do. Returns false (nothing appended) where the rounded value does not
+// fit 64 bits or precision > 17; std::to_chars does those.
+bool append_fixed_exact(std::string& out, double x, int precision) {
+  if (precision > 17) return false;
+  unsigned __int128 n = 0;
+  if (x != 0.0) {
+    int exponent;
+    const double fraction = std::frexp(std::fabs(x), &exponent);  // in [0.5, 1)
+    const uint64_t m = static_cast<uint64_t>(std::ldexp(fraction, 53));  // exact: 2^52 <= m < 2^53
+    const unsigned __int128 scaled = static_cast<unsigned __int128>(m) * POW5[precision];  // < 2^93
+    const int s = exponent - 53 + precision;  // |x|·10^p = scaled · 2^s
+    if (s >= 0) {
+      if (s >= 64 || scaled >= ((static_cast<unsigned __int128>(1) << 64) >> s)) return false;
+      n = scaled << s;
+    } else if (-s < 127) {
+      const int r = -s;
+      n = scaled >> r;
+      const unsigned __int128 remainder = scaled - (n << r), half = static_cast<unsigned __int128>(1) << (r - 1);
+      if (remainder > half || (remainder == half && (n & 1))) ++n;
+    }  // else |x|·10^p < 2^93 / 2^127: rounds to 0
+    if (n >> 64) return false;
+  }
+  // Digits, least significant first, two at a time.
+  static constexpr char PAIRS[] =
+      "00010203040506070809101112131415161718192021222324252627282930313233343536373839"
+      "40414243444546474849505152535455565758596061626364656667686970717273747576777879"
+      "8081828384858687888990919293949596979899";
+  char digits[24];
+  int length = 0;
+  uint64_t v = static_cast<uint64_t>(n);
+  while (v >= 100) {
+    const unsigned pair = static_cast<unsigned>(v % 100);
+    v /= 100;
+    digits[length++] = PAIRS[2 * pair + 1];
+    digits[length++] = PAIRS[2 * pair];
+  }
+  if (v >= 10) {
+    digits[length++] = PAIRS[2 * v + 1];
+    digits[length++] = PAIRS[2 * v];
+  } else {
+    digits[length++] = static_cast<char>('0' + v);
+  }
+  while (length < precision + 1) digits[length++] = '0';  // at least one digit before the point
+  char text[32];
+  int k = 0;
+  if (std::signbit(x)) text[k++] = '-';
+  for (int i = length - 1; i >= 0; --i) {
+    text[k++] = digits[i];
+    if (i == precision && precision > 0) text[k++] = '.';
+  }
+  out.append(text, k);
+  return true;
+}
+
 void append_number(std::string& out, double x, const Format& f) {
   if (std::isnan(x)) {
     out += "nan";
     return;
   }
+  if (f.kind == std::chars_format::fixed && std::isfinite(x) && append_fixed_exact(out, x, f.precision)) return;
   char buffer[512];  // %.99f of the largest double: a sign, 309 digits, a point and 99 decimals
   const auto result = std::to_chars(buffer, buffer + sizeof buffer, x, f.kind, f.precision);
   if (result.ec != std::errc()) throw std::runtime_error("a number could not be formatted");
@@ -59,7 +122,7 @@ nb::bytes format_rows(const nb::list& columns, const std::vector<std::string>& f
   if (formats.size() != m) throw std::invalid_argument("format_rows needs one format per column");
   std::vector<Format> parsed;
   std::vector<nb::ndarray<const double, nb::ndim<1>, nb::device::cpu>> numbers(m);
-  std::vector<nb::list> texts(m);
+  std::vector<nb::list> texts(m);  // kept alive while their items are read by PyList_GET_ITEM
   size_t n = 0;
   for (size_t j = 0; j < m; ++j) {
     parsed.push_back(parse_format(formats[j]));
@@ -75,6 +138,14 @@ nb::bytes format_rows(const nb::list& columns, const std::vector<std::string>& f
     if (j == 0) n = length;
     if (length != n) throw std::invalid_argument("columns of unequal length");
   }
+  std::vector<const double*> data(m, nullptr);
+  std::vector<int64_t> stride(m, 0);
+  for (size_t j = 0; j < m; ++j) {
+    if (!parsed[j].text) {
+      data[j] = numbers[j].data();
+      stride[j] = numbers[j].stride(0);
+    }
+  }
   std::string out;
   out.reserve(n * m * 14);
   for (size_t i = 0; i < n; ++i) {
@@ -82,11 +153,11 @@ nb::bytes format_rows(const nb::list& columns, const std::vector<std::string>& f
       if (j > 0) out += ',';
       if (parsed[j].text) {
         Py_ssize_t size;
-        const char* s = PyUnicode_AsUTF8AndSize(texts[j][i].ptr(), &size);
+        const char* s = PyUnicode_AsUTF8AndSize(PyList_GET_ITEM(texts[j].ptr(), static_cast<Py_ssize_t>(i)), &size);
         if (s == nullptr) throw nb::python_error();
         out.append(s, static_cast<size_t>(size));
       } else {
-        append_number(out, numbers[j].view()(i), parsed[j]);
+        append_number(out, data[j][static_cast<int64_t>(i) * stride[j]], parsed[j]);
       }
     }
     out += '\n';

@@ -659,6 +659,32 @@ def test_compiled_rows_equal_python_formatting_to_the_digit(values, fmt):
     assert format_rows([x, labels], [fmt, "%s"]) == expected.encode()
 
 
+@settings(max_examples=500, deadline=None)
+@given(
+    ticks=st.integers(min_value=-(10**15), max_value=10**15),
+    digits=st.integers(min_value=0, max_value=17),
+    fmt=st.sampled_from(["%.9f", "%.0f", "%.1f", "%.3f", "%.17f"]),
+)
+def test_compiled_rows_round_ties_and_near_ties_as_python(ticks, digits, fmt):
+    """Values on and next to a rounding boundary (k/2 in the last place, and the doubles beside it)."""
+    from limbmodel.io._rows import format_rows
+
+    p = int(fmt[2:-1])
+    x = (ticks + 0.5) / 10.0**p * 10.0 ** (digits % 3)  # halfway cases, scaled by 1, 10 or 100
+    values = np.array([x, np.nextafter(x, np.inf), np.nextafter(x, -np.inf), ticks / 2.0, -ticks / 2.0])
+    assert format_rows([values], [fmt]) == "".join(fmt % v + "\n" for v in values.tolist()).encode()
+
+
+def test_compiled_rows_at_the_edges_of_the_exact_path():
+    """Around 2^64 / 10^p (where the integer path hands over to std::to_chars), subnormals and signed zeros."""
+    from limbmodel.io._rows import format_rows
+
+    edges = [2.0**64 / 1e9, 2.0**64 / 1e9 * (1 - 1e-15), 1.8e10, 1.9e10, 5e-324, -5e-324, 2.2250738585072014e-308]
+    edges += [0.0, -0.0, -1e-12, 0.5, 1.5, 2.5, -0.5, -2.5, 1e300, -1e300, 0.0000000005, 0.0000000015]
+    for fmt in ("%.9f", "%.0f", "%.17f", "%.3e"):
+        assert format_rows([np.array(edges)], [fmt]) == "".join(fmt % v + "\n" for v in edges).encode(), fmt
+
+
 @pytest.mark.parametrize("fmt", ["%d", "%.9g", "%9f", "%.f", "%.100f", "f"])
 def test_compiled_rows_refuse_formats_they_do_not_print(fmt):
     from limbmodel.io._rows import format_rows
