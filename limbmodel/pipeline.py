@@ -37,7 +37,8 @@ from limbmodel.physics.statics import (
 from limbmodel.status import Status
 
 Progress = Callable[[str, int, int], None]
-"""progress(stage, done, total), called once per frame of each stage."""
+"""progress(stage, done, total), called as each stage advances: every 256 frames of the displacement, after each
+chunk of 2048 frames of the force analyses, and at the end of each."""
 
 
 @dataclass(repr=False)

@@ -198,7 +198,7 @@ class SharingProblemBuilder:
         """The QP of every frame: q (n, nq), loads (n, 3), optional rates (n, nv).
 
         Only the frames in the boolean mask ``frames`` (default all) are built; the others
-        are NaN. ``progress(done, n)`` is called once per frame.
+        are NaN. ``progress(done, n)`` is called after each chunk of frames.
         """
         n = len(q)
         x0, N = np.full((n, N_VARIABLES), np.nan), np.full((n, N_VARIABLES, N_LOOP), np.nan)
