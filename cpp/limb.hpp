@@ -122,9 +122,18 @@ class Limb {
   }
 
   /// The 12 closure residuals at q (loop 1 then loop 2; linear m, angular rad), from forward kinematics.
+  ///
+  /// This is FrameAnchor's position error, log6(c1Mc2), from the anchors' own joints and placements, as their
+  /// calc() computes it (the tests check it to the bit) but without the velocity, acceleration and A-matrix terms
+  /// calc() also fills: it is the displacement's inner loop, and those terms would triple its cost.
   const Vec12& evaluate(const Vec& q) {
     pinocchio::forwardKinematics(model, data, q);
-    calc_anchors();
+    for (int k = 0; k < 2; ++k) {
+      const Anchor& a = anchors[k];
+      const SE3 oMc1 = a.joint1_id > 0 ? SE3(data.oMi[a.joint1_id] * a.joint1_placement) : a.joint1_placement;
+      const SE3 oMc2 = a.joint2_id > 0 ? SE3(data.oMi[a.joint2_id] * a.joint2_placement) : a.joint2_placement;
+      residual.segment<6>(6 * k) = pinocchio::log6(oMc1.actInv(oMc2)).toVector();
+    }
     return residual;
   }
 
