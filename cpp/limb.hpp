@@ -122,28 +122,19 @@ class Limb {
   }
 
   /// The 12 closure residuals at q (loop 1 then loop 2; linear m, angular rad), from forward kinematics.
-  ///
-  /// This is FrameAnchor's position error, log6(c1Mc2), from the anchors' own joints and placements, as their
-  /// calc() computes it (the tests check it to the bit) but without the velocity, acceleration and A-matrix terms
-  /// calc() also fills: it is the displacement's inner loop, and those terms would triple its cost.
   const Vec12& evaluate(const Vec& q) {
     pinocchio::forwardKinematics(model, data, q);
-    for (int k = 0; k < 2; ++k) {
-      const Anchor& a = anchors[k];
-      const SE3 oMc1 = a.joint1_id > 0 ? SE3(data.oMi[a.joint1_id] * a.joint1_placement) : a.joint1_placement;
-      const SE3 oMc2 = a.joint2_id > 0 ? SE3(data.oMi[a.joint2_id] * a.joint2_placement) : a.joint2_placement;
-      residual.segment<6>(6 * k) = pinocchio::log6(oMc1.actInv(oMc2)).toVector();
-    }
+    place_cuts();
     return residual;
   }
 
   /// Only the relative-twist Jacobian (12, nq) at q: each cut's frame-2 twist relative to frame 1, in frame 1.
   const Mat12N& twist_jacobian(const Vec& q) {
     pinocchio::computeJointJacobians(model, data, q);
-    calc_anchors();
+    place_cuts();
     for (int k = 0; k < 2; ++k) {
       block.setZero();
-      anchors[k].jacobian(model, data, anchor_data[k], block);
+      anchors[k].jacobian(model, data, anchor_data[k], block);  // reads the cut's placement oMc1
       twist.middleRows<6>(6 * k) = block;
     }
     return twist;
@@ -180,10 +171,18 @@ class Limb {
   Mat12N twist;
 
  private:
-  void calc_anchors() {
+  /// Each cut's placements and position error, as FrameAnchor's calc() computes them (the tests check them to
+  /// the bit), without the velocity, acceleration and A-matrix terms calc() also fills (about 0.8 µs a cut): the
+  /// residual and the Jacobian need only these, and the displacement evaluates them several times a frame.
+  void place_cuts() {
     for (int k = 0; k < 2; ++k) {
-      anchors[k].calc(model, data, anchor_data[k]);
-      residual.segment<6>(6 * k) = anchor_data[k].constraint_position_error;
+      const Anchor& a = anchors[k];
+      AnchorData& d = anchor_data[k];
+      d.oMc1 = a.joint1_id > 0 ? SE3(data.oMi[a.joint1_id] * a.joint1_placement) : a.joint1_placement;
+      d.oMc2 = a.joint2_id > 0 ? SE3(data.oMi[a.joint2_id] * a.joint2_placement) : a.joint2_placement;
+      d.c1Mc2 = d.oMc1.actInv(d.oMc2);
+      d.constraint_position_error = pinocchio::log6(d.c1Mc2).toVector();
+      residual.segment<6>(6 * k) = d.constraint_position_error;
     }
   }
   Eigen::Matrix<double, 6, Eigen::Dynamic> block;
