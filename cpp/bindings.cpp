@@ -139,7 +139,7 @@ NB_MODULE(_kernel, m) {
           [](Displacement& self, In2 values, std::optional<nb::callable> progress, long progress_every) {
             const size_t n = values.shape(0);
             if (values.shape(1) != 3) throw std::invalid_argument("values must be (N, 3)");
-            const int nq = 15;
+            const int nq = self.nq();
             auto q = new_array<double>({n, static_cast<size_t>(nq)}, NaN);
             auto residual = new_array<double>({n}, NaN);
             auto cond = new_array<double>({n}, NaN);

@@ -14,17 +14,17 @@ namespace limbmodel {
 
 enum FrameStatus : int { OK = 0, NO_CONVERGENCE = 1, UNREACHABLE = 2, BRANCH_JUMP = 3 };
 
-/// Newton and continuation settings (see SolverSettings in kinematics.py); the continuation ones are unit-free.
+/// Newton and continuation settings: SolverSettings in kinematics.py defines them and their defaults.
 struct Settings {
-  double tolerance = 1e-10;
-  int max_iterations = 30;
-  int max_backtracks = 20;
-  double max_input_step = 0.05;
-  double min_input_step = 1e-5;
-  double max_input_path = 2 * M_PI;
-  double max_deviation_ratio = 1.0;
-  double deviation_floor = 1e-6;
-  int max_substeps = 500;
+  double tolerance;
+  int max_iterations;
+  int max_backtracks;
+  double max_input_step;
+  double min_input_step;
+  double max_input_path;
+  double max_deviation_ratio;
+  double deviation_floor;
+  int max_substeps;
 };
 
 /// How the coordinates split and scale: set up by DisplacementSolver in kinematics.py.
@@ -35,8 +35,8 @@ struct Layout {
   std::vector<int> free_angles;        // indices in q of the free angles (wrapped by 2π)
   Mat12 jacobian_scale;                // unit-free scaling of the free Jacobian columns (conditioning)
   std::optional<std::array<int, 2>> wrist_xy;  // positions of r1x, r1y among the locked, when both are
-  double reach_m = Inf;                // humerus + radius (m)
-  double r1z_m = 0.0;                  // robot plane height (m)
+  double reach_m;                      // humerus + radius (m)
+  double r1z_m;                        // robot plane height (m)
 };
 
 /// One frame's solve: q (Pinocchio order), max-abs residual, Newton iterations, status, unit-free cond.
@@ -100,6 +100,8 @@ class Displacement {
   }
 
   bool has_anchor() const { return anchor_.has_value(); }
+
+  int nq() const { return limb_.nq(); }
 
   /// The next frame; on OK it becomes the anchor of the frames that follow.
   FrameResult step(const Eigen::Vector3d& values) {
