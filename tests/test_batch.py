@@ -331,13 +331,15 @@ def test_dask_missing_exits_2_with_the_install_hint(tmp_path: Path, capsys, monk
 @pytest.fixture(scope="module")
 def dask_cluster(tmp_path_factory):
     """A LocalCluster of 2 worker processes; trial 'killed_once' kills its worker on the first attempt
-    and 'always_killed' on every attempt (the test hook); a dead worker's trial is retried once."""
+    and 'always_killed' on every attempt, once the file ``markers/always_killed_after`` exists (the test
+    hook); a dead worker's trial is retried once."""
     distributed = pytest.importorskip("distributed", reason="dask.distributed is the optional [dask] extra")
     import dask
 
     marker = tmp_path_factory.mktemp("markers") / "killed_once"
     old = os.environ.get(TEST_EXIT_HOOK)
-    os.environ[TEST_EXIT_HOOK] = f"killed_once:{marker},always_killed"  # inherited by the worker processes
+    after = marker.parent / "always_killed_after"
+    os.environ[TEST_EXIT_HOOK] = f"killed_once:{marker},always_killed@{after}"  # inherited by the worker processes
     try:
         with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
             cluster = distributed.LocalCluster(
@@ -367,9 +369,10 @@ def test_dask_cluster_writes_the_same_files_as_the_local_pool(dask_cluster, tmp_
 def test_dask_retries_a_killed_worker_and_reports_a_trial_that_fails_twice(
     dask_cluster, tmp_path: Path, capsys
 ) -> None:
-    """Two batches of two trials: Dask counts a worker's death against every trial the worker holds, queued ones
-    included, so an innocent trial meets at most one of the deaths (the killer is last in command-line order, the
-    order the backend prioritises) and never reaches the two deaths that fail a trial."""
+    """Two batches of two trials: a trial killed once is retried and succeeds; one killed twice is reported, the other
+    still runs. Dask counts a worker's death against every trial the worker holds, so the killer waits (test hook)
+    until the innocent trial's files are written: a worker that dies before it has sent the innocent trial's result
+    would count that death against it too, and two such deaths would fail it."""
     address, marker = dask_cluster
     trials = make_trials(tmp_path, {"a.csv": 0, "killed_once.csv": 300, "b.csv": 500, "always_killed.csv": 600})
     report = run_batch(trials[:2], tmp_path / "once", scheduler=address, analysis={"load_scales": (1.0,)})
@@ -377,6 +380,7 @@ def test_dask_retries_a_killed_worker_and_reports_a_trial_that_fails_twice(
     assert [t.status for t in report.trials] == ["ok", "ok"] and report.exit_code == 0
     assert csvs(tmp_path / "once" / "killed_once") == single_run(trials[1], tmp_path / "single", capsys)
     out = tmp_path / "always"
+    (marker.parent / "always_killed_after").symlink_to(out / "b" / "run.json")  # exists once b is written
     report = run_batch(trials[2:], out, scheduler=address, analysis={"load_scales": (1.0,)})
     messages = [t.message for t in report.trials]
     assert [t.status for t in report.trials] == ["ok", "failed"] and report.exit_code == 4, messages

@@ -4,9 +4,10 @@ A job carries the trial's arrays, not its path, and returns arrays: workers need
 
 Test hook: if the environment variable ``LIMBMODEL_TEST_WORKER_EXIT`` holds ``FOLDER`` the process
 running that trial's job exits at once (``os._exit(70)``) on every attempt; ``FOLDER:MARKER``
-exits only on the first attempt (the one that creates the file MARKER). Several entries are
-separated by commas. The tests use it to kill a worker mid-trial deterministically; it has no
-other use.
+exits only on the first attempt (the one that creates the file MARKER); ``FOLDER@PATH`` waits
+until PATH exists (at most :data:`TEST_EXIT_WAIT_S`) before exiting, so a test can order the kill
+after another trial's files are written. Several entries are separated by commas. The tests use it
+to kill a worker mid-trial deterministically; it has no other use.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ if TYPE_CHECKING:
     from limbmodel.pipeline import Progress, TrialAnalysis
 
 TEST_EXIT_HOOK = "LIMBMODEL_TEST_WORKER_EXIT"
+TEST_EXIT_WAIT_S = 120.0
 
 
 @dataclass(frozen=True)
@@ -59,7 +61,8 @@ def run_job(job: TrialJob, progress: Progress | None = None) -> TrialOutcome:
 def _test_exit_hook(folder: str) -> None:
     """The test hook of the module docstring."""
     for entry in os.environ.get(TEST_EXIT_HOOK, "").split(","):
-        name, _, marker = entry.partition(":")
+        head, _, after = entry.partition("@")
+        name, _, marker = head.partition(":")
         if name != folder:
             continue
         if marker:
@@ -67,4 +70,7 @@ def _test_exit_hook(folder: str) -> None:
                 os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
             except FileExistsError:
                 return  # not the first attempt
+        deadline = time.monotonic() + TEST_EXIT_WAIT_S
+        while after and not os.path.exists(after) and time.monotonic() < deadline:
+            time.sleep(0.01)  # polls for the file the test named: the kill comes after it, whatever the timing
         os._exit(70)
