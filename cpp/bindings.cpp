@@ -94,6 +94,13 @@ NB_MODULE(_kernel, m) {
           "closure_jacobian", [](Limb& self, const Vec& q) -> Eigen::MatrixXd { return self.evaluate_with_jacobian(q); },
           "q"_a, "Exact Jacobian (12, nq) of closure_residual at q.")
       .def(
+          "closure_terms",
+          [](Limb& self, const Vec& q) {
+            const Eigen::MatrixXd jacobian = self.evaluate_with_jacobian(q);  // also sets the residual and twist
+            return nb::make_tuple(Vec12(self.residual), jacobian, Eigen::MatrixXd(self.twist));
+          },
+          "q"_a, "(closure_residual, closure_jacobian, twist_jacobian) at q from one Pinocchio pass.")
+      .def(
           "twist_jacobian", [](Limb& self, const Vec& q) -> Eigen::MatrixXd { return self.twist_jacobian(q); }, "q"_a,
           "Relative-twist Jacobian (12, nq) of both cuts at q (frame 2's twist relative to frame 1, in frame 1).");
 

@@ -107,3 +107,15 @@ def test_bad_arrays_are_refused_by_the_kernel():
         Statics(limb).open_tree(np.zeros((2, limb.nq)), np.zeros((3, 3)), np.zeros((2, 3)))
     with pytest.raises(ValueError, match="2 loop cuts"):
         kernel_loader.kernel_module().Limb(limb.urdf_text, np.zeros(3), [])
+
+
+def test_one_pass_closure_terms_equal_the_separate_calls():
+    from limbmodel.physics.closure import ClosureEvaluator, closure_jacobian, closure_residual
+
+    limb = load()
+    q = np.random.default_rng(9).uniform(-np.pi, np.pi, limb.nq)
+    ev = ClosureEvaluator(limb)
+    residual = ev.evaluate(q, with_jacobian=True)
+    np.testing.assert_array_equal(residual, closure_residual(limb, q))
+    np.testing.assert_array_equal(ev.jacobian, closure_jacobian(limb, q))
+    np.testing.assert_array_equal(ev.twist_jacobian, limb.kernel.twist_jacobian(q))

@@ -33,10 +33,10 @@ class ClosureEvaluator:
         """Compute the closure residual (m, rad) at q and, optionally, both Jacobians."""
         kernel = self.limb.kernel
         q = np.asarray(q, dtype=float)
-        self.residual = kernel.closure_residual(q)
         if with_jacobian:
-            self.jacobian = kernel.closure_jacobian(q)
-            self.twist_jacobian = kernel.twist_jacobian(q)
+            self.residual, self.jacobian, self.twist_jacobian = kernel.closure_terms(q)
+        else:
+            self.residual = kernel.closure_residual(q)
         return self.residual
 
     def twist_jacobian_at(self, q: np.ndarray) -> np.ndarray:
