@@ -13,7 +13,9 @@ for comparison. The baseline, measured in the same run the same way, is one
 ``pinocchio.computeJointJacobians`` per frame over the solved configurations, the loop's time
 divided by its frames. One untimed pass first loads what is loaded on first use (SciPy's
 interpolate, for the rates), then ``--repeat`` timed passes; reported: the median over the
-passes with their min and max, and the median as a multiple of the baseline's median.
+passes, their 95th percentile, min and max, and the median as a multiple of the baseline's median.
+(The analyses are batched over the trial, so a single frame's time is not observable: the spread is
+that of the per-frame cost of whole passes.)
 
 Trials: the bundled demo (889 frames) and, unless ``--tiles`` is below 2, the demo played
 forwards and backwards ``--tiles`` times as :mod:`bench_cli` builds it (4441 frames for 5),
@@ -133,6 +135,7 @@ def run(repeat: int, tiles: int) -> dict:
         stages = {
             k: {
                 "median_us": float(np.median(v)),
+                "p95_us": float(np.percentile(v, 95)),
                 "min_us": float(np.min(v)),
                 "max_us": float(np.max(v)),
                 "x_baseline": float(np.median(v)) / base,
@@ -168,9 +171,10 @@ def main(argv=None) -> None:
     print(f"limbmodel {limbmodel.__version__}, pinocchio {pin.__version__}, {machine}, {args.repeat} timed passes")
     for name, r in results.items():
         print(f"\n{name} ({r['frames']} frames), µs a frame (stage time / frames)")
-        print(f"{'stage':32s} {'median':>9s} {'min':>9s} {'max':>9s} {'× baseline':>11s}")
+        print(f"{'stage':32s} {'median':>9s} {'p95':>9s} {'min':>9s} {'max':>9s} {'× baseline':>11s}")
         for stage, s in r["stages"].items():
-            print(f"{stage:32s} {s['median_us']:9.2f} {s['min_us']:9.2f} {s['max_us']:9.2f} {s['x_baseline']:11.1f}")
+            row = f"{s['median_us']:9.2f} {s['p95_us']:9.2f} {s['min_us']:9.2f} {s['max_us']:9.2f}"
+            print(f"{stage:32s} {row} {s['x_baseline']:11.1f}")
         x, ratio = r["pipeline_x_baseline"], r["dynamic_over_static"]
         print(
             f"pipeline / baseline:         {x:5.1f}  "
