@@ -6,6 +6,7 @@
 
 #include <cmath>
 #include <functional>
+#include <mutex>
 #include <optional>
 
 #include "limb.hpp"
@@ -52,8 +53,12 @@ class Displacement {
  public:
   static constexpr double REUSE_CONTRACTION = 100.0;
 
-  Displacement(Limb& limb, Layout layout, Settings settings)
-      : limb_(limb), lay_(std::move(layout)), s_(settings), q0_(Vec::Zero(limb.nq())) {}
+  /// A solver with a workspace of its own on the limb's current shared state (cuts as they are now).
+  Displacement(const Limb& limb, Layout layout, Settings settings)
+      : ws_(limb.shared()), lay_(std::move(layout)), s_(settings), q0_(Vec::Zero(ws_.nq())) {}
+
+  /// Held by every call: one thread at a time uses this solver's workspace and continuation state.
+  std::mutex& mutex() { return mutex_; }
 
   /// Newton alone from q_guess with the locked coordinates set to `values`: no factors handed over.
   FrameResult solve_afresh(const Vec& q_guess, const Eigen::Vector3d& values) {
@@ -65,7 +70,7 @@ class Displacement {
   FrameResult solve(const Vec& q_guess, const Eigen::Vector3d& values) {
     Vec q = q_guess;
     for (int i = 0; i < 3; ++i) q[lay_.locked[i]] = values[i];
-    if (!reachable(values)) return {q, max_abs(limb_.evaluate(q)), 0, UNREACHABLE};
+    if (!reachable(values)) return {q, max_abs(ws_.evaluate(q)), 0, UNREACHABLE};
     return newton(q);
   }
 
@@ -80,7 +85,7 @@ class Displacement {
 
   /// (free, locked) columns of the relative-twist Jacobian at a closed q.
   void closed_jacobian(const Vec& q, Mat12& jf, Eigen::Matrix<double, 12, 3>& jl) {
-    const Mat12N& jt = limb_.twist_jacobian(q);
+    const Mat12N& jt = ws_.twist_jacobian(q);
     for (int c = 0; c < 12; ++c) jf.col(c) = jt.col(lay_.free[c]);
     for (int c = 0; c < 3; ++c) jl.col(c) = jt.col(lay_.locked[c]);
   }
@@ -101,7 +106,7 @@ class Displacement {
 
   bool has_anchor() const { return anchor_.has_value(); }
 
-  int nq() const { return limb_.nq(); }
+  int nq() const { return ws_.nq(); }
 
   /// The next frame; on OK it becomes the anchor of the frames that follow.
   FrameResult step(const Eigen::Vector3d& values) {
@@ -125,7 +130,7 @@ class Displacement {
   // --- Newton ---
 
   void refresh(const Vec& q) {
-    const Mat12N& j = limb_.evaluate_with_jacobian(q);
+    const Mat12N& j = ws_.evaluate_with_jacobian(q);
     for (int c = 0; c < 12; ++c) jf_.col(c) = j.col(lay_.free[c]);
     lu_ = LU12(jf_);
     have_lu_ = true;
@@ -143,12 +148,12 @@ class Displacement {
   double try_step(const Vec& q, const Vec12& step, double alpha, Vec& q_try, Vec12& r_try) {
     q_try = q;
     for (int c = 0; c < 12; ++c) q_try[lay_.free[c]] += alpha == 1.0 ? step[c] : alpha * step[c];
-    r_try = limb_.evaluate(q_try);
+    r_try = ws_.evaluate(q_try);
     return r_try.squaredNorm();
   }
 
   FrameResult newton(Vec q) {
-    Vec12 r = limb_.evaluate(q);
+    Vec12 r = ws_.evaluate(q);
     double norm2 = r.squaredNorm();
     Vec q_try(q.size());
     Vec12 r_try;
@@ -205,7 +210,7 @@ class Displacement {
   }
 
   void wrap_angles_near(Vec& q, const Vec& target) const {
-    for (int i : lay_.free_angles) q[i] += 2 * M_PI * std::nearbyint((target[i] - q[i]) / (2 * M_PI));
+    for (int i : lay_.free_angles) q[i] += TWO_PI * std::nearbyint((target[i] - q[i]) / TWO_PI);
   }
 
   FrameResult failed(int status, double residual, int iterations) {
@@ -217,7 +222,7 @@ class Displacement {
       have_lu_ = false;
     }
     if (status == BRANCH_JUMP) residual = NaN;  // it closed, on another branch: no valid-looking residual
-    return {Vec::Constant(limb_.nq(), NaN), residual, iterations, status};
+    return {Vec::Constant(ws_.nq(), NaN), residual, iterations, status};
   }
 
   void set_anchor(const Vec& q, const Eigen::Vector3d& values) {
@@ -237,7 +242,7 @@ class Displacement {
     have_lu_ = false;
     FrameResult sol = solve(q_guess, values);
     if (sol.status == OK) {
-      for (int i : lay_.free_angles) sol.q[i] -= 2 * M_PI * std::nearbyint(sol.q[i] / (2 * M_PI));
+      for (int i : lay_.free_angles) sol.q[i] -= TWO_PI * std::nearbyint(sol.q[i] / TWO_PI);
       set_anchor(sol.q, values);
     }
     return sol;
@@ -301,7 +306,8 @@ class Displacement {
     return {a.q, NaN, iterations, NO_CONVERGENCE};
   }
 
-  Limb& limb_;
+  Workspace ws_;
+  std::mutex mutex_;
   Layout lay_;
   Settings s_;
   Vec q0_;

@@ -26,11 +26,11 @@ struct OpenTreeOutput {
 
 /// One pass per frame k with evaluate[k] (all when evaluate is null); q (n, nq), Fd_N (n, 3) in frame 0,
 /// Td7_Nm (n, 3) in frame 7, v and a (n, nv) or null (zero). Frames not evaluated are left as they are.
-inline void open_tree(Limb& limb, const OpenTreeLayout& lay, long n, const double* q, const double* Fd_N,
+inline void open_tree(Workspace& ws, const OpenTreeLayout& lay, long n, const double* q, const double* Fd_N,
                       const double* Td7_Nm, const double* v, const double* a, const bool* evaluate,
                       const OpenTreeOutput& out) {
-  Model& model = limb.model;
-  Data& data = limb.data;
+  const Model& model = ws.model();
+  Data& data = ws.data;
   const int nq = model.nq, nv = model.nv;
   const long nw = static_cast<long>(lay.wrench_joints.size()), np = static_cast<long>(lay.placement_joints.size());
   std::vector<pinocchio::Force> fext(model.njoints, pinocchio::Force::Zero());
@@ -40,7 +40,7 @@ inline void open_tree(Limb& limb, const OpenTreeLayout& lay, long n, const doubl
     if (evaluate != nullptr && !evaluate[k]) continue;
     qk = Eigen::Map<const Vec>(q + k * nq, nq);
     if (out.jacobian != nullptr) {
-      const Mat12N& jt = limb.twist_jacobian(qk);
+      const Mat12N& jt = ws.twist_jacobian(qk);
       Eigen::Map<Eigen::Matrix<double, 12, Eigen::Dynamic, Eigen::RowMajor>>(out.jacobian + k * 12 * nv, 12, nv) = jt;
     } else {
       pinocchio::forwardKinematics(model, data, qk);

@@ -9,17 +9,17 @@ namespace limbmodel {
 
 /// Closed-loop rates at n closed configurations (RatesSolver in rates.py): q̇ and q̈ (n, nv) with the locked
 /// coordinates' rates prescribed (n, 3 each), and the max-abs J q̇ and J q̈ + J̇ q̇ of both loops (n each).
-inline void closed_loop_rates(Limb& limb, const std::array<int, 3>& locked, const std::array<int, 12>& free, long n,
+inline void closed_loop_rates(Workspace& ws, const std::array<int, 3>& locked, const std::array<int, 12>& free, long n,
                               const double* q, const double* locked_velocity, const double* locked_acceleration,
                               double* velocity, double* acceleration, double* velocity_residual,
                               double* acceleration_residual) {
-  const int nq = limb.model.nq, nv = limb.model.nv;
+  const int nq = ws.model().nq, nv = ws.model().nv;
   Vec qk(nq), vk(nv), ak(nv);
   Vec12 velocity_error, acceleration_error;
   Mat12 jf;
   for (long k = 0; k < n; ++k) {
     qk = Eigen::Map<const Vec>(q + k * nq, nq);
-    const Mat12N& jt = limb.twist_jacobian(qk);
+    const Mat12N& jt = ws.twist_jacobian(qk);
     Vec12 rhs = Vec12::Zero();
     vk.setZero();
     ak.setZero();
@@ -32,7 +32,7 @@ inline void closed_loop_rates(Limb& limb, const std::array<int, 3>& locked, cons
     const LU12 lu(jf);
     const Vec12 v_free = lu.solve(rhs);
     for (int c = 0; c < 12; ++c) vk[free[c]] = v_free[c];
-    limb.constraint_errors(qk, vk, ak, velocity_error, acceleration_error);  // J a + J̇ v with a_free = 0
+    ws.constraint_errors(qk, vk, ak, velocity_error, acceleration_error);  // J a + J̇ v with a_free = 0
     const Vec12 a_free = lu.solve(-acceleration_error);
     for (int c = 0; c < 12; ++c) ak[free[c]] = a_free[c];
     // The residuals at the solution: J q̇, and J q̈ + J̇ q̇, which is affine in q̈ (the error at a_free = 0

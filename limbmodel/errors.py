@@ -61,3 +61,7 @@ class MissingDependencyError(LimbModelError, ImportError):
 
 class KernelMismatchError(LimbModelError, ImportError):
     """The compiled kernel was built against another Pinocchio than the one installed; says how to rebuild."""
+
+
+class ShapeError(InvalidParameterError):
+    """An array argument of the wrong shape, size or element type: names the argument and the shape it must have."""

@@ -11,7 +11,7 @@ import pinocchio as pin
 import pytest
 
 import limbmodel.model.kernel as kernel_loader
-from limbmodel.errors import KernelMismatchError, LimbModelError
+from limbmodel.errors import InvalidParameterError, KernelMismatchError, LimbModelError, ShapeError
 from limbmodel.model.limb import load
 
 if sys.version_info >= (3, 11):
@@ -103,9 +103,9 @@ def test_bad_arrays_are_refused_by_the_kernel():
     from limbmodel.physics.statics import Statics
 
     limb = load()
-    with pytest.raises(ValueError, match=r"Fd_N must be \(2, 3\)"):
+    with pytest.raises(ShapeError, match=r"Fd_N must be an array of shape \(2, 3\).*got \(3, 3\)"):
         Statics(limb).open_tree(np.zeros((2, limb.nq)), np.zeros((3, 3)), np.zeros((2, 3)))
-    with pytest.raises(ValueError, match="2 loop cuts"):
+    with pytest.raises(InvalidParameterError, match="2 loop cuts"):
         kernel_loader.kernel_module().Limb(limb.urdf_text, np.zeros(3), [])
 
 

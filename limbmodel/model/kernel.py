@@ -7,11 +7,13 @@ with; that library has no versioned ABI, so the kernel runs only with exactly th
 
 from __future__ import annotations
 
+import contextlib
 from types import ModuleType
 
+import numpy as np
 import pinocchio  # loads libpinocchio_default.so before the kernel, which links it
 
-from limbmodel.errors import KernelMismatchError
+from limbmodel.errors import KernelMismatchError, ShapeError
 
 _module: ModuleType | None = None
 
@@ -36,3 +38,27 @@ def kernel_module() -> ModuleType:
             )
         _module = _kernel
     return _module
+
+
+def kernel_array(x, name: str, shape: tuple[int | str, ...], dtype: type = float, note: str = "") -> np.ndarray:
+    """``x`` as the C-contiguous float64 (or, with ``dtype=bool``, boolean) array the kernel takes.
+
+    ``shape`` gives each dimension: an int is required, a str (e.g. ``"N"``) takes any length. Anything else
+    (another shape, a complex, string or non-numeric object array, a bool array where numbers are wanted) is a
+    :class:`~limbmodel.errors.ShapeError` that names ``name`` and the shape expected (followed by ``note``,
+    e.g. ``"one time per frame"``). Numbers of another real dtype, and non-contiguous arrays, are copied.
+    """
+    wanted = "(" + ", ".join(str(d) for d in shape) + ("," if len(shape) == 1 else "") + ")"
+    if note:
+        wanted += f" ({note})"
+    a = np.asarray(x)
+    kinds = "b" if dtype is bool else "iuf"
+    if a.dtype.kind == "O":
+        with contextlib.suppress(TypeError, ValueError):  # not numbers: refused below
+            a = np.asarray(x, dtype=dtype)
+    if a.dtype.kind not in kinds:
+        what = "booleans" if dtype is bool else "real numbers"
+        raise ShapeError(f"{name} must be an array of {what} of shape {wanted}, got dtype {a.dtype}")
+    if a.ndim != len(shape) or any(isinstance(d, int) and a.shape[i] != d for i, d in enumerate(shape)):
+        raise ShapeError(f"{name} must be an array of shape {wanted}, got {a.shape}")
+    return np.ascontiguousarray(a, dtype=dtype)

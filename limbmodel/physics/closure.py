@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from limbmodel.model.kernel import kernel_array
 from limbmodel.model.limb import LimbModel
 
 
@@ -32,7 +33,7 @@ class ClosureEvaluator:
     def evaluate(self, q: np.ndarray, with_jacobian: bool = False) -> np.ndarray:
         """Compute the closure residual (m, rad) at q and, optionally, both Jacobians."""
         kernel = self.limb.kernel
-        q = np.asarray(q, dtype=float)
+        q = kernel_array(q, "q", (self.limb.nq,))
         if with_jacobian:
             self.residual, self.jacobian, self.twist_jacobian = kernel.closure_terms(q)
         else:
@@ -41,15 +42,15 @@ class ClosureEvaluator:
 
     def twist_jacobian_at(self, q: np.ndarray) -> np.ndarray:
         """Only ``twist_jacobian`` at q (with forward kinematics and joint Jacobians), as statics needs."""
-        self.twist_jacobian = self.limb.kernel.twist_jacobian(np.asarray(q, dtype=float))
+        self.twist_jacobian = self.limb.kernel.twist_jacobian(kernel_array(q, "q", (self.limb.nq,)))
         return self.twist_jacobian
 
 
 def closure_residual(limb: LimbModel, q: np.ndarray) -> np.ndarray:
     """The 12 loop-closure residuals at q: loop 1 then loop 2, each (linear m, angular rad)."""
-    return limb.kernel.closure_residual(np.asarray(q, dtype=float))
+    return limb.kernel.closure_residual(kernel_array(q, "q", (limb.nq,)))
 
 
 def closure_jacobian(limb: LimbModel, q: np.ndarray) -> np.ndarray:
     """Exact Jacobian (12, nq) of :func:`closure_residual` at q, m/rad per unit of each coordinate."""
-    return limb.kernel.closure_jacobian(np.asarray(q, dtype=float))
+    return limb.kernel.closure_jacobian(kernel_array(q, "q", (limb.nq,)))

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from limbmodel.errors import InvalidParameterError, UnknownCoordinateError
-from limbmodel.model.kernel import kernel_module
+from limbmodel.errors import InvalidParameterError, ShapeError, UnknownCoordinateError
+from limbmodel.model.kernel import kernel_array, kernel_module
 from limbmodel.model.limb import NATURAL_POSTURE, LimbModel
 from limbmodel.names import COORDINATES, INPUTS, TRANSLATIONS
 from limbmodel.physics.results import FrameSeries
@@ -121,7 +121,7 @@ class DisplacementSolver:
 
     def reachable(self, locked_values: np.ndarray) -> bool:
         """False only when r1x and r1y are locked and put the wrist beyond humerus + radius."""
-        return self.core.reachable(np.asarray(locked_values, dtype=float))
+        return self.core.reachable(kernel_array(locked_values, "locked_values", (3,)))
 
     def closed_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(free, locked) columns of the closure Jacobian at a closed q.
@@ -129,7 +129,7 @@ class DisplacementSolver:
         There the residual's Jacobian equals the relative-twist Jacobian (to the closure tolerance),
         which is cheaper to compute.
         """
-        return self.core.closed_jacobian(np.asarray(q, dtype=float))
+        return self.core.closed_jacobian(kernel_array(q, "q", (self.limb.nq,)))
 
     def conditioning(self, jf: np.ndarray) -> float:
         """Unit-free condition number of free closure Jacobian columns ``jf`` (12, 12).
@@ -137,15 +137,12 @@ class DisplacementSolver:
         The translational residual rows are divided by L and the length columns multiplied by L, so
         the number does not depend on units; it is the inf-norm condition number (inf if singular).
         """
-        return self.core.conditioning(np.asarray(jf, dtype=float))
+        return self.core.conditioning(kernel_array(jf, "jf", (12, 12)))
 
     def solve(self, q_guess: np.ndarray, locked_values: np.ndarray) -> FrameSolution:
         """Solve one frame by Newton alone from ``q_guess``, the locked coordinates set to ``locked_values``."""
-        if np.shape(locked_values) != (3,):
-            raise InvalidParameterError(
-                f"locked_values must hold 3 values, for {', '.join(self.locked)}; got shape {np.shape(locked_values)}"
-            )
-        return FrameSolution(*self.core.solve(np.asarray(q_guess, dtype=float), np.asarray(locked_values, float)))
+        values = kernel_array(locked_values, "locked_values", (3,), note=f"{', '.join(self.locked)}")
+        return FrameSolution(*self.core.solve(kernel_array(q_guess, "q_guess", (self.limb.nq,)), values))
 
 
 class BranchTracker:
@@ -178,7 +175,7 @@ class BranchTracker:
 
     def __init__(self, solver: DisplacementSolver, q0: np.ndarray):
         self.solver = solver
-        self.q0 = np.asarray(q0, dtype=float)
+        self.q0 = kernel_array(q0, "q0", (solver.limb.nq,))
         solver.core.reset(self.q0)
 
     def start_at(self, q_guess: np.ndarray, locked_values: np.ndarray) -> bool:
@@ -187,14 +184,14 @@ class BranchTracker:
         Every frame is then reached by continuation from home, the first one included, so a corrupted first
         sample cannot put the whole trial on another branch. False (and no anchor) if it does not close.
         """
-        return self.solver.core.start_at(np.asarray(q_guess, dtype=float), np.asarray(locked_values, dtype=float))
+        nq = self.solver.limb.nq
+        return self.solver.core.start_at(
+            kernel_array(q_guess, "q_guess", (nq,)), kernel_array(locked_values, "locked_values", (3,))
+        )
 
     def step(self, locked_values: np.ndarray) -> FrameSolution:
         """Solve the next frame; on ``ok`` it becomes the anchor of the frames that follow."""
-        v = np.array(locked_values, dtype=float)
-        if v.shape != (3,):
-            raise InvalidParameterError(f"locked_values must hold 3 values, got shape {v.shape}")
-        return FrameSolution(*self.solver.core.step(v))
+        return FrameSolution(*self.solver.core.step(kernel_array(locked_values, "locked_values", (3,))))
 
     def run(
         self, locked_values: np.ndarray, progress: Callable[[int, int], None] | None = None
@@ -205,7 +202,8 @@ class BranchTracker:
         ``progress(done, N)`` is called every few hundred frames and at the end.
         """
         core = self.solver.core
-        q, residual, codes, iterations, cond = core.run(np.ascontiguousarray(locked_values, dtype=float), progress)
+        values = kernel_array(locked_values, "locked_values", ("N", 3))
+        q, residual, codes, iterations, cond = core.run(values, progress)
         return q, residual, np.array(kernel_module().STATUS_NAMES)[codes], iterations, cond
 
 
@@ -299,12 +297,17 @@ def solve_displacement(
     continued from the closed natural posture (:func:`natural_home`) or the last good frame. With ``q0``,
     or other locked coordinates, the first good frame is solved from ``q0`` (by default the natural
     posture) by Newton alone, and each later frame is continued from the last good one.
+    ``t_s`` (N,) are the frames' times (s; default 0, 1, ...), ``q0`` (nq,) a configuration; arrays of another
+    shape, or not of real numbers, are a :class:`~limbmodel.errors.ShapeError`.
     """
     solver = DisplacementSolver(limb, locked, settings)
-    values = np.asarray(locked_values, dtype=float)
-    if values.ndim != 2 or values.shape[1] != 3 or values.shape[0] == 0:
-        raise InvalidParameterError(f"locked_values must be (N, 3) with N >= 1, got shape {values.shape}")
+    values = kernel_array(locked_values, "locked_values", ("N", 3), note=", ".join(solver.locked))
     n = values.shape[0]
+    if n == 0:
+        raise ShapeError(f"locked_values must be (N, 3) with N >= 1, got shape {values.shape}")
+    times = np.arange(n, dtype=float) if t_s is None else kernel_array(t_s, "t_s", (n,), note="one time per frame")
+    if q0 is not None:
+        q0 = kernel_array(q0, "q0", (limb.nq,))
     home = None
     if q0 is None:
         guess_inputs = dict(zip(solver.locked, values[0], strict=True))
@@ -320,7 +323,7 @@ def solve_displacement(
         )  # the anatomical branch is the one through the natural posture (docs/conventions.md, "The assembly branch")
     q_out, res, status, iters, cond = tracker.run(values, progress)
     return Motion(
-        t_s=np.arange(n, dtype=float) if t_s is None else np.asarray(t_s, float),
+        t_s=times,
         q=q_out,
         closure_residual=res,
         status=status,

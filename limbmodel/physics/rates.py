@@ -53,7 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from limbmodel.errors import InvalidParameterError, UnknownCoordinateError
-from limbmodel.model.kernel import kernel_module
+from limbmodel.model.kernel import kernel_array, kernel_module
 from limbmodel.model.limb import LimbModel
 from limbmodel.names import COORDINATES
 from limbmodel.physics.kinematics import Motion
@@ -217,16 +217,17 @@ class RatesSolver:
 
         ``locked_velocity`` and ``locked_acceleration`` (n, 3) are the locked coordinates' rates (SI).
         """
-        c = np.ascontiguousarray
-        return kernel_module().closed_loop_rates(
-            self.limb.kernel, self._locked, self._free, c(q, dtype=float), c(locked_velocity, dtype=float),
-            c(locked_acceleration, dtype=float),
-        )  # fmt: skip
+        q = kernel_array(q, "q", ("N", self.limb.nq))
+        n = len(q)
+        v = kernel_array(locked_velocity, "locked_velocity", (n, 3), note="one row per configuration")
+        a = kernel_array(locked_acceleration, "locked_acceleration", (n, 3), note="one row per configuration")
+        return kernel_module().closed_loop_rates(self.limb.kernel, self._locked, self._free, q, v, a)
 
     def solve(self, q: np.ndarray, locked_velocity: np.ndarray, locked_acceleration: np.ndarray) -> FrameRates:
         """q̇ and q̈ at the closed configuration q with the locked coordinates' rates prescribed."""
-        one = np.atleast_2d
-        v, a, vr, ar = self.solve_frames(one(q), one(locked_velocity), one(locked_acceleration))
+        q = kernel_array(q, "q", (self.limb.nq,))[None]
+        lv = kernel_array(locked_velocity, "locked_velocity", (3,))[None]
+        v, a, vr, ar = self.solve_frames(q, lv, kernel_array(locked_acceleration, "locked_acceleration", (3,))[None])
         return FrameRates(v[0], a[0], float(vr[0]), float(ar[0]))
 
 

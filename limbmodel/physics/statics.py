@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from limbmodel.errors import InvalidParameterError
-from limbmodel.model.kernel import kernel_module
+from limbmodel.errors import InvalidParameterError, ShapeError
+from limbmodel.model.kernel import kernel_array, kernel_module
 from limbmodel.model.limb import LimbModel
 from limbmodel.names import DEFAULT_ACTUATORS, THREE_ACTUATOR_JOINTS, TRANSLATIONS
 from limbmodel.names import DEFAULT_SINGULAR_COND as DEFAULT_SINGULAR_COND
@@ -94,8 +94,9 @@ class Statics:
         :data:`limbmodel.names.THREE_ACTUATOR_JOINTS`[k] in frame 0, N and N·m. The frame's placements
         are kept for :meth:`loop_wrench_map`.
         """
-        one = as_one_frame
-        terms = self.open_tree(one(q), one(Fd_N), one(Td7_Nm), one(velocity), one(acceleration))
+        nq, nv = self.limb.nq, self.limb.model.nv
+        check_out(out, "out", (len(self._wrench_ids), 6))
+        terms = self.open_tree(*one_frame(q, Fd_N, Td7_Nm, velocity, acceleration, nq=nq, nv=nv))
         out[:] = terms.wrenches[0]
         self._placements = terms.placements
         return terms.torque[0]
@@ -118,23 +119,23 @@ class Statics:
         boolean mask ``frames`` (default all) are evaluated; the others are NaN. ``with_jacobian`` also
         keeps the closures' relative-twist Jacobian. ``progress(n, n)`` is called when done.
         """
-        n = len(q)
-        c = np.ascontiguousarray
+        q = kernel_array(q, "q", ("N", self.limb.nq))
+        n, nv = len(q), self.limb.model.nv
 
-        def rates(x):
-            return None if x is None else c(x, dtype=float)
+        def per_frame(x, name, width, dtype=float):
+            note = "one row per frame of q" if width else "one per frame of q"
+            return None if x is None else kernel_array(x, name, (n, width) if width else (n,), dtype, note)
 
-        mask = None if frames is None else c(frames, dtype=bool)
         torque, local, placements, jacobian = kernel_module().open_tree(
-            self.limb.kernel, self.radius_joint, self.r7_BE, self._wrench_ids, self._placement_ids,
-            c(q, dtype=float), c(Fd_N, dtype=float), c(Td7_Nm, dtype=float), rates(velocities), rates(accelerations),
-            mask, with_jacobian,
+            self.limb.kernel, self.radius_joint, self.r7_BE, self._wrench_ids, self._placement_ids, q,
+            per_frame(Fd_N, "Fd_N", 3), per_frame(Td7_Nm, "Td7_Nm", 3), per_frame(velocities, "velocities", nv),
+            per_frame(accelerations, "accelerations", nv), per_frame(frames, "frames", 0, bool), with_jacobian,
         )  # fmt: skip
         if progress is not None:
             progress(n, n)
         wrenches = np.empty_like(local)
         self._rotate_to_frame0(local, placements, wrenches)
-        evaluated = np.ones(n, dtype=bool) if frames is None else np.asarray(frames, dtype=bool)
+        evaluated = np.ones(n, dtype=bool) if frames is None else np.array(frames, dtype=bool)
         return OpenTree(torque, wrenches, placements, evaluated, jacobian)
 
     def loop_wrench_map(self, k: int, out: np.ndarray) -> np.ndarray:
@@ -290,9 +291,12 @@ class ThreeActuatorSolver:
         ``cond`` is the dimensionless singularity measure, ``cond_si`` the unscaled one; both
         are inf, with NaN efforts, loop wrenches and ``wrenches``, where ``J_f`` is exactly singular.
         """
-        one = as_one_frame
-        tree = self.statics.open_tree(one(q), one(Fd_N), one(Td7_Nm), one(velocity), one(acceleration), None, True)
-        efforts, lam, cond, cond_si, w = self.solve_frames(tree, one(generalized_force))
+        nq, nv = self.limb.nq, self.limb.model.nv
+        check_out(wrenches, "wrenches", (len(THREE_ACTUATOR_JOINTS), 6))
+        q1, f1, t1, v1, a1 = one_frame(q, Fd_N, Td7_Nm, velocity, acceleration, nq=nq, nv=nv)
+        tree = self.statics.open_tree(q1, f1, t1, v1, a1, None, True)
+        g = None if generalized_force is None else kernel_array(generalized_force, "generalized_force", (nv,))[None]
+        efforts, lam, cond, cond_si, w = self.solve_frames(tree, g)
         wrenches[:] = w[0]
         return efforts[0], lam[0], float(cond[0]), float(cond_si[0])
 
@@ -304,8 +308,8 @@ class ThreeActuatorSolver:
         Returns efforts (n, 3), lambda (n, 12), cond (n,), cond_si (n,) and the joint wrenches
         (n, 5, 6) as :meth:`solve`; a frame not evaluated (NaN) stays NaN.
         """
-        c = np.ascontiguousarray
-        g = None if generalized_forces is None else c(generalized_forces, dtype=float)
+        n, nv = len(tree.torque), self.limb.model.nv
+        g = None if generalized_forces is None else kernel_array(generalized_forces, "generalized_forces", (n, nv))
         efforts, lam, cond, cond_si = kernel_module().loop_wrenches(
             tree.jacobian, tree.torque, g, self._free, self._act, self._scale
         )  # J_fᵀ λ = τ_f and the actuators' efforts τ_a − J_aᵀ λ, frame by frame (cpp/three_actuator.hpp)
@@ -349,8 +353,9 @@ class ForceAnalysisRun:
         self.status = np.array(motion.status, dtype=object)
         """Each frame's status so far (the motion's, then the analysis's)."""
         self.frames = self.status == Status.OK
-        self.Fd_N = load_scale * np.asarray(Fd_N, float)
-        self.Td7_Nm = load_scale * np.asarray(Td7_Nm, float)
+        note = "one row per frame of the motion"
+        self.Fd_N = load_scale * kernel_array(Fd_N, "Fd_N", (n, 3), note=note)
+        self.Td7_Nm = load_scale * kernel_array(Td7_Nm, "Td7_Nm", (n, 3), note=note)
 
     def cut_tree(
         self, rows: slice, progress: Callable[[int, int], None] | None = None, with_jacobian: bool = True
@@ -483,6 +488,20 @@ def as_one_frame(x: np.ndarray | None) -> np.ndarray | None:
     return None if x is None else np.asarray(x, float)[None]
 
 
+def one_frame(q, Fd_N, Td7_Nm, velocity=None, acceleration=None, *, nq: int, nv: int) -> list[np.ndarray | None]:
+    """One frame's q (nq,), Fd_N (3,), Td7_Nm (3,) and optional rates (nv,), checked, each as a batch of one."""
+    shapes = {"q": (nq,), "Fd_N": (3,), "Td7_Nm": (3,), "velocity": (nv,), "acceleration": (nv,)}
+    values = zip(shapes.items(), (q, Fd_N, Td7_Nm, velocity, acceleration), strict=True)
+    return [None if x is None else kernel_array(x, name, shape)[None] for (name, shape), x in values]
+
+
+def check_out(out: np.ndarray, name: str, shape: tuple[int, ...]) -> None:
+    """Refuse an output array ``out`` that is not a float array of ``shape`` (it is filled in place)."""
+    if not isinstance(out, np.ndarray) or out.shape != shape or out.dtype.kind != "f":
+        got = f"shape {out.shape}, dtype {out.dtype}" if isinstance(out, np.ndarray) else type(out).__name__
+        raise ShapeError(f"{name} must be a float array of shape {shape}, filled in place; got {got}")
+
+
 def frame_chunks(n: int, progress: Callable[[int, int], None] | None = None):
     """(slice of frames, their progress callback or None) for each chunk of :data:`FRAMES_PER_CHUNK` of n frames.
 
@@ -497,12 +516,7 @@ def check_rates(rates: np.ndarray | None, n: int, nv: int, name: str) -> np.ndar
     """Reject per-frame joint velocities or accelerations that are not an (N, nv) array; None passes."""
     if rates is None:
         return None
-    x = np.asarray(rates, dtype=float)
-    if x.shape != (n, nv):
-        raise InvalidParameterError(
-            f"{name} must be an (N, nv) = ({n}, {nv}) array in Pinocchio's velocity order, got shape {x.shape}"
-        )
-    return x
+    return kernel_array(rates, name, (n, nv), note="N frames, nv coordinates in Pinocchio's velocity order")
 
 
 def check_singular_cond(singular_cond: float) -> None:
