@@ -121,7 +121,11 @@ class LimbModel:
         return np.array([i for i in range(self.nq) if i not in chosen], dtype=int)
 
     def set_r1z(self, r1z_m: float) -> None:
-        """Set the height of the robot plane, r1z (m), a constant of the F_R joint."""
+        """Set the height of the robot plane, r1z (m), a constant of the F_R joint.
+
+        Not thread-safe: do not call it while another thread analyses with this model (use :meth:`at_r1z`,
+        which leaves this model alone, as :func:`limbmodel.pipeline.analyze` does). See docs/threads.md.
+        """
         placement = self._ground_placement.copy()
         placement.translation = placement.translation + np.array([0.0, 0.0, float(r1z_m)])
         self.closures[0].model.joint1_placement = placement
@@ -160,9 +164,13 @@ class LimbModel:
         return self.configuration(**{**NATURAL_POSTURE, "r1x": r1x_m, "r1y": r1y_m, "theta11": theta11_rad})
 
     def frame_placement(self, q: np.ndarray, frame: str) -> pin.SE3:
-        """World placement of a named frame at configuration q (m)."""
-        pin.forwardKinematics(self.model, self.data, q)
-        return pin.updateFramePlacement(self.model, self.data, self.model.getFrameId(frame)).copy()
+        """World placement of a named frame at configuration q (m).
+
+        Computed in a Data of its own, not ``self.data``, so that threads sharing this model do not race.
+        """
+        data = self.model.createData()
+        pin.forwardKinematics(self.model, data, q)
+        return pin.updateFramePlacement(self.model, data, self.model.getFrameId(frame)).copy()
 
 
 def shipped_urdf_text() -> str:
