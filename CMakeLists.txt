@@ -4,6 +4,11 @@ project(limbmodel_kernel LANGUAGES CXX)
 
 set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)  # standard C++17 (-std=c++17), no GNU extensions
+# The row formatter (cpp/csv_format.cpp) needs floating-point std::to_chars: GCC 11 (libstdc++ 11) or later.
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU" AND CMAKE_CXX_COMPILER_VERSION VERSION_LESS 11)
+  message(FATAL_ERROR "limbmodel needs GCC 11 or later (floating-point std::to_chars); found ${CMAKE_CXX_COMPILER_VERSION}")
+endif()
 if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE Release)
 endif()
@@ -14,32 +19,23 @@ execute_process(
   OUTPUT_VARIABLE nanobind_ROOT OUTPUT_STRIP_TRAILING_WHITESPACE COMMAND_ERROR_IS_FATAL ANY)
 find_package(nanobind CONFIG REQUIRED)
 
-# Pinocchio, Eigen, Boost and the URDF headers come from the cmeel wheels of the build environment
-# (pin, cmeel-eigen, cmeel-urdfdom-headers): `python -m cmeel cmake` lists their prefixes.
+# Pinocchio and its dependencies (Eigen, Boost, urdfdom, coal) come from the cmeel wheels of the build
+# environment (pin, cmeel-eigen, ...), whose CMake packages live under their prefix: `python -m cmeel cmake`.
+# The kernel links Pinocchio's exported targets, which carry its compile definitions and include directories.
 execute_process(
   COMMAND "${Python_EXECUTABLE}" -m cmeel cmake
   OUTPUT_VARIABLE cmeel_prefixes OUTPUT_STRIP_TRAILING_WHITESPACE ERROR_QUIET COMMAND_ERROR_IS_FATAL ANY)
 string(REPLACE ":" ";" cmeel_prefixes "${cmeel_prefixes}")
-find_path(PINOCCHIO_INCLUDE pinocchio/config.hpp PATHS ${cmeel_prefixes} PATH_SUFFIXES include REQUIRED NO_DEFAULT_PATH)
-find_path(EIGEN_INCLUDE Eigen/Core PATHS ${cmeel_prefixes} PATH_SUFFIXES include/eigen3 REQUIRED NO_DEFAULT_PATH)
-find_path(BOOST_INCLUDE boost/variant.hpp PATHS ${cmeel_prefixes} PATH_SUFFIXES include REQUIRED NO_DEFAULT_PATH)
-find_path(URDFDOM_HEADERS_INCLUDE urdf_model/model.h PATHS ${cmeel_prefixes}
-          PATH_SUFFIXES include/urdfdom_headers include REQUIRED NO_DEFAULT_PATH)
-find_library(PINOCCHIO_DEFAULT pinocchio_default PATHS ${cmeel_prefixes} PATH_SUFFIXES lib REQUIRED NO_DEFAULT_PATH)
-find_library(PINOCCHIO_PARSERS pinocchio_parsers PATHS ${cmeel_prefixes} PATH_SUFFIXES lib REQUIRED NO_DEFAULT_PATH)
-message(STATUS "Pinocchio: ${PINOCCHIO_INCLUDE}, ${PINOCCHIO_DEFAULT}")
+list(PREPEND CMAKE_PREFIX_PATH ${cmeel_prefixes})
+find_package(pinocchio CONFIG REQUIRED)
+message(STATUS "Pinocchio ${pinocchio_VERSION}: ${pinocchio_DIR}")
 
-nanobind_add_module(_kernel NB_STATIC cpp/bindings.cpp)
-target_include_directories(_kernel SYSTEM PRIVATE
-  ${PINOCCHIO_INCLUDE} ${EIGEN_INCLUDE} ${BOOST_INCLUDE} ${URDFDOM_HEADERS_INCLUDE})
-# The definitions Pinocchio's own CMake targets export (pinocchio_headers, pinocchio_default, pinocchio_parsers).
-target_compile_definitions(_kernel PRIVATE
-  BOOST_MPL_LIMIT_LIST_SIZE=30 BOOST_MPL_LIMIT_VECTOR_SIZE=30 BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS
-  BOOST_FUSION_INVOKE_MAX_ARITY=12 PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION PINOCCHIO_WITH_URDFDOM
-  PINOCCHIO_URDFDOM_HEADERS_MAJOR_VERSION=3 PINOCCHIO_URDFDOM_HEADERS_MINOR_VERSION=0 PINOCCHIO_URDFDOM_HEADERS_PATCH_VERSION=0)
+# One set of optimisation flags: CMake's Release -O3 (cmake.build-type in pyproject.toml); NOMINSIZE keeps
+# nanobind from adding its -Os to either module.
+nanobind_add_module(_kernel NB_STATIC NOMINSIZE cpp/bindings.cpp)
+target_compile_options(_kernel PRIVATE -Wall)
 # No -march=native: Eigen's alignment then differs from the wheel's Pinocchio and it crashes.
-target_compile_options(_kernel PRIVATE -O2 -Wall)
-target_link_libraries(_kernel PRIVATE ${PINOCCHIO_DEFAULT} ${PINOCCHIO_PARSERS})
+target_link_libraries(_kernel PRIVATE pinocchio::pinocchio_default pinocchio::pinocchio_parsers)
 # At run time the libraries are those of the installed pin wheel: site-packages/cmeel.prefix/lib.
 if(APPLE)
   set(origin "@loader_path")
@@ -50,6 +46,6 @@ set_target_properties(_kernel PROPERTIES INSTALL_RPATH "${origin}/../cmeel.prefi
 install(TARGETS _kernel LIBRARY DESTINATION limbmodel)
 
 # The result files' row formatter: plain C++, no Pinocchio.
-nanobind_add_module(_rows NB_STATIC cpp/rows_module.cpp cpp/csv_format.cpp)
-target_compile_options(_rows PRIVATE -O2 -Wall)
+nanobind_add_module(_rows NB_STATIC NOMINSIZE cpp/rows_module.cpp cpp/csv_format.cpp)
+target_compile_options(_rows PRIVATE -Wall)
 install(TARGETS _rows LIBRARY DESTINATION limbmodel/io)

@@ -50,28 +50,59 @@ constexpr uint64_t POW5[18] = {1ull,           5ull,           25ull,           
                                9765625ull,     48828125ull,    244140625ull,    1220703125ull,    6103515625ull,
                                30517578125ull, 152587890625ull, 762939453125ull};
 
+// An unsigned 128-bit integer as two 64-bit limbs: the exact products below, in standard C++.
+struct U128 {
+  uint64_t hi = 0, lo = 0;
+};
+
+// a · b exactly, from four 32 × 32 -> 64-bit products.
+U128 multiply(uint64_t a, uint64_t b) {
+  const uint64_t mask = 0xffffffffull;
+  const uint64_t a0 = a & mask, a1 = a >> 32, b0 = b & mask, b1 = b >> 32;
+  const uint64_t p00 = a0 * b0, p01 = a0 * b1, p10 = a1 * b0, p11 = a1 * b1;
+  const uint64_t middle = (p00 >> 32) + (p01 & mask) + (p10 & mask);  // < 3 · 2^32
+  return {p11 + (p01 >> 32) + (p10 >> 32) + (middle >> 32), (middle << 32) | (p00 & mask)};
+}
+
+// x >> r for 0 < r < 128.
+U128 shift_right(const U128& x, int r) {
+  if (r >= 64) return {0, x.hi >> (r - 64)};
+  return {x.hi >> r, (x.lo >> r) | (x.hi << (64 - r))};
+}
+
+// Bit i (0 <= i < 128) of x, and whether any bit below i is set.
+bool bit(const U128& x, int i) { return ((i < 64 ? x.lo >> i : x.hi >> (i - 64)) & 1) != 0; }
+bool any_below(const U128& x, int i) {
+  if (i <= 64) return i > 0 && (i == 64 ? x.lo != 0 : (x.lo & ((1ull << i) - 1)) != 0);
+  return x.lo != 0 || (x.hi & ((1ull << (i - 64)) - 1)) != 0;
+}
+
 // %.<precision>f of a finite x by exact integer arithmetic: |x| = m·2^k with m < 2^53, so |x|·10^p = m·5^p·2^(k+p),
 // rounded half to even as printf and Python do. Returns false (nothing appended) where the rounded value does not
 // fit 64 bits or precision > 17; std::to_chars does those.
 bool append_fixed_exact(std::string& out, double x, int precision) {
   if (precision > 17) return false;
-  unsigned __int128 n = 0;
+  uint64_t n = 0;
   if (x != 0.0) {
     int exponent;
     const double fraction = std::frexp(std::fabs(x), &exponent);  // in [0.5, 1)
     const uint64_t m = static_cast<uint64_t>(std::ldexp(fraction, 53));  // exact: 2^52 <= m < 2^53
-    const unsigned __int128 scaled = static_cast<unsigned __int128>(m) * POW5[precision];  // < 2^93
+    const U128 scaled = multiply(m, POW5[precision]);  // < 2^93
     const int s = exponent - 53 + precision;  // |x|·10^p = scaled · 2^s
     if (s >= 0) {
-      if (s >= 64 || scaled >= ((static_cast<unsigned __int128>(1) << 64) >> s)) return false;
-      n = scaled << s;
+      if (s >= 64 || scaled.hi != 0 || (s > 0 && (scaled.lo >> (64 - s)) != 0)) return false;
+      n = scaled.lo << s;
     } else if (-s < 127) {
       const int r = -s;
-      n = scaled >> r;
-      const unsigned __int128 remainder = scaled - (n << r), half = static_cast<unsigned __int128>(1) << (r - 1);
-      if (remainder > half || (remainder == half && (n & 1))) ++n;
+      const U128 q = shift_right(scaled, r);
+      if (q.hi != 0) return false;
+      n = q.lo;
+      // the remainder scaled mod 2^r against half = 2^(r-1): above it, or equal and n odd, rounds up
+      if (bit(scaled, r - 1) && (any_below(scaled, r - 1) || (n & 1))) {
+        if (n == UINT64_MAX) return false;
+        ++n;
+      }
     }  // else |x|·10^p < 2^93 / 2^127: rounds to 0
-    if (n >> 64) return false;
   }
   // Digits, least significant first, two at a time.
   static constexpr char PAIRS[] =
@@ -80,7 +111,7 @@ bool append_fixed_exact(std::string& out, double x, int precision) {
       "8081828384858687888990919293949596979899";
   char digits[24];
   int length = 0;
-  uint64_t v = static_cast<uint64_t>(n);
+  uint64_t v = n;
   while (v >= 100) {
     const unsigned pair = static_cast<unsigned>(v % 100);
     v /= 100;
