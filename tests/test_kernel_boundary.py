@@ -65,9 +65,12 @@ def _cases(group: str):
         yield "q0 (1,)", lambda: solve_displacement(limb, x, q0=np.zeros(1)), REFUSED, "q0"
         yield "q0 (16,)", lambda: solve_displacement(limb, x, q0=np.zeros(nq + 1)), REFUSED, "q0"
         yield "q0 complex", lambda: solve_displacement(limb, x, q0=q.astype(complex)), REFUSED, "q0"
-        yield "other locked, q0 (1,)", lambda: solve_displacement(
-            limb, np.zeros((n, 3)), locked=("theta1", "theta2", "theta3"), q0=np.zeros(1)
-        ), REFUSED, "q0"
+        yield (
+            "other locked, q0 (1,)",
+            lambda: solve_displacement(limb, np.zeros((n, 3)), locked=("theta1", "theta2", "theta3"), q0=np.zeros(1)),
+            REFUSED,
+            "q0",
+        )
     elif group == "DisplacementSolver":
         s = DisplacementSolver(limb)
 
@@ -151,11 +154,17 @@ def _cases(group: str):
         yield "set_cut_placement1 (3, 3)", lambda: kl.copy().set_cut_placement1(0, np.eye(3)), REFUSED, "placement"
         yield "Limb gravity (2,)", lambda: k.Limb(limb.urdf_text, np.zeros(2), cuts), REFUSED, "gravity"
         yield "Limb one cut", lambda: k.Limb(limb.urdf_text, np.zeros(3), cuts[:1]), REFUSED, "2 loop cuts"
-        yield "Limb cut joint 99", lambda: k.Limb(limb.urdf_text, np.zeros(3), [(99, *cuts[0][1:]), cuts[1]]), (
-            REFUSED), "joint"
+        yield (
+            "Limb cut joint 99",
+            lambda: k.Limb(limb.urdf_text, np.zeros(3), [(99, *cuts[0][1:]), cuts[1]]),
+            (REFUSED),
+            "joint",
+        )
         bad_cut = (1, np.zeros((3, 4)), 2, np.eye(4))
         yield "Limb cut (3, 4)", lambda: k.Limb(limb.urdf_text, np.zeros(3), [bad_cut] * 2), REFUSED, "placement"
         yield "Limb bad URDF", lambda: k.Limb("<robot name='x'><link", np.zeros(3), cuts), REFUSED, ""
+        yield "LimbModel.frame_placement q (1,)", lambda: limb.frame_placement(np.zeros(1), "radius"), REFUSED, "q"
+        yield "LimbModel.frame_placement no frame", lambda: limb.frame_placement(q, "nose"), REFUSED, "nose"
     elif group == "kernel functions":
         st = Statics(limb)
         ids, pids = st._wrench_ids, st._placement_ids
@@ -182,26 +191,66 @@ def _cases(group: str):
         yield "open_tree strided q", lambda: tree(q=np.tile(q, (n, 2))[:, ::2]), ACCEPTED, ""
         torque, _, _, jac = tree()
         free, act = tuple(range(12)), (12, 13, 14)
-        yield "loop_wrenches jacobian (N, 11, nv)", lambda: k.loop_wrenches(
-            jac[:, :11], torque, None, free, act, np.ones((12, 12))), REFUSED, "jacobian"
-        yield "loop_wrenches torque (N-1, nv)", lambda: k.loop_wrenches(
-            jac, torque[1:], None, free, act, np.ones((12, 12))), REFUSED, "torque"
-        yield "loop_wrenches generalized_forces (N, 3)", lambda: k.loop_wrenches(
-            jac, torque, np.zeros((n, 3)), free, act, np.ones((12, 12))), REFUSED, "generalized_forces"
-        yield "loop_wrenches scale (12,)", lambda: k.loop_wrenches(
-            jac, torque, None, free, act, np.ones(12)), REFUSED, "scale"
-        yield "loop_wrenches actuated 99", lambda: k.loop_wrenches(
-            jac, torque, None, free, (12, 13, 99), np.ones((12, 12))), REFUSED, "actuated"
-        yield "loop_wrenches nv 2", lambda: k.loop_wrenches(
-            np.zeros((n, 12, 2)), np.zeros((n, 2)), None, free, act, np.ones((12, 12))), REFUSED, "free"
-        yield "closed_loop_rates q (N, 3)", lambda: k.closed_loop_rates(
-            limb.kernel, act, free, np.zeros((n, 3)), f3, f3), REFUSED, "q"
-        yield "closed_loop_rates locked_velocity (N-1, 3)", lambda: k.closed_loop_rates(
-            limb.kernel, act, free, qs, f3[1:], f3), REFUSED, "locked_velocity"
-        yield "closed_loop_rates locked_acceleration (N, 4)", lambda: k.closed_loop_rates(
-            limb.kernel, act, free, qs, f3, np.zeros((n, 4))), REFUSED, "locked_acceleration"
-        yield "closed_loop_rates locked 99", lambda: k.closed_loop_rates(
-            limb.kernel, (12, 13, 99), free, qs, f3, f3), REFUSED, "locked"
+        yield (
+            "loop_wrenches jacobian (N, 11, nv)",
+            lambda: k.loop_wrenches(jac[:, :11], torque, None, free, act, np.ones((12, 12))),
+            REFUSED,
+            "jacobian",
+        )
+        yield (
+            "loop_wrenches torque (N-1, nv)",
+            lambda: k.loop_wrenches(jac, torque[1:], None, free, act, np.ones((12, 12))),
+            REFUSED,
+            "torque",
+        )
+        yield (
+            "loop_wrenches generalized_forces (N, 3)",
+            lambda: k.loop_wrenches(jac, torque, np.zeros((n, 3)), free, act, np.ones((12, 12))),
+            REFUSED,
+            "generalized_forces",
+        )
+        yield (
+            "loop_wrenches scale (12,)",
+            lambda: k.loop_wrenches(jac, torque, None, free, act, np.ones(12)),
+            REFUSED,
+            "scale",
+        )
+        yield (
+            "loop_wrenches actuated 99",
+            lambda: k.loop_wrenches(jac, torque, None, free, (12, 13, 99), np.ones((12, 12))),
+            REFUSED,
+            "actuated",
+        )
+        yield (
+            "loop_wrenches nv 2",
+            lambda: k.loop_wrenches(np.zeros((n, 12, 2)), np.zeros((n, 2)), None, free, act, np.ones((12, 12))),
+            REFUSED,
+            "free",
+        )
+        yield (
+            "closed_loop_rates q (N, 3)",
+            lambda: k.closed_loop_rates(limb.kernel, act, free, np.zeros((n, 3)), f3, f3),
+            REFUSED,
+            "q",
+        )
+        yield (
+            "closed_loop_rates locked_velocity (N-1, 3)",
+            lambda: k.closed_loop_rates(limb.kernel, act, free, qs, f3[1:], f3),
+            REFUSED,
+            "locked_velocity",
+        )
+        yield (
+            "closed_loop_rates locked_acceleration (N, 4)",
+            lambda: k.closed_loop_rates(limb.kernel, act, free, qs, f3, np.zeros((n, 4))),
+            REFUSED,
+            "locked_acceleration",
+        )
+        yield (
+            "closed_loop_rates locked 99",
+            lambda: k.closed_loop_rates(limb.kernel, (12, 13, 99), free, qs, f3, f3),
+            REFUSED,
+            "locked",
+        )
     elif group == "closure and rates":
         ev = ClosureEvaluator(limb)
         yield "ClosureEvaluator.evaluate (1,)", lambda: ev.evaluate(np.zeros(1)), REFUSED, "q"
@@ -218,8 +267,12 @@ def _cases(group: str):
         yield "RatesSolver.solve q (2, 15)", lambda: rs.solve(qs[:2], x[0], x[0]), REFUSED, "q"
         yield "RatesSolver.solve velocity (2,)", lambda: rs.solve(q, x[0, :2], x[0]), REFUSED, "locked_velocity"
         motion = solve_displacement(limb, x, t)
-        yield "solve_rates motion.q cut", lambda: solve_rates(limb, dataclasses.replace(motion, q=motion.q[:, :3])), (
-            REFUSED), "motion.q"
+        yield (
+            "solve_rates motion.q cut",
+            lambda: solve_rates(limb, dataclasses.replace(motion, q=motion.q[:, :3])),
+            (REFUSED),
+            "motion.q",
+        )
     elif group == "force analyses":
         motion = solve_displacement(limb, x, t)
         f, tq = trial.Fd_N, trial.Td7_Nm
@@ -230,26 +283,65 @@ def _cases(group: str):
             yield f"{name} Td7_Nm (N,)", lambda run=run: run(limb, motion, f, tq[:, 0]), REFUSED, "Td7_Nm"
             yield f"{name} Fd_N complex", lambda run=run: run(limb, motion, f.astype(complex), tq), REFUSED, "Fd_N"
             yield f"{name} Fd_N strided", lambda run=run: run(limb, motion, np.repeat(f, 2, 0)[::2], tq), ACCEPTED, ""
-            yield f"{name} velocities (N, 3)", lambda run=run: run(
-                limb, motion, f, tq, velocities=np.zeros((n, 3))), REFUSED, "velocities"
-        yield "three_actuator generalized_forces (N-1, nv)", lambda: three_actuator(
-            limb, motion, f, tq, velocities=np.zeros((n, nv)), accelerations=np.zeros((n, nv)),
-            generalized_forces=np.zeros((n - 1, nv))), REFUSED, "generalized_forces"
+            yield (
+                f"{name} velocities (N, 3)",
+                lambda run=run: run(limb, motion, f, tq, velocities=np.zeros((n, 3))),
+                REFUSED,
+                "velocities",
+            )
+        yield (
+            "three_actuator generalized_forces (N-1, nv)",
+            lambda: three_actuator(
+                limb,
+                motion,
+                f,
+                tq,
+                velocities=np.zeros((n, nv)),
+                accelerations=np.zeros((n, nv)),
+                generalized_forces=np.zeros((n - 1, nv)),
+            ),
+            REFUSED,
+            "generalized_forces",
+        )
         st = Statics(limb)
         yield "Statics.open_tree q (N,)", lambda: st.open_tree(np.zeros(n), f, tq), REFUSED, "q"
-        yield "Statics.open_tree frames (N-1,)", lambda: st.open_tree(motion.q, f, tq, frames=np.ones(n - 1, bool)), (
-            REFUSED), "frames"
-        yield "open_tree_wrenches out (4, 6)", lambda: st.open_tree_wrenches(q, f[0], tq[0], np.zeros((4, 6))), (
-            REFUSED), "out"
-        yield "open_tree_wrenches Fd_N (2,)", lambda: st.open_tree_wrenches(q, f[0, :2], tq[0], np.zeros((5, 6))), (
-            REFUSED), "Fd_N"
+        yield (
+            "Statics.open_tree frames (N-1,)",
+            lambda: st.open_tree(motion.q, f, tq, frames=np.ones(n - 1, bool)),
+            (REFUSED),
+            "frames",
+        )
+        yield (
+            "open_tree_wrenches out (4, 6)",
+            lambda: st.open_tree_wrenches(q, f[0], tq[0], np.zeros((4, 6))),
+            (REFUSED),
+            "out",
+        )
+        yield (
+            "open_tree_wrenches Fd_N (2,)",
+            lambda: st.open_tree_wrenches(q, f[0, :2], tq[0], np.zeros((5, 6))),
+            (REFUSED),
+            "Fd_N",
+        )
         solver = ThreeActuatorSolver(limb)
-        yield "ThreeActuatorSolver.solve q (3,)", lambda: solver.solve(np.zeros(3), f[0], tq[0], np.zeros((5, 6))), (
-            REFUSED), "q"
-        yield "ThreeActuatorSolver.solve velocity (2,)", lambda: solver.solve(
-            q, f[0], tq[0], np.zeros((5, 6)), velocity=np.zeros(2)), REFUSED, "velocity"
-        yield "analyze Fd_N (N-1, 3)", lambda: analyze(dataclasses.replace(trial, Fd_N=f[1:]), limb=limb), (
-            REFUSED), "Fd_N"
+        yield (
+            "ThreeActuatorSolver.solve q (3,)",
+            lambda: solver.solve(np.zeros(3), f[0], tq[0], np.zeros((5, 6))),
+            (REFUSED),
+            "q",
+        )
+        yield (
+            "ThreeActuatorSolver.solve velocity (2,)",
+            lambda: solver.solve(q, f[0], tq[0], np.zeros((5, 6)), velocity=np.zeros(2)),
+            REFUSED,
+            "velocity",
+        )
+        yield (
+            "analyze Fd_N (N-1, 3)",
+            lambda: analyze(dataclasses.replace(trial, Fd_N=f[1:]), limb=limb),
+            (REFUSED),
+            "Fd_N",
+        )
         yield "analyze t_s (N-1,)", lambda: analyze(dataclasses.replace(trial, t_s=t[:-1]), limb=limb), REFUSED, ""
     else:
         raise KeyError(group)

@@ -11,7 +11,7 @@ import numpy as np
 import pinocchio as pin
 
 from limbmodel.errors import InvalidParameterError, UnknownCoordinateError
-from limbmodel.model.kernel import kernel_module
+from limbmodel.model.kernel import kernel_array, kernel_module
 from limbmodel.model.params import PAPER, LimbParameters
 from limbmodel.model.subject import read_subject
 from limbmodel.model.urdf import URDF_NAME, build_urdf
@@ -168,8 +168,10 @@ class LimbModel:
 
         Computed in a Data of its own, not ``self.data``, so that threads sharing this model do not race.
         """
+        if not self.model.existFrame(frame):
+            raise InvalidParameterError(f"the limb model has no frame named {frame!r}")
         data = self.model.createData()
-        pin.forwardKinematics(self.model, data, q)
+        pin.forwardKinematics(self.model, data, kernel_array(q, "q", (self.nq,)))
         return pin.updateFramePlacement(self.model, data, self.model.getFrameId(frame)).copy()
 
 
