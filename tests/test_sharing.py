@@ -26,6 +26,7 @@ from limbmodel.errors import InvalidParameterError
 from limbmodel.model.limb import load as load_limb
 from limbmodel.model.params import PAPER
 from limbmodel.names import MULTI_ACTUATOR_JOINTS
+from limbmodel.physics import sharing
 from limbmodel.physics.closure import ClosureEvaluator
 from limbmodel.physics.sharing import (
     VARIABLES,
@@ -464,8 +465,11 @@ def test_huge_load_scale_is_ok_and_affine(limb, demo_motion, demo_trial, x_defau
         assert np.abs(A @ xb[n] - b).max() <= ph.tolerance(np.abs(xb[n]).max(), demo_motion.closure_residual[f])
 
 
-def test_iteration_cap_caps_work_and_is_not_infeasibility(limb, demo_motion, demo_trial):
-    """max_iter x max_iter_in bounds ProxSuite's steps; stopping there is max_iterations, never infeasible."""
+def test_iteration_cap_caps_work_and_is_not_infeasibility(limb, demo_motion, demo_trial, monkeypatch):
+    """max_iter x max_iter_in bounds ProxSuite's steps; the active-set method then ends at the same exact optimum.
+
+    A frame whose KKT conditions the solvers do not reach is max_iterations, never infeasible.
+    """
     rows = list(range(0, N_DEMO, 100))
     problem = SharingProblemBuilder(limb, bounds=BOUNDS).build_frames(
         demo_motion.q[rows], demo_trial.Fd_N[rows], demo_trial.Td7_Nm[rows]
@@ -473,9 +477,13 @@ def test_iteration_cap_caps_work_and_is_not_infeasibility(limb, demo_motion, dem
     full = LoadSharingSolver().solve(problem)
     assert np.all(full.status == Status.OK) and full.iterations.max() > 2
     capped = LoadSharingSolver(max_iter=1, max_iter_in=2).solve(problem)
-    assert np.all(capped.iterations <= 2)
-    assert set(capped.status) == {Status.MAX_ITERATIONS}  # all feasible: slow, not infeasible
-    assert np.all(np.isnan(capped.x))
+    assert np.all(capped.status == Status.OK)
+    assert np.abs(capped.x - full.x).max() <= 1e-12 * np.abs(full.x).max()
+    assert np.all(capped.iterations <= 2 + 4)  # ProxSuite's capped steps + a few changes of the active set
+    monkeypatch.setattr(sharing, "_active_set", lambda *args: None)  # the active-set method does not end
+    stuck = LoadSharingSolver(max_iter=1, max_iter_in=2).solve(problem)
+    assert set(stuck.status) == {Status.MAX_ITERATIONS}  # all feasible: slow, not infeasible
+    assert np.all(np.isnan(stuck.x))
 
 
 def test_real_infeasibility_is_infeasible_even_at_the_cap(limb, demo_motion, demo_trial):
@@ -490,13 +498,6 @@ def test_real_infeasibility_is_infeasible_even_at_the_cap(limb, demo_motion, dem
         sol = solver.solve(problem)
         assert time.perf_counter() - t0 < 3.0
         assert set(sol.status) == {Status.INFEASIBLE}
-
-
-def test_dual_infeasible_is_a_status_member():
-    from proxsuite import proxqp
-
-    assert all(isinstance(s, Status) for s in LoadSharingSolver._STATUS.values())
-    assert LoadSharingSolver._STATUS[proxqp.QPSolverOutput.PROXQP_DUAL_INFEASIBLE] == Status.MAX_ITERATIONS
 
 
 @pytest.mark.parametrize("bad", [np.nan, 1e308])

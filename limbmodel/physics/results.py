@@ -46,6 +46,22 @@ class JointWrenches:
         return f"JointWrenches({n} frames, joints {', '.join(self.joints)}; N, N·m, frame 0)"
 
 
+def flag_non_finite(status: np.ndarray, *columns: np.ndarray) -> np.ndarray:
+    """Make ``non_finite`` every ``ok`` frame with a number that is not finite; return the mask of those frames.
+
+    ``status`` (n,) is changed in place; each of ``columns`` has the frames on its first axis, (n,) or
+    (n, ...). This is the one rule that every number of an ``ok`` frame is finite: each analysis decides its
+    frames' statuses with it, over every number it reports.
+    """
+    finite = np.ones(len(status), dtype=bool)
+    with np.errstate(invalid="ignore"):
+        for c in columns:
+            finite &= np.isfinite(np.asarray(c, dtype=float)).reshape(len(status), -1).all(axis=1)
+    flagged = ~finite & (status == Status.OK)
+    status[flagged] = Status.NON_FINITE
+    return flagged
+
+
 class FrameSeries:
     """Base of every per-frame result (Motion, Rates, both force analyses): one ``t_s`` (s) and one
     ``status`` per frame."""

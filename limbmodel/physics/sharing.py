@@ -32,7 +32,7 @@ Build a :class:`SharingProblem` with :class:`SharingProblemBuilder`, solve it wi
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,7 +43,7 @@ from limbmodel.model.limb import LimbModel
 from limbmodel.names import MULTI_ACTUATOR_JOINTS, PAPER_S1_M
 from limbmodel.names import QP_VARIABLES as VARIABLES
 from limbmodel.physics.kinematics import Motion
-from limbmodel.physics.results import JointWrenches, MultiActuatorResult
+from limbmodel.physics.results import JointWrenches, MultiActuatorResult, flag_non_finite
 from limbmodel.physics.statics import ForceAnalysisRun, OpenTree, Statics, as_one_frame, frame_chunks
 from limbmodel.status import Status
 
@@ -51,6 +51,10 @@ N_VARIABLES = len(VARIABLES)  # 24
 N_LOOP = 6  # the loop-2 wrench y = (F43, T43)
 RADIOULNAR_LOOP = "radioulnar"
 _Y = VARIABLES.index("F43x_N")  # 18: F43, T43 = y are the last six variables
+
+
+WEIGHT_RANGE = (1e-300, 1e290)
+"""The range of each weight on |F43|² and on the torques: s1²·w1 and w2…w5 (dimensionless in SI)."""
 
 
 @dataclass(frozen=True)
@@ -76,12 +80,20 @@ class SharingWeights:
                     "with a zero weight the objective is no longer strictly convex on the feasible set"
                 )
         exponent = 2.0 * math.log10(self.s1) + math.log10(self.w1)  # of s1²·w1, which may overflow itself
-        if not -300.0 <= exponent <= 290.0:
+        if not math.log10(WEIGHT_RANGE[0]) <= exponent <= math.log10(WEIGHT_RANGE[1]):
             raise InvalidParameterError(
                 f"s1 = {self.s1:g} m with w1 = {self.w1:g} makes the weight s1²·w1 on |F43|² 1e{exponent:.0f}, "
-                "outside what a QP can solve in double precision; keep s1²·w1 between 1e-300 and 1e290 "
+                f"outside what a QP can solve in double precision; keep s1²·w1 between {WEIGHT_RANGE[0]:g} and "
+                f"{WEIGHT_RANGE[1]:g} "
                 f"(the paper's s1 is {PAPER_S1_M:g} m)"
             )
+        for name in ("w2", "w3", "w4", "w5"):  # the torque weights, as s1²·w1 is checked above
+            v = getattr(self, name)
+            if not WEIGHT_RANGE[0] <= v <= WEIGHT_RANGE[1]:
+                raise InvalidParameterError(
+                    f"weight {name} = {v:g} is outside what a QP can solve in double precision; "
+                    f"keep w2…w5 between {WEIGHT_RANGE[0]:g} and {WEIGHT_RANGE[1]:g} (the paper's are 1)"
+                )
 
     def hessian_diagonal(self) -> np.ndarray:
         """h (24,) with J = ½ Σ h_i x_i², in VARIABLES order."""
@@ -93,16 +105,65 @@ class SharingWeights:
         return np.diag(self.hessian_diagonal())
 
 
+MAX_BOUND = 1e12
+"""The largest magnitude of a finite bound (N or N·m): beyond it a bound is no physical limit, and its
+squares overflow the objective; ``inf`` (or ``-inf``) says "no limit on this side"."""
+
+BOUND_FORM = (
+    "a bound reads NAME=LOW:HIGH in SI (N, N·m), LOW <= HIGH, each a number within ±1e12 or -inf/inf "
+    "for no limit on that side (not both infinite), e.g. T32x_Nm=-5:5"
+)
+
+
+def bound_mapping(
+    bounds: Mapping[str, tuple[float, float]] | Iterable[tuple[str, tuple[float, float]]] | None,
+) -> dict[str, tuple[float, float]] | None:
+    """``{'T32x_Nm': (lo, hi)}`` from a mapping or from (name, (lo, hi)) pairs (as ``--bound`` gives them), checked.
+
+    A name given twice is refused (rather than the last one winning), and every range is checked as
+    :func:`bounds_arrays` does; None or empty: no bounds (None).
+    """
+    if not bounds:
+        return None
+    pairs = list(bounds.items()) if isinstance(bounds, Mapping) else list(bounds)
+    out: dict[str, tuple[float, float]] = {}
+    for pair in pairs:
+        try:
+            name, (lo, hi) = pair
+        except (TypeError, ValueError):
+            raise InvalidParameterError(f"bounds are (name, (low, high)) pairs; got {pair!r}; {BOUND_FORM}") from None
+        if name in out:
+            raise InvalidParameterError(f"{name} is bounded twice; give one bound per variable ({BOUND_FORM})")
+        out[name] = (lo, hi)
+    bounds_arrays(out)
+    return out
+
+
 def bounds_arrays(bounds: Mapping[str, tuple[float, float]] | None) -> tuple[np.ndarray, np.ndarray] | None:
-    """Lower and upper bounds (24,) from ``{'T32x_Nm': (-5, 5), ...}``; None if no bounds."""
+    """Lower and upper bounds (24,) from ``{'T32x_Nm': (-5, 5), ...}`` (SI); None if no bounds.
+
+    The one check of a bound, for the API and the command line: a known variable; LOW <= HIGH, numbers
+    (not NaN), not infinite at both ends (``inf:inf`` is no range), each finite end within
+    ±:data:`MAX_BOUND`. Anything else raises :class:`~limbmodel.errors.InvalidParameterError`.
+    """
     if not bounds:
         return None
     lower, upper = np.full(N_VARIABLES, -np.inf), np.full(N_VARIABLES, np.inf)
-    for name, (lo, hi) in bounds.items():
+    for name, rng in bounds.items():
         if name not in VARIABLES:
             raise InvalidParameterError(f"unknown QP variable '{name}'; valid names are: {', '.join(VARIABLES)}")
-        if not lo <= hi:
-            raise InvalidParameterError(f"bound on {name}: lower {lo} > upper {hi}")
+        try:
+            lo, hi = (float(v) for v in rng)
+        except (TypeError, ValueError):
+            raise InvalidParameterError(f"bound on {name}: {rng!r} is not a (low, high) pair; {BOUND_FORM}") from None
+        finite_ends = [v for v in (lo, hi) if math.isfinite(v)]
+        if (
+            not lo <= hi  # NaN compares False too
+            or lo == math.inf  # inf:inf
+            or hi == -math.inf  # -inf:-inf
+            or any(abs(v) > MAX_BOUND for v in finite_ends)
+        ):
+            raise InvalidParameterError(f"bound on {name}: {lo:g}:{hi:g} is not a valid range; {BOUND_FORM}")
         i = VARIABLES.index(name)
         lower[i], upper[i] = lo, hi
     return lower, upper
@@ -231,15 +292,25 @@ class SharingProblemBuilder:
         x0[~tree.evaluated], N[~tree.evaluated] = np.nan, np.nan
 
 
+KKT_TOLERANCE = 1e-9
+"""A frame is ``ok`` only where its KKT conditions hold to this, relative: every bound met to KKT_TOLERANCE times
+max(1, |x0|∞) (N, N·m), stationarity and complementarity to KKT_TOLERANCE times the largest of |Nᵀ H x0|∞,
+|Nᵀ H x|∞ and |Nᵀ ν|∞ (:func:`kkt_residuals`)."""
+
+START_SLACK = 1e-6
+"""How far (scaled units: |x0|∞) ProxSuite's point may miss a bound and still start the active-set method;
+farther, a linear program finds a feasible start (or proves there is none)."""
+
+
 @dataclass
 class SharingSolution:
     """Solutions of n frames: x (n, 24, SI), y = (F43, T43) (n, 6), objective J, status and residuals.
 
-    ``primal_residual`` is the largest bound violation (N, N·m; 0 without bounds): equilibrium
-    holds by construction. ``dual_residual`` is the max-abs stationarity residual on the
-    feasible set, Nᵀ(H x + ν). ``bound_multipliers`` ν (n, 24; 0 off the bounded rows,
-    > 0 at an active upper bound, < 0 at a lower one) or None without bounds.
-    ``iterations`` are ProxSuite's (total inner) iterations, 0 for an exact solve.
+    ``primal_residual`` and ``dual_residual`` are :func:`kkt_residuals` of the final (x, ν), computed from
+    that point, not taken from a solver's report. ``bound_multipliers`` ν (n, 24; 0 off the bounded rows,
+    > 0 at an active upper bound, < 0 at a lower one) or None without bounds. ``iterations`` are
+    ProxSuite's (total inner) iterations plus the active-set method's changes of its working set, 0 for an
+    exact solve.
     """
 
     x: np.ndarray
@@ -252,33 +323,59 @@ class SharingSolution:
     bound_multipliers: np.ndarray | None = None
 
 
+def kkt_residuals(
+    problem: SharingProblem, x: np.ndarray, nu: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(primal, dual, primal tolerance, dual tolerance) (n,) of the KKT conditions at x (n, 24), ν (n, 24) or None.
+
+    ``primal`` is the largest bound violation (N, N·m; 0 without bounds): equilibrium x = x0 + N y holds by
+    construction. ``dual`` is the largest of the stationarity residual on the feasible set |Nᵀ(H x + ν)|∞
+    and the |ν_i| of every multiplier whose bound x does not meet within the primal tolerance (complementarity:
+    ν_i > 0 needs x_i at its upper bound, ν_i < 0 at its lower one, so a multiplier of the wrong sign counts).
+    The tolerances are :data:`KKT_TOLERANCE`'s; the KKT conditions hold where both residuals are within them.
+    """
+    h = problem.hessian_diagonal
+    nt = problem.N.transpose(0, 2, 1)
+    nu = np.zeros_like(x) if nu is None else nu
+
+    def reduced(v: np.ndarray) -> np.ndarray:  # |Nᵀ v|∞ per frame
+        return np.abs(np.matmul(nt, v[..., None])[..., 0]).max(axis=1)
+
+    stationarity = reduced(h * x + nu)
+    primal_tol = KKT_TOLERANCE * np.maximum(1.0, np.abs(problem.x0).max(axis=1))
+    dual_tol = KKT_TOLERANCE * np.maximum(np.maximum(reduced(h * problem.x0), reduced(h * x)), reduced(nu))
+    primal, complementarity = np.zeros(len(x)), np.zeros(len(x))
+    if problem.has_bounds:
+        primal = np.maximum(np.maximum(problem.lower - x, x - problem.upper), 0.0).max(axis=1)
+        tol = primal_tol[:, None]
+        loose = ((nu > 0) & (problem.upper - x > tol)) | ((nu < 0) & (x - problem.lower > tol))
+        complementarity = np.where(loose, np.abs(nu), 0.0).max(axis=1)
+    return primal, np.maximum(stationarity, complementarity), primal_tol, dual_tol
+
+
 class LoadSharingSolver:
-    """Solves :class:`SharingProblem`: exactly without bounds, with one warm-started ProxSuite QP with bounds.
+    """Solves :class:`SharingProblem`: exactly without bounds; with bounds, ProxSuite then an active-set method.
 
     With bounds each frame is the 6-variable QP in y, scaled by s = max(1, |x0|∞) so that
     ``eps_abs`` (ProxSuite's tolerance on that scaled problem) is relative for large loads.
     ``max_iter`` caps ProxSuite's outer iterations and ``max_iter_in`` the inner ones of
     each, so a frame costs at most ``max_iter · max_iter_in`` Newton steps. A frame starts
-    from the previous frame's result, unless that frame was not ``ok`` or could not be
-    solved (it then starts cold, from a fresh QP), or after :meth:`reset`.
+    from the previous frame's result, unless that frame was not solved by ProxSuite (it then
+    starts cold, from a fresh QP), or after :meth:`reset`. From ProxSuite's point (or, if that
+    misses a bound by more than :data:`START_SLACK`, a feasible point from a linear program), a
+    primal active-set method (:func:`_active_set`, exact KKT systems) ends at the exact optimum.
 
-    Status of a bounded frame: ``ok`` when ProxSuite meets its tolerance; ``infeasible``
-    only for a proven infeasibility: ProxSuite's PRIMAL_INFEASIBLE (or closest feasible),
-    a bound on a variable that no y moves (e.g. F12, fixed by gravity and the load) and
-    that x0 violates, or, after the iteration cap, a linear program proving the bounds
-    cannot be met; otherwise ``max_iterations``. ProxSuite's DUAL_INFEASIBLE (an objective
-    unbounded below) cannot hold for this strictly convex objective and can only come
-    from numerical failure, so it is reported as ``max_iterations``: not solved, not
-    proven infeasible. A frame with a non-finite x0, N or solution is ``non_finite``.
+    Every frame's KKT conditions are then verified at its final point (:func:`kkt_residuals`);
+    a frame is ``ok`` only where they hold to :data:`KKT_TOLERANCE` and all its numbers are
+    finite. Otherwise: ``infeasible`` only for a proven infeasibility: ProxSuite's
+    PRIMAL_INFEASIBLE (or closest feasible), a bound on a variable that no y moves (e.g. F12,
+    fixed by gravity and the load) and that x0 violates, or a linear program proving the bounds
+    cannot be met; ``non_finite`` for a frame with a non-finite x0, N, solution, objective or
+    residual; ``max_iterations`` where the KKT conditions do not hold (the solvers stopped short).
+    ProxSuite's DUAL_INFEASIBLE (an objective unbounded below) cannot hold for this strictly convex
+    objective and can only come from numerical failure: the active-set method starts from a
+    feasible point then.
     """
-
-    _STATUS = {
-        proxqp.QPSolverOutput.PROXQP_SOLVED: Status.OK,
-        proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE: Status.INFEASIBLE,
-        proxqp.QPSolverOutput.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE: Status.INFEASIBLE,
-        proxqp.QPSolverOutput.PROXQP_DUAL_INFEASIBLE: Status.MAX_ITERATIONS,
-        proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED: Status.MAX_ITERATIONS,
-    }
 
     def __init__(self, eps_abs: float = 1e-10, max_iter: int = 200, max_iter_in: int = 50):
         if not (np.isfinite(eps_abs) and eps_abs > 0):
@@ -322,26 +419,26 @@ class LoadSharingSolver:
                     self.reset()  # nothing to warm-start from
                     continue
                 i = row[k]
-                status[k], y[k], multipliers[k], iterations[k] = self._solve_bounded(
-                    problem.x0[k], problem.N[k], normal[i], gradient[i], y[k], problem.lower, problem.upper
-                )
+                with np.errstate(all="ignore"):  # an overflow is the frame's non_finite status
+                    status[k], y[k], multipliers[k], iterations[k] = self._solve_bounded(
+                        problem.x0[k], problem.N[k], normal[i], gradient[i], y[k], problem.lower, problem.upper
+                    )
         with np.errstate(all="ignore"):
             x = problem.x(y)
-            bad = ~finite | ~np.isfinite(x).all(axis=1)
-            status[bad & (status == Status.OK)] = Status.NON_FINITE
-            status[~finite] = Status.NON_FINITE
-            stationarity = h * x if multipliers is None else h * x + multipliers
-            dual = np.abs(np.matmul(problem.N.transpose(0, 2, 1), stationarity[..., None])[..., 0]).max(axis=1)
-            primal = np.zeros(n)
-            if problem.has_bounds:
-                primal = np.maximum(np.maximum(problem.lower - x, x - problem.upper), 0.0).max(axis=1)
             objective = 0.5 * (h * x * x).sum(axis=1)
+            primal, dual, primal_tol, dual_tol = kkt_residuals(problem, x, multipliers)
+        status[~finite] = Status.NON_FINITE
+        flag_non_finite(status, x, objective, primal, dual)
+        status[(status == Status.OK) & ~((primal <= primal_tol) & (dual <= dual_tol))] = Status.MAX_ITERATIONS
         failed = status != Status.OK
         x[failed], y[failed], objective[failed] = np.nan, np.nan, np.nan
         return SharingSolution(x, y, objective, status, primal, dual, iterations, multipliers)
 
     def _solve_bounded(self, x0, N, normal, gradient, y_free, lower, upper):
-        """One bounded frame: (status, y, bound multipliers (24,), iterations); resets after a frame not ok."""
+        """One bounded frame: (status, y, bound multipliers ν (24,), iterations); ``ok`` is verified by :meth:`solve`.
+
+        Resets the warm start after a frame ProxSuite did not solve.
+        """
         nu = np.zeros(N_VARIABLES)
         rows = np.flatnonzero(np.isfinite(lower) | np.isfinite(upper))
         scale = max(1.0, float(np.abs(x0).max()))
@@ -373,54 +470,113 @@ class LoadSharingSolver:
             qp.update(H=normal, g=g, C=C, l=lo, u=hi)
             qp.solve()
         info = qp.results.info
-        status = self._STATUS.get(info.status, Status.MAX_ITERATIONS)
-        if info.status == proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED and _proven_infeasible(C, lo, hi):
-            status = Status.INFEASIBLE
-        if status != Status.OK:
+        iterations = int(info.iter)
+        start, z = np.array(qp.results.x), np.array(qp.results.z)
+        if info.status in _PROVEN_INFEASIBLE:
             self.reset()
-            return status, scale * qp.results.x, nu, int(info.iter)
-        y, z = _polish(normal, g, C, lo, hi, qp.results.x, qp.results.z)
-        y = scale * y
-        with np.errstate(all="ignore"):
-            if not np.isfinite(x0 + N @ y).all():  # overflow: not ok, so no warm start from it
-                self.reset()
-                return Status.NON_FINITE, y, nu, int(info.iter)
+            return Status.INFEASIBLE, scale * start, nu, iterations
+        if info.status != proxqp.QPSolverOutput.PROXQP_SOLVED:
+            self.reset()  # not a point to warm-start from
+            proven, point = _phase_one(C, lo, hi)
+            if proven:
+                return Status.INFEASIBLE, scale * start, nu, iterations
+            if not (np.isfinite(start).all() and _violation(C, lo, hi, start) <= START_SLACK):
+                if point is None:  # the linear program failed too: nothing to start from
+                    return Status.MAX_ITERATIONS, scale * start, nu, iterations
+                start, z = point, np.zeros_like(z)
+        found = _active_set(normal, g, C, lo, hi, start, z)
+        if found is None:
+            return Status.MAX_ITERATIONS, scale * start, nu, iterations
+        y, z, changes = found
         nu[free] = scale * z
-        return status, y, nu, int(info.iter)
+        return Status.OK, scale * y, nu, iterations + changes
 
 
-def _polish(normal, g, C, lo, hi, y, z, slack: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
-    """ProxSuite's (y, z) made exact: the KKT system of its active set, kept only if it verifies.
+_PROVEN_INFEASIBLE = (
+    proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE,
+    proxqp.QPSolverOutput.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE,
+)
 
-    The active rows (z ≠ 0, at the upper bound if z > 0; or outside a bound within ProxSuite's
-    tolerance) become equalities; the solution of that KKT system is the QP's exact solution
-    if it meets every bound (to ``slack``, scaled units) and its multipliers keep their signs
-    (to ``slack`` times the gradient); otherwise ProxSuite's own result is kept.
-    """
+
+def _violation(C: np.ndarray, lo: np.ndarray, hi: np.ndarray, y: np.ndarray) -> float:
+    """The largest amount by which C y misses lo ≤ C y ≤ hi (0 if it meets them)."""
     cy = C @ y
-    side = np.where(z > 0, 1.0, np.where(z < 0, -1.0, np.where(cy > hi, 1.0, np.where(cy < lo, -1.0, 0.0))))
-    active = np.flatnonzero(side)
-    if active.size == 0:
-        return y, z
-    side = side[active]
-    m = active.size
-    kkt = np.block([[normal, C[active].T], [C[active], np.zeros((m, m))]])
-    rhs = np.concatenate([-g, np.where(side > 0, hi[active], lo[active])])
+    return float(np.maximum(np.maximum(lo - cy, cy - hi), 0.0).max())
+
+
+def _active_set(
+    A: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray, hi: np.ndarray, y: np.ndarray, z: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """The exact optimum of min ½ yᵀ A y + gᵀ y s.t. lo ≤ C y ≤ hi, by a primal active-set method from (y, z).
+
+    (A (6, 6) positive definite, C (m, 6); a row with lo = hi is an equality.) The working set W starts
+    with the equalities, then the rows z marks (z > 0: at the upper bound, z < 0: the lower) or that y meets
+    or misses within :data:`KKT_TOLERANCE`, kept linearly independent. Each step solves the KKT system of W
+    exactly (:func:`_equality_qp`) and moves towards its solution as far as the other bounds allow: a bound
+    that blocks joins W; at W's own optimum, the bound whose multiplier has the wrong sign leaves W, and with
+    none the point is the optimum. Returns (y, z, number of changes of W), z the multipliers (m,) of the rows,
+    or None if the steps did not end (degenerate bounds) within a cap of 4 (m + 6) + 10.
+    """
+    m = len(lo)
+    equality = lo == hi
+    cy = C @ y
+    side = np.where(equality | (z > 0), 1, np.where(z < 0, -1, 0))
+    near = KKT_TOLERANCE * max(1.0, float(np.abs(cy).max()))
+    side = np.where(side == 0, np.where(cy >= hi - near, 1, np.where(cy <= lo + near, -1, 0)), side)
+    # Keep W linearly independent: equalities first, then by |z|, then by how far y misses the bound.
+    order = sorted(np.flatnonzero(side), key=lambda i: (not equality[i], -abs(z[i]), -abs(cy[i])))
+    kept: list[int] = []
+    for i in order:
+        if np.linalg.matrix_rank(C[[*kept, i]]) == len(kept) + 1:
+            kept.append(i)
+    working = np.zeros(m, dtype=int)
+    working[kept] = side[kept]
+    changes = 0
+    for _ in range(4 * (m + 6) + 10):
+        rows = np.flatnonzero(working)
+        target = np.where(working[rows] > 0, hi[rows], lo[rows])
+        solved = _equality_qp(A, g, C[rows], target)
+        if solved is None:
+            return None
+        y_w, mu = solved
+        p = y_w - y
+        cp, cy = C @ p, C @ y
+        # Rows outside W that the step moves towards a bound (a step along a row's level set moves no bound).
+        moving = (working == 0) & (np.abs(cp) > 1e-14 * np.abs(C).max(axis=1) * max(np.abs(p).max(), 1e-300))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            reach = np.where(moving & (cp > 0), (hi - cy) / cp, np.where(moving & (cp < 0), (lo - cy) / cp, np.inf))
+        reach = np.where(np.isnan(reach), np.inf, np.maximum(reach, 0.0))
+        j = int(np.argmin(reach))
+        if reach[j] < 1.0:
+            y = y + reach[j] * p
+            working[j] = 1 if cp[j] > 0 else -1
+            changes += 1
+            continue
+        y = y_w
+        signed = np.where(equality[rows], np.inf, working[rows] * mu)  # >= 0 where the sign is right
+        worst = int(np.argmin(signed)) if rows.size else -1
+        scale = max(float(np.abs(g).max()), float(np.abs(A @ y).max()), 1e-300)
+        if worst < 0 or signed[worst] >= -1e-3 * KKT_TOLERANCE * scale:
+            z_out = np.zeros(m)
+            z_out[rows] = mu
+            return y, z_out, changes
+        working[rows[worst]] = 0
+        changes += 1
+    return None
+
+
+def _equality_qp(A: np.ndarray, g: np.ndarray, Cw: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(y, μ) of min ½ yᵀ A y + gᵀ y s.t. Cw y = b: the KKT system A y + g + Cwᵀ μ = 0, Cw y = b, solved exactly
+    (Jacobi-scaled: the weights span decades); None if it is singular."""
+    d = 1.0 / np.sqrt(np.diagonal(A))
+    k = len(b)
+    cw = Cw * d
+    kkt = np.block([[A * d[:, None] * d[None, :], cw.T], [cw, np.zeros((k, k))]])
     try:
-        sol = np.linalg.solve(kkt, rhs)
-    except np.linalg.LinAlgError:  # degenerate active set (dependent rows): keep ProxSuite's result
-        return y, z
-    y_exact, mu = sol[:N_LOOP], sol[N_LOOP:]
-    cy = C @ y_exact
-    if (
-        np.all(side * mu >= -slack * max(1.0, np.abs(g).max()))
-        and np.all(cy >= lo - slack)
-        and np.all(cy <= hi + slack)
-    ):
-        z_exact = np.zeros_like(z)
-        z_exact[active] = mu
-        return y_exact, z_exact
-    return y, z
+        sol = np.linalg.solve(kkt, np.concatenate([-d * g, b]))
+    except np.linalg.LinAlgError:
+        return None
+    return d * sol[:N_LOOP], sol[N_LOOP:]
 
 
 def _solve_normal_equations(normal: np.ndarray, gradient: np.ndarray) -> np.ndarray:
@@ -432,15 +588,15 @@ def _solve_normal_equations(normal: np.ndarray, gradient: np.ndarray) -> np.ndar
     return d * np.linalg.solve(scaled, (-d * gradient)[..., None])[..., 0]
 
 
-def _proven_infeasible(C: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
-    """True if a linear program (HiGHS) proves that no y meets lo ≤ C y ≤ hi."""
+def _phase_one(C: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[bool, np.ndarray | None]:
+    """(proven infeasible, a y with lo ≤ C y ≤ hi or None) from a linear program (HiGHS)."""
     from scipy.optimize import linprog
 
     keep_hi, keep_lo = np.isfinite(hi), np.isfinite(lo)
     a = np.vstack([C[keep_hi], -C[keep_lo]])
     b = np.concatenate([hi[keep_hi], -lo[keep_lo]])
     lp = linprog(np.zeros(C.shape[1]), A_ub=a, b_ub=b, bounds=(None, None), method="highs")
-    return lp.status == 2  # 2: infeasible
+    return lp.status == 2, (lp.x if lp.status == 0 else None)  # 2: infeasible; 0: solved
 
 
 class MultiActuatorRun(ForceAnalysisRun):

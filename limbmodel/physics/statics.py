@@ -24,7 +24,7 @@ from limbmodel.model.limb import LimbModel
 from limbmodel.names import DEFAULT_ACTUATORS, THREE_ACTUATOR_JOINTS, TRANSLATIONS
 from limbmodel.names import DEFAULT_SINGULAR_COND as DEFAULT_SINGULAR_COND
 from limbmodel.physics.kinematics import Motion, validate_coordinate_set
-from limbmodel.physics.results import JointWrenches, ThreeActuatorResult
+from limbmodel.physics.results import JointWrenches, ThreeActuatorResult, flag_non_finite
 from limbmodel.status import Status
 
 # Joint wrench F_ij, T_ij <- sign * data.f[joint], rotated to frame 0. data.f[j] is the wrench the
@@ -417,9 +417,7 @@ class ThreeActuatorRun(ForceAnalysisRun):
     def result(self) -> ThreeActuatorResult:
         """The analysis of every frame added, with each frame's status."""
         values, efforts, cond, status = self._values, self._efforts, self._cond, self.status
-        status[self.frames & ~(np.isfinite(values).all(axis=(1, 2)) & np.isfinite(efforts).all(axis=1))] = (
-            Status.NON_FINITE
-        )
+        flag_non_finite(status, values, efforts, cond, self._cond_si)  # every number of an ok frame is finite
         # inf (exactly singular) is flagged even with singular_cond = inf; NaN (frame not solved) compares False.
         singular = (cond > self.solver.singular_cond) | (cond >= WORKING_PRECISION_COND)
         status[singular] = Status.SINGULAR
