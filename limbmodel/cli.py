@@ -17,6 +17,7 @@ inside it.
 from __future__ import annotations
 
 import argparse
+import re
 import signal
 import sys
 import textwrap
@@ -206,6 +207,30 @@ def _load_scales(text: str) -> tuple[float, ...]:
         raise argparse.ArgumentTypeError(
             f"load scales are comma-separated numbers such as 1,1.5,2; got '{text}'"
         ) from None
+
+
+NUMERIC_OPTIONS = ("--weights", "--load-scale", "--s1", "--singular-cond", "--lowpass-hz")
+"""Options whose value may start with '-' (a negative number or -inf), to be refused by the option's own check."""
+_NEGATIVE_VALUE = re.compile(r"-(?:\d|\.\d|inf|nan)", re.IGNORECASE)
+
+
+def _attach_negative_values(argv: Sequence[str]) -> list[str]:
+    """``--weights -1,1,1,1,1`` as ``--weights=-1,1,1,1,1``, for each of :data:`NUMERIC_OPTIONS`.
+
+    argparse takes a value that starts with '-' and is not a plain negative number (``-1,1``, ``-inf``) for an
+    option, and says "expected one argument"; attached, the value reaches the option's own check, whose message
+    says what is valid (weights > 0, load scales >= 0...).
+    """
+    out: list[str] = []
+    follows_option = False
+    for arg in argv:
+        if follows_option and _NEGATIVE_VALUE.match(arg):
+            out[-1] = f"{out[-1]}={arg}"
+            follows_option = False
+            continue
+        out.append(arg)
+        follows_option = arg in NUMERIC_OPTIONS
+    return out
 
 
 def _actuators(text: str) -> tuple[str, ...]:
@@ -403,14 +428,14 @@ def _analysis_kwargs(args: argparse.Namespace, load_scales: Sequence[float]) -> 
     ``analyze``, ``demo`` and every trial of ``batch`` run the analysis with these; an option that
     changes the analysis is mapped here, once.
     """
-    from limbmodel.physics.sharing import SharingWeights
+    from limbmodel.physics.sharing import SharingWeights, bound_mapping
     from limbmodel.pipeline import check_options
 
     w = args.weights or (1.0,) * 5
     dynamics = {"dynamics": args.dynamics, "lowpass_hz": args.lowpass_hz, "damping": args.damping}
     kwargs = dict(
         actuators=args.actuators, load_scales=tuple(load_scales), weights=SharingWeights(args.s1, *w),
-        bounds=dict(args.bound) or None, singular_cond=args.singular_cond, params=_subject_params(args.subject),
+        bounds=bound_mapping(args.bound), singular_cond=args.singular_cond, params=_subject_params(args.subject),
         **dynamics,
     )  # fmt: skip
     check_options(kwargs["actuators"], kwargs["load_scales"], kwargs["bounds"], kwargs["singular_cond"], **dynamics)
@@ -551,7 +576,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = None
     try:
         try:
-            args = get_argument_parser().parse_args(argv)
+            args = get_argument_parser().parse_args(_attach_negative_values(sys.argv[1:] if argv is None else argv))
         except SystemExit as e:  # --help, or a usage error argparse has already printed
             return e.code if isinstance(e.code, int) else EXIT_BAD_INPUT
         if args.command == "model":

@@ -111,7 +111,7 @@ squares overflow the objective; ``inf`` (or ``-inf``) says "no limit on this sid
 
 BOUND_FORM = (
     "a bound reads NAME=LOW:HIGH in SI (N, N·m), LOW <= HIGH, each a number within ±1e12 or -inf/inf "
-    "for no limit on that side (not both infinite), e.g. T32x_Nm=-5:5"
+    "for no limit on that side (so not inf:inf nor -inf:-inf), e.g. T32x_Nm=-5:5"
 )
 
 
@@ -133,7 +133,7 @@ def bound_mapping(
         except (TypeError, ValueError):
             raise InvalidParameterError(f"bounds are (name, (low, high)) pairs; got {pair!r}; {BOUND_FORM}") from None
         if name in out:
-            raise InvalidParameterError(f"{name} is bounded twice; give one bound per variable ({BOUND_FORM})")
+            raise InvalidParameterError(f"{name} is bounded twice; give one bound per variable, e.g. {name}=-5:5")
         out[name] = (lo, hi)
     bounds_arrays(out)
     return out
