@@ -39,7 +39,7 @@ STATUS_MEANINGS: dict[Status, str] = {
     Status.BRANCH_JUMP: "the posture changed out of proportion to the input change (another assembly branch)",
     Status.SINGULAR: "three-actuator: the chosen actuators cannot hold the mechanism in this posture",
     Status.INFEASIBLE: "multi-actuator: equilibrium and the bounds cannot be met together",
-    Status.MAX_ITERATIONS: "multi-actuator: ProxSuite stopped at its iteration cap before its tolerance",
+    Status.MAX_ITERATIONS: "multi-actuator: the solvers stopped before the QP's KKT conditions held to 1e-9",
     Status.NON_FINITE: "the numbers overflowed or were not finite (an absurd load)",
     Status.SHORT_RUN: "rates: too few consecutive solved frames here to differentiate (4, more with a low-pass)",
 }

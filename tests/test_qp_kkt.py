@@ -294,3 +294,22 @@ def test_flag_non_finite_is_the_one_rule():
     flagged = flag_non_finite(status, np.array([1.0, np.inf, np.nan, 2.0]), np.array([[1.0, 2.0]] * 3 + [[np.nan, 1]]))
     assert flagged.tolist() == [False, True, False, True]
     assert status.tolist() == [Status.OK, Status.NON_FINITE, Status.SINGULAR, Status.NON_FINITE]
+
+
+@pytest.mark.parametrize("rng", [(1.0, 2.0, 3.0), "ab", (10**400, 1.0), None])
+def test_malformed_bound_value_is_bad_input(rng):
+    with pytest.raises(InvalidParameterError, match="T32x_Nm"):
+        bounds_arrays({"T32x_Nm": rng})
+
+
+@pytest.mark.parametrize("bounds", [None, ISSUE_BOUNDS])
+def test_weights_decades_apart_give_statuses_not_a_crash(limb, demo_motion, demo_trial, bounds):
+    """w4 = 1e-300 beside w5 = 1e290: some frames' normal matrix is singular to working precision."""
+    rows = list(range(0, len(demo_motion), 40))
+    motion = ph.sub_motion(demo_motion, rows)
+    weights = SharingWeights(w4=1e-300, w5=1e290)
+    r = multi_actuator(limb, motion, demo_trial.Fd_N[rows], demo_trial.Td7_Nm[rows], weights=weights, bounds=bounds)
+    assert Status.NON_FINITE in set(r.status)
+    ok = r.status == "ok"
+    assert np.isfinite(x_matrix(r)[ok]).all() and np.isfinite(r.objective[ok]).all()
+    assert np.isnan(x_matrix(r)[~ok]).all()

@@ -125,11 +125,14 @@ class MultiActuatorResult(FrameSeries):
 
     ``objective`` is J of spec eq. (24) (SI units); ``primal_residual`` the largest
     bound violation (N, N·m; 0 without bounds: equilibrium holds by construction) and
-    ``dual_residual`` the max-abs stationarity residual on the feasible set;
-    ``iterations`` ProxSuite's iteration counts (0 for the exact solve without bounds).
-    ``status`` is 'ok'; 'infeasible' where equilibrium and bounds cannot be met
-    together; 'max_iterations' where ProxSuite stopped short; 'non_finite' for an
-    absurd load; or the displacement status of a frame that has no configuration.
+    ``dual_residual`` the larger of the max-abs stationarity residual on the feasible set
+    and any bound multiplier whose bound is not met, both from the final point
+    (:func:`limbmodel.physics.sharing.kkt_residuals`); ``iterations`` ProxSuite's iteration
+    counts plus the active-set method's changes (0 for the exact solve without bounds).
+    ``status`` is 'ok' where the KKT conditions hold to 1e-9 and every number is finite;
+    'infeasible' where equilibrium and bounds cannot be met together; 'max_iterations'
+    where the KKT conditions do not hold; 'non_finite' for an absurd load (a number
+    overflowed); or the displacement status of a frame that has no configuration.
     """
 
     t_s: np.ndarray

@@ -31,6 +31,7 @@ Build a :class:`SharingProblem` with :class:`SharingProblemBuilder`, solve it wi
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
@@ -154,19 +155,28 @@ def bounds_arrays(bounds: Mapping[str, tuple[float, float]] | None) -> tuple[np.
             raise InvalidParameterError(f"unknown QP variable '{name}'; valid names are: {', '.join(VARIABLES)}")
         try:
             lo, hi = (float(v) for v in rng)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):  # not two numbers (a 400-digit integer overflows)
             raise InvalidParameterError(f"bound on {name}: {rng!r} is not a (low, high) pair; {BOUND_FORM}") from None
-        finite_ends = [v for v in (lo, hi) if math.isfinite(v)]
-        if (
-            not lo <= hi  # NaN compares False too
-            or lo == math.inf  # inf:inf
-            or hi == -math.inf  # -inf:-inf
-            or any(abs(v) > MAX_BOUND for v in finite_ends)
-        ):
-            raise InvalidParameterError(f"bound on {name}: {lo:g}:{hi:g} is not a valid range; {BOUND_FORM}")
+        reason = _bad_range(lo, hi)
+        if reason:
+            raise InvalidParameterError(f"bound on {name}: {reason}; {BOUND_FORM}")
         i = VARIABLES.index(name)
         lower[i], upper[i] = lo, hi
     return lower, upper
+
+
+def _bad_range(lo: float, hi: float) -> str | None:
+    """Why LOW:HIGH is not a valid bound, or None if it is."""
+    if math.isnan(lo) or math.isnan(hi):
+        return f"{lo}:{hi} is not a number"
+    if lo > hi:
+        return f"lower {lo} > upper {hi}"
+    if lo == hi and math.isinf(lo):
+        return f"{lo}:{hi} is no range (no value meets it)"
+    too_large = [v for v in (lo, hi) if math.isfinite(v) and abs(v) > MAX_BOUND]
+    if too_large:
+        return f"{too_large[0]:g} is beyond ±{MAX_BOUND:g}, no physical limit (inf is no limit)"
+    return None
 
 
 @dataclass(frozen=True)
@@ -294,8 +304,8 @@ class SharingProblemBuilder:
 
 KKT_TOLERANCE = 1e-9
 """A frame is ``ok`` only where its KKT conditions hold to this, relative: every bound met to KKT_TOLERANCE times
-max(1, |x0|∞) (N, N·m), stationarity and complementarity to KKT_TOLERANCE times the largest of |Nᵀ H x0|∞,
-|Nᵀ H x|∞ and |Nᵀ ν|∞ (:func:`kkt_residuals`)."""
+max(1, |x0|∞) (N, N·m), stationarity and complementarity to KKT_TOLERANCE times the size of the terms that
+stationarity sums: the largest of ||N|ᵀ|H x0|||∞, ||N|ᵀ|H x|||∞ and ||N|ᵀ|ν|||∞ (:func:`kkt_residuals`)."""
 
 START_SLACK = 1e-6
 """How far (scaled units: |x0|∞) ProxSuite's point may miss a bound and still start the active-set method;
@@ -338,12 +348,12 @@ def kkt_residuals(
     nt = problem.N.transpose(0, 2, 1)
     nu = np.zeros_like(x) if nu is None else nu
 
-    def reduced(v: np.ndarray) -> np.ndarray:  # |Nᵀ v|∞ per frame
-        return np.abs(np.matmul(nt, v[..., None])[..., 0]).max(axis=1)
+    def size(v: np.ndarray) -> np.ndarray:  # ||N|ᵀ |v||∞ per frame: the size of the terms Nᵀ v sums
+        return np.matmul(np.abs(nt), np.abs(v)[..., None])[..., 0].max(axis=1)
 
-    stationarity = reduced(h * x + nu)
+    stationarity = np.abs(np.matmul(nt, (h * x + nu)[..., None])[..., 0]).max(axis=1)
     primal_tol = KKT_TOLERANCE * np.maximum(1.0, np.abs(problem.x0).max(axis=1))
-    dual_tol = KKT_TOLERANCE * np.maximum(np.maximum(reduced(h * problem.x0), reduced(h * x)), reduced(nu))
+    dual_tol = KKT_TOLERANCE * np.maximum(np.maximum(size(h * problem.x0), size(h * x)), size(nu))
     primal, complementarity = np.zeros(len(x)), np.zeros(len(x))
     if problem.has_bounds:
         primal = np.maximum(np.maximum(problem.lower - x, x - problem.upper), 0.0).max(axis=1)
@@ -555,7 +565,7 @@ def _active_set(
         y = y_w
         signed = np.where(equality[rows], np.inf, working[rows] * mu)  # >= 0 where the sign is right
         worst = int(np.argmin(signed)) if rows.size else -1
-        scale = max(float(np.abs(g).max()), float(np.abs(A @ y).max()), 1e-300)
+        scale = max(float(np.abs(g).max()), float((np.abs(A) @ np.abs(y)).max()), 1e-300)  # stationarity's terms
         if worst < 0 or signed[worst] >= -1e-3 * KKT_TOLERANCE * scale:
             z_out = np.zeros(m)
             z_out[rows] = mu
@@ -585,7 +595,15 @@ def _solve_normal_equations(normal: np.ndarray, gradient: np.ndarray) -> np.ndar
         return np.zeros((0, N_LOOP))
     d = 1.0 / np.sqrt(np.diagonal(normal, axis1=1, axis2=2))  # Nᵀ H N is positive definite: F43, T43 are weighted
     scaled = normal * d[:, :, None] * d[:, None, :]
-    return d * np.linalg.solve(scaled, (-d * gradient)[..., None])[..., 0]
+    rhs = (-d * gradient)[..., None]
+    try:
+        return d * np.linalg.solve(scaled, rhs)[..., 0]
+    except np.linalg.LinAlgError:  # a frame's matrix singular to working precision (weights 1e590 apart)
+        y = np.full(gradient.shape, np.nan)  # that frame's y stays NaN: it is non_finite
+        for i in range(len(scaled)):
+            with contextlib.suppress(np.linalg.LinAlgError):
+                y[i] = d[i] * np.linalg.solve(scaled[i], rhs[i])[:, 0]
+        return y
 
 
 def _phase_one(C: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[bool, np.ndarray | None]:
