@@ -46,6 +46,22 @@ class JointWrenches:
         return f"JointWrenches({n} frames, joints {', '.join(self.joints)}; N, N·m, frame 0)"
 
 
+def flag_non_finite(status: np.ndarray, *columns: np.ndarray) -> np.ndarray:
+    """Make ``non_finite`` every ``ok`` frame with a number that is not finite; return the mask of those frames.
+
+    ``status`` (n,) is changed in place; each of ``columns`` has the frames on its first axis, (n,) or
+    (n, ...). This is the one rule that every number of an ``ok`` frame is finite: each analysis decides its
+    frames' statuses with it, over every number it reports.
+    """
+    finite = np.ones(len(status), dtype=bool)
+    with np.errstate(invalid="ignore"):
+        for c in columns:
+            finite &= np.isfinite(np.asarray(c, dtype=float)).reshape(len(status), -1).all(axis=1)
+    flagged = ~finite & (status == Status.OK)
+    status[flagged] = Status.NON_FINITE
+    return flagged
+
+
 class FrameSeries:
     """Base of every per-frame result (Motion, Rates, both force analyses): one ``t_s`` (s) and one
     ``status`` per frame."""
@@ -109,11 +125,14 @@ class MultiActuatorResult(FrameSeries):
 
     ``objective`` is J of spec eq. (24) (SI units); ``primal_residual`` the largest
     bound violation (N, N·m; 0 without bounds: equilibrium holds by construction) and
-    ``dual_residual`` the max-abs stationarity residual on the feasible set;
-    ``iterations`` ProxSuite's iteration counts (0 for the exact solve without bounds).
-    ``status`` is 'ok'; 'infeasible' where equilibrium and bounds cannot be met
-    together; 'max_iterations' where ProxSuite stopped short; 'non_finite' for an
-    absurd load; or the displacement status of a frame that has no configuration.
+    ``dual_residual`` the larger of the max-abs stationarity residual on the feasible set
+    and any bound multiplier whose bound is not met, both from the final point
+    (:func:`limbmodel.physics.sharing.kkt_residuals`); ``iterations`` ProxSuite's iteration
+    counts plus the active-set method's changes (0 for the exact solve without bounds).
+    ``status`` is 'ok' where the KKT conditions hold to 1e-9 and every number is finite;
+    'infeasible' where equilibrium and bounds cannot be met together; 'max_iterations'
+    where the KKT conditions do not hold; 'non_finite' for an absurd load (a number
+    overflowed); or the displacement status of a frame that has no configuration.
     """
 
     t_s: np.ndarray
