@@ -75,6 +75,7 @@ class InterruptGuard:
 
     def __init__(self):
         self.signum: int | None = None
+        self.committed = False  # set once the new result set is in --out: a signal then no longer undoes anything
         self._previous: dict[int, object] = {}
         if threading.current_thread() is threading.main_thread():
             for sig in HANDLED_SIGNALS:
@@ -459,6 +460,10 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard, comman
         trial_record = (trial_path, digest.hexdigest(), len(trial))
         _write_run_json(result_set, result, args, command_line, kwargs["params"], trial_record, started_utc, t0)
         paths = result_set.commit()
+        interrupt.committed = True
+    if interrupt.requested:  # it came during the commit, which finished: the run is complete
+        name = signal.Signals(interrupt.signum).name
+        print(f"limbmodel: {name} arrived during the commit; the new results are in {args.out}", file=sys.stderr)
     if not args.quiet:
         summarize(result)
         print(f"wrote {len(paths)} files to {args.out}", file=sys.stderr)
@@ -585,7 +590,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt as e:
         signum = e.signum if isinstance(e, Interrupted) else signal.SIGINT
         name = signal.Signals(signum).name
-        print(f"\nlimbmodel: interrupted by {name}; previous results untouched", file=sys.stderr)
+        state = "the new results are in place" if interrupt.committed else "previous results untouched"
+        print(f"\nlimbmodel: interrupted by {name}; {state}", file=sys.stderr)
         return 128 + signum
     except Exception as e:
         if getattr(args, "debug", False):

@@ -264,14 +264,20 @@ def test_fallback_swap_without_rename_exchange(tmp_path: Path, capsys, monkeypat
 
 @pytest.mark.parametrize("kind", ["ready", "old"])
 def test_a_killed_fallback_swap_is_rolled_forward_or_back(kind: str, tmp_path: Path) -> None:
-    """Killed between the fallback's two renames, ``out`` is missing: the next run restores it first."""
+    """Killed between the fallback's two renames, ``out`` is missing: the next run restores it first.
+
+    A ready set counts only with its completion marker (docs/output-folders.md); the marker does not stay.
+    """
     out = tmp_path / "out"
-    left = tmp_path / f".out.limbmodel-{kind}-123-abcd"
+    left = tmp_path / f".out.limbmodel-{kind}-123-abcd0123"
     left.mkdir()
     (left / "displacement.csv").write_text(f"{kind}\n")
+    if kind == "ready":
+        (left / files_module.COMPLETE_MARKER).write_text("")
     with ResultSet(out, [], overwrite=True) as rs:
         assert rs.cleaned == []
     assert (out / "displacement.csv").read_text() == f"{kind}\n"
+    assert os.listdir(out) == ["displacement.csv"]
     assert beside(out) == []
 
 

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from limbmodel.batch.summary import SUMMARY
 from limbmodel.errors import LimbModelError
 from limbmodel.io.files import is_result_file
 from limbmodel.io.run_record import analysis_options, read_run_record
@@ -38,29 +39,42 @@ class PlannedTrial:
         return None if self.trial is None else len(self.trial)
 
 
-def folder_names(paths: Sequence[str | os.PathLike[str]]) -> tuple[list[str], list[str]]:
-    """One output folder name per trial (its file stem) and notes on the names made unique.
+def _folder_name(stem: str) -> str:
+    """The folder name of a trial stem: one that cannot leave ``--out`` nor be taken for limbmodel's own entries.
 
-    A stem used by several trials keeps its name for the first (command-line order); the later
-    ones get ``-2``, ``-3``... (the first suffix not already taken): the same list always gives the
-    same names.
+    A stem that is empty, starts with '.' (``.`` and ``..`` from files named ``..csv`` and ``...csv``,
+    hidden names, and every name limbmodel gives its lock files, staging folders and temporary
+    files) or is the batch's summary file gets a leading '_'. Folder names therefore never start
+    with '.', and limbmodel's own names always do.
+    """
+    return f"_{stem}" if not stem or stem.startswith(".") or stem == SUMMARY else stem
+
+
+def folder_names(paths: Sequence[str | os.PathLike[str]]) -> tuple[list[str], list[str]]:
+    """One output folder name per trial (its file stem, made safe by :func:`_folder_name`) and notes on names changed.
+
+    A name used by several trials is kept for the first (command-line order); the later ones get
+    ``-2``, ``-3``... (the first suffix not already taken): the same list always gives the same names.
     """
     stems = [Path(p).stem for p in paths]
-    taken = set(stems)
+    safe = [_folder_name(s) for s in stems]
+    taken = set(safe)
     seen: Counter[str] = Counter()
     names, notes = [], []
-    for path, stem in zip(paths, stems, strict=True):
-        seen[stem] += 1
-        if seen[stem] == 1:
-            names.append(stem)
+    for path, stem, name in zip(paths, stems, safe, strict=True):
+        if name != stem:
+            notes.append(f"'{stem}' cannot be a folder name: {os.fspath(path)} is written to folder '{name}'")
+        seen[name] += 1
+        if seen[name] == 1:
+            names.append(name)
             continue
-        i = seen[stem]
-        while f"{stem}-{i}" in taken:
+        i = seen[name]
+        while f"{name}-{i}" in taken:
             i += 1
-        name = f"{stem}-{i}"
-        taken.add(name)
-        names.append(name)
-        notes.append(f"trials share the name '{stem}': {os.fspath(path)} is written to folder '{name}'")
+        unique = f"{name}-{i}"
+        taken.add(unique)
+        names.append(unique)
+        notes.append(f"trials share the name '{name}': {os.fspath(path)} is written to folder '{unique}'")
     return names, notes
 
 

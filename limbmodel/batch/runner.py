@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 import time
@@ -44,6 +45,22 @@ class BatchReport:
         return f"batch: {len(self.trials)} trials ({states}); summary in {self.summary_path}"
 
 
+def _holding_root_lock(run: Callable[..., BatchReport]) -> Callable[..., BatchReport]:
+    """``run`` (:func:`run_batch`) with the batch root's :class:`~limbmodel.io.files.OutputLock` held throughout.
+
+    No other run can then swap the root (an ``analyze --out`` into it, exit 2) while trial folders
+    are written inside it; each trial folder also takes its own lock.
+    """
+
+    @functools.wraps(run)
+    def locked(trials: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str], **kwargs: Any) -> BatchReport:
+        with files.OutputLock(out, check_inside=False):
+            return run(trials, out, **kwargs)
+
+    return locked
+
+
+@_holding_root_lock
 def run_batch(
     trials: Sequence[str | os.PathLike[str]],
     out: str | os.PathLike[str],
@@ -170,7 +187,8 @@ class _TrialWriter:
             comparison = has_dynamics_comparison(result)
             names += planned_report_files(list(result.three), with_report=self.report, dynamics=comparison)
         before_each = lambda name: self.check()  # noqa: E731
-        with files.ResultSet(self.out / planned.folder, [*names, run_record.RUN_RECORD], self.overwrite) as rs:
+        rs_args = (self.out / planned.folder, [*names, run_record.RUN_RECORD], self.overwrite)
+        with files.ResultSet(*rs_args, parent_locked=True) as rs:  # run_batch holds the root's lock
             files.write_results(result, rs.stage, before_each=before_each)
             if self.plots:
                 from limbmodel.report.markdown import write_figures_and_report
