@@ -459,8 +459,10 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard, comman
         interrupt.check()
         trial_record = (trial_path, digest.hexdigest(), len(trial))
         _write_run_json(result_set, result, args, command_line, kwargs["params"], trial_record, started_utc, t0)
-        paths = result_set.commit()
-        interrupt.committed = True
+        try:
+            paths = result_set.commit()
+        finally:  # a second signal may interrupt once the new set is in place
+            interrupt.committed = result_set.committed
     if interrupt.requested:  # it came during the commit, which finished: the run is complete
         name = signal.Signals(interrupt.signum).name
         print(f"limbmodel: {name} arrived during the commit; the new results are in {args.out}", file=sys.stderr)
