@@ -275,11 +275,12 @@ def test_a_leftover_holding_a_mount_is_not_emptied_nor_reported_removed(tmp_path
     disk.mkdir()
     (disk / "precious.bin").write_bytes(b"\x01" * 10)
     out = tmp_path / "out"
-    left = tmp_path / ".out.limbmodel-trash-1-0123abcd"
+    populate_old_results(out)
+    left = tmp_path / ".out.limbmodel-old-1-0123abcd"  # a killed fallback swap's old set
     left.mkdir()
     (left / "displacement.csv").write_text("old\n")
     with bind_mount(disk, left / "mnt"):
-        res = run(["analyze", trial(tmp_path), "--out", out, "--quiet"], capsys)
+        res = run(["analyze", trial(tmp_path), "--out", out, "--overwrite", "--quiet"], capsys)
         assert res.code == 0, res.err
         assert "leftover" not in res.err  # it could not be removed: not said to be
         assert (left / "mnt" / "precious.bin").read_bytes() == b"\x01" * 10
