@@ -249,8 +249,10 @@ def bind_mount(source: Path, where: Path):
         pytest.skip(f"cannot bind-mount here: {p.stderr.decode().strip()}")
     try:
         yield where
-    finally:
-        subprocess.run(["umount", "-l", str(where)], check=False)
+    finally:  # wherever the mount ended up (a swap that moved it would be the bug)
+        for point in sorted(files_module._mount_points(), reverse=True):
+            if point.startswith(f"{source.parent}{os.sep}"):
+                subprocess.run(["umount", "-l", point], check=False)
 
 
 def test_a_mount_inside_out_is_refused_and_never_emptied(tmp_path: Path, capsys) -> None:
