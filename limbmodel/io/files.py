@@ -445,9 +445,7 @@ class ResultSet:
     ``parent_locked``: this process holds the lock of the folder holding ``out`` (a batch's root).
     """
 
-    def __init__(
-        self, out: str | os.PathLike[str], names: Sequence[str], overwrite: bool, parent_locked: bool = False
-    ):
+    def __init__(self, out: str | os.PathLike[str], names: Sequence[str], overwrite: bool, parent_locked: bool = False):
         self.out = resolve_output(out)
         self.names = list(names)
         self.overwrite = overwrite
