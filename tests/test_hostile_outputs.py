@@ -363,6 +363,23 @@ def test_writable_out_in_a_read_only_parent_names_the_parent(tmp_path: Path, cap
     assert snapshot(out) == before and sorted(os.listdir(parent)) == ["out"]
 
 
+def test_a_read_only_folder_inside_out_is_carried_over(tmp_path: Path, capsys) -> None:
+    """A user's read-only sub-folder is copied with its mode after its entries are linked into it."""
+    out = tmp_path / "out"
+    populate_old_results(out)
+    (out / "frozen").mkdir()
+    (out / "frozen" / "data.txt").write_text("mine\n")
+    (out / "frozen").chmod(0o555)
+    try:
+        res = run(["analyze", trial(tmp_path), "--out", out, "--overwrite", "--quiet"], capsys)
+        assert res.code == 0, res.err
+        assert (out / "frozen" / "data.txt").read_text() == "mine\n"
+        assert (out / "frozen").stat().st_mode & 0o7777 == 0o555
+        assert beside(out) == []
+    finally:
+        (out / "frozen").chmod(0o755)
+
+
 # ------------------------------------------------------------------- 12: a kill at each step of the commit
 
 KILLED_RUN = "import sys; from limbmodel.cli import main; sys.exit(main(sys.argv[1:]))"

@@ -279,9 +279,9 @@ def _link_tree(src: Path, dst: Path, dev: int) -> None:
             if st.st_dev != dev or os.path.ismount(src):
                 raise OutputError(f"cannot replace the results in '{src.parent}': '{src}' is a mount point")
             os.mkdir(dst)
-            shutil.copystat(src, dst)
             for child in os.scandir(src):
                 _link_tree(Path(child.path), dst / child.name, dev)
+            shutil.copystat(src, dst)  # after its entries: a read-only folder's copy is filled first
         else:
             try:
                 os.link(src, dst, follow_symlinks=False)
