@@ -7,7 +7,7 @@ user's side of it):
 1. Before any work: resolve ``out`` (a symbolic link is followed: its target is the folder that
    is replaced, the link stays); take the lock (:class:`OutputLock`: an exclusive ``flock`` on
    ``.{out}.limbmodel-lock`` beside ``out``, refused while a run writes into ``out``, into the
-   folder holding it, or into a folder inside it); finish or remove what a killed run left
+   folder holding it, or into a folder directly inside it); finish or remove what a killed run left
    (below); check that ``out`` is a directory or missing, writable (a folder without any write
    permission bit is read-only even for root), holds no mount point, that no planned file is in
    the way (a directory in its place), that ``--overwrite`` is given if ``out`` holds result
@@ -348,7 +348,7 @@ class OutputLock:
     """The lock of an output folder: an exclusive ``flock`` on ``.{folder}.limbmodel-lock`` beside it.
 
     A run writing into a folder conflicts with another run writing into the same folder, into the
-    folder holding it (that run swaps this folder with its own set) or into a folder inside it
+    folder holding it (that run swaps this folder with its own set) or into a folder directly inside it
     (this run would swap that folder away): :meth:`acquire` raises
     :class:`~limbmodel.errors.OutputBusyError` in each case. ``parent_locked`` says that this
     process holds the parent's lock itself (a batch holds its root while writing trial folders);
