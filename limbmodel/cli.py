@@ -378,9 +378,9 @@ def _positive_int(text: str) -> int:
 def _batch_command(args: argparse.Namespace, interrupt: InterruptGuard, command_line: Sequence[str]) -> int:
     """``batch``: a thin wrapper of :func:`limbmodel.batch.run_batch`."""
     from limbmodel.batch import run_batch
+    from limbmodel.batch.runner import check_backend
 
-    if args.jobs is not None and args.scheduler is not None:
-        raise LimbModelError("--jobs and --scheduler exclude each other: the cluster decides how many run at once")
+    check_backend(args.jobs, args.scheduler)  # before the subject is read (run_batch checks it again)
     analysis = _analysis_kwargs(args, _scales_of(args))
     report = run_batch(
         args.trials, args.out, analysis=analysis, subject=args.subject, plots=args.plots or args.report,
@@ -488,6 +488,7 @@ def _write_run_json(result_set, result, args, command_line, params, trial_record
         files=staged, statuses=files.output_statuses(result), command_line=command_line, options=args,
         subject=run_record.subject_record(args.subject, params), trial_path=trial_path,
         trial_sha256=trial_sha256, frames=frames, started_utc=started_utc, wall_s=time.perf_counter() - t0,
+        directory=result_set.stage,
     )  # fmt: skip
     run_record.write_run_record(result_set.stage, record)
 

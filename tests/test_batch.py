@@ -195,10 +195,12 @@ def test_resume_skips_up_to_date_trials_and_reruns_changed_ones(tmp_path: Path, 
     assert summary[0]["displacement_ok"] == str(N) and summary[0]["frames"] == str(N)
 
     write_trial(b, rows(N, start=301))  # new bytes for b
+    summary_bytes = (out / "summary.csv").read_bytes()
     res = run(["batch", a, b, "--out", out, "--quiet", "--resume"], capsys)
-    assert res.code == 2
-    assert [r["status"] for r in read_summary(out)] == ["skipped", "bad_input"]
-    assert "--overwrite" in read_summary(out)[1]["message"] and snapshot(out / "b") == first["b"]
+    assert res.code == 2  # refused whole: nothing written, the summary as it was, the reason printed
+    assert f"'{out / 'b'}' already holds results that are not up to date: they were made from other trial" in res.err
+    assert "--overwrite" in res.err and "'a'" not in res.err
+    assert (out / "summary.csv").read_bytes() == summary_bytes and snapshot(out / "b") == first["b"]
     res = run(["batch", a, b, "--out", out, "--quiet", "--resume", "--overwrite"], capsys)
     assert res.code == 0 and [r["status"] for r in read_summary(out)] == ["skipped", "ok"]
     assert snapshot(out / "a") == first["a"] and csvs(out / "b") == single_run(b, tmp_path / "single_b", capsys)
@@ -222,11 +224,14 @@ def test_existing_results_need_overwrite(tmp_path: Path, capsys) -> None:
     out = tmp_path / "out"
     assert run(["batch", a, b, "--out", out, "--quiet"], capsys).code == 0
     before = {f: snapshot(out / f) for f in ("a", "b")}
+    summary_before = snapshot(out)["summary.csv"]
     res = run(["batch", a, b, "--out", out, "--quiet"], capsys)
-    assert res.code == 2
-    assert [r["status"] for r in read_summary(out)] == ["bad_input", "bad_input"]
-    assert "already holds results; pass --overwrite" in read_summary(out)[0]["message"]
-    assert {f: snapshot(out / f) for f in ("a", "b")} == before
+    assert res.code == 2  # issue 15 §4: refused, and summary.csv keeps the previous run's rows
+    assert "2 of 2 trial folders already hold results, so nothing was written and summary.csv is unchanged" in res.err
+    assert f"'{out / 'a'}' already holds results" in res.err and "Pass --overwrite" in res.err
+    assert snapshot(out)["summary.csv"] == summary_before
+    assert [r["status"] for r in read_summary(out)] == ["ok", "ok"]
+    assert {f: snapshot(out / f) for f in ("a", "b")} == before and hidden_leftovers(out) == []
 
 
 # ----------------------------------------------------------------------------------------- interrupts

@@ -9,11 +9,21 @@ starts for "retry once"); after that it is reported failed (``KilledWorker``) an
 Dask counts a worker's death against every task that worker holds, running or queued behind it.
 A trial that finished but whose result died with its worker before the client fetched it is
 submitted again (up to :data:`LOST_RESUBMITS` times). Trials are prioritised in command-line order.
+
+The address is checked for its form before any connection (:func:`check_address`), and a TCP
+connection to it is tried with a :data:`CONNECT_TIMEOUT_S` timeout before a Client is made, so a wrong
+address fails in a line, fast. While it waits, the client asks the scheduler how many workers it
+has: once there has been none for :data:`NO_WORKERS_GRACE_S` seconds, the trials not finished are
+reported failed (:class:`NoWorkersError`) instead of waiting for ever.
 """
 
 from __future__ import annotations
 
+import math
 import secrets
+import socket
+import sys
+import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 from types import ModuleType
@@ -23,14 +33,59 @@ from limbmodel.batch.worker import TrialJob, run_job
 from limbmodel.errors import LimbModelError
 
 DASK_MISSING = 'dask.distributed is not installed: pip install "limbmodel[dask]"'
-CONNECT_TIMEOUT_S = 10.0
+CONNECT_TIMEOUT_S = 5.0
+"""Seconds allowed to connect to the scheduler (the TCP probe, then the Client)."""
+NO_WORKERS_GRACE_S = 60.0
+"""Seconds the batch waits while the scheduler has no worker before it fails the trials not finished."""
+_WORKER_CHECK_S = 2.0
+"""Seconds between two questions to the scheduler about its workers."""
+SCHEMES = ("tcp", "tls", "ws", "wss", "ucx", "inproc")
+"""Address schemes of dask.distributed; an address without one is tcp."""
+_PROBED = ("tcp", "tls", "ws", "wss")  # the schemes that run over TCP: a plain connect tells whether anyone listens
 LOST_RESUBMITS = 3
 """Times a finished trial whose result was lost with its worker (before the client fetched it) is submitted again."""
 _POLL_S = 0.5
 
 
 class ClusterError(LimbModelError):
-    """Dask is not installed, or the scheduler cannot be reached."""
+    """Dask is not installed, the scheduler's address is malformed, or the scheduler cannot be reached."""
+
+
+class NoWorkersError(RuntimeError):
+    """The scheduler had no worker for :data:`NO_WORKERS_GRACE_S` seconds: the trial was not analysed."""
+
+
+def check_address(address: str) -> tuple[str, str, int | None]:
+    """(scheme, host, port) of a scheduler address such as ``tcp://HOST:8786`` or ``HOST:8786`` (tcp), or a
+    ClusterError saying which form is expected. ``inproc://`` addresses have no port (None)."""
+    form = "give SCHEME://HOST:PORT or HOST:PORT, e.g. tcp://127.0.0.1:8786"
+    text = str(address).strip()
+    scheme, sep, rest = text.partition("://")
+    if not sep:
+        scheme, rest = "tcp", text
+    if scheme not in SCHEMES:
+        raise ClusterError(f"'{address}' is not a Dask scheduler address: unknown scheme '{scheme}' ({form})")
+    if scheme == "inproc":
+        if not rest:
+            raise ClusterError(f"'{address}' is not a Dask scheduler address ({form})")
+        return scheme, rest, None
+    host, colon, port_text = rest.rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host  # [IPv6]:PORT
+    if not colon or not host or "/" in host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
+        raise ClusterError(f"'{address}' is not a Dask scheduler address ({form})")
+    return scheme, host, int(port_text)
+
+
+def _probe(address: str, timeout_s: float) -> None:
+    """A ClusterError, at once, if nothing accepts a TCP connection at the address (its scheme runs over TCP)."""
+    scheme, host, port = check_address(address)
+    if scheme not in _PROBED or port is None:
+        return
+    try:
+        socket.create_connection((host, port), timeout=timeout_s).close()
+    except OSError as e:
+        reason = "timed out" if isinstance(e, TimeoutError) else (e.strerror or str(e))
+        raise ClusterError(f"cannot reach the Dask scheduler at '{address}': {reason}") from None
 
 
 def import_distributed() -> ModuleType:
@@ -48,6 +103,7 @@ def run_on_dask(
     """The jobs on the cluster whose scheduler is at ``address`` (e.g. tcp://HOST:8786), yielded as they finish."""
     distributed = import_distributed()
     check()
+    _probe(address, connect_timeout_s)
     try:
         client = distributed.Client(address, timeout=f"{connect_timeout_s}s", set_as_default=False)
     except Exception as e:  # a bad address (ValueError), a refused or timed-out connection (OSError)
@@ -66,8 +122,16 @@ def run_on_dask(
     try:
         pending = [submit(job) for job in jobs]
         lost: Counter[str] = Counter()
+        workers = _WorkerWatch(client)
         while pending:
             check()
+            if workers.gone_for() > NO_WORKERS_GRACE_S:
+                error = NoWorkersError(
+                    f"the Dask scheduler at '{address}' had no worker for {NO_WORKERS_GRACE_S:g} s; trial not analysed"
+                )
+                for f in pending:
+                    yield futures[f], error
+                return
             try:
                 with client.as_current():  # wait() uses the current client; this one is not made the default
                     done, _ = distributed.wait(pending, timeout=_POLL_S, return_when="FIRST_COMPLETED")
@@ -86,6 +150,31 @@ def run_on_dask(
         if futures:
             client.cancel([f for f in futures if not f.done()])
         client.close()
+
+
+class _WorkerWatch:
+    """How long the scheduler has had no worker (asked every :data:`_WORKER_CHECK_S` seconds)."""
+
+    def __init__(self, client):
+        self.client, self.asked, self.since = client, -math.inf, None
+
+    def gone_for(self) -> float:
+        """Seconds since the scheduler was first seen without a worker (0 while it has one)."""
+        now = time.monotonic()
+        if now - self.asked >= _WORKER_CHECK_S:
+            self.asked = now
+            try:
+                info = self.client.scheduler_info(n_workers=1)
+                n = info.get("n_workers", len(info.get("workers", {})))
+            except Exception:  # noqa: BLE001  (a scheduler that does not answer counts as having no worker)
+                n = 0
+            if n:
+                self.since = None
+            elif self.since is None:
+                self.since = now
+                print(f"limbmodel: note: the Dask scheduler has no worker; waiting up to {NO_WORKERS_GRACE_S:g} s",
+                      file=sys.stderr)  # fmt: skip
+        return 0.0 if self.since is None else now - self.since
 
 
 def _outcome(future):

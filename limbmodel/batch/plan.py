@@ -12,17 +12,18 @@ from typing import Any
 
 from limbmodel.errors import LimbModelError
 from limbmodel.io.files import is_result_file
-from limbmodel.io.run_record import analysis_options, read_run_record
+from limbmodel.io.run_record import RUN_RECORD, analysis_options, file_sha256, read_run_record
 from limbmodel.io.trial import Trial, read_trial
 
-PENDING, BAD_INPUT, SKIPPED = "pending", "bad_input", "skipped"
+PENDING, BAD_INPUT, SKIPPED, EXISTS = "pending", "bad_input", "skipped", "exists"
 
 
 @dataclass
 class PlannedTrial:
     """One trial of a batch: its file, its output folder's name, and (once read) its arrays and SHA-256.
 
-    ``state`` is 'pending' (to analyse), 'bad_input' (``message`` says why) or 'skipped' (``--resume``).
+    ``state`` is 'pending' (to analyse), 'bad_input' (``message`` says why), 'skipped' (``--resume``: up to
+    date) or 'exists' (its folder holds results that may not be replaced: ``message`` says why).
     """
 
     path: Path
@@ -64,21 +65,48 @@ def folder_names(paths: Sequence[str | os.PathLike[str]]) -> tuple[list[str], li
     return names, notes
 
 
-def is_up_to_date(folder: Path, sha256: str, options: Mapping[str, Any], subject_sha256: str | None) -> bool:
-    """Whether ``folder`` holds a complete result set made from these trial bytes, options and subject."""
+def stale_reason(folder: Path, sha256: str, options: Mapping[str, Any], subject_sha256: str | None) -> str | None:
+    """Why ``folder`` is not a complete result set made from these trial bytes, options and subject (None if it is).
+
+    Every file run.json lists must be there with the size and SHA-256 run.json records for it; a
+    run.json that records no sizes (an older limbmodel's) is not trusted.
+    """
     record = read_run_record(folder)
     if record is None:
-        return False
+        return "it has no readable run.json"
     try:
-        same = (
-            record["trial"]["sha256"] == sha256
-            and analysis_options(record["options"]) == analysis_options(options)
-            and record["subject"]["sha256"] == subject_sha256
-        )
-        listed = list(record["files"])
-    except (KeyError, TypeError):
-        return False
-    return same and all((folder / name).is_file() for name in listed)
+        if record["trial"]["sha256"] != sha256:
+            return "they were made from other trial bytes"
+        before, now = analysis_options(record["options"]), analysis_options(options)
+        if before != now:
+            changed = sorted(k for k in before.keys() | now.keys() if before.get(k) != now.get(k))
+            return f"they were made with other options ({', '.join(changed)})"
+        if record["subject"]["sha256"] != subject_sha256:
+            return "they were made for another subject"
+        listed = [str(name) for name in record["files"]]
+        digests = record.get("file_digests")
+    except (KeyError, TypeError, AttributeError):
+        return "its run.json lacks the trial, options, subject or files"
+    missing = [name for name in listed if not (folder / name).is_file()]
+    if missing:
+        return f"result file {', '.join(repr(n) for n in missing)} listed in its run.json is missing"
+    if not isinstance(digests, dict):
+        return "its run.json records no file sizes (an older limbmodel wrote it)"
+    for name in listed:
+        if name == RUN_RECORD:
+            continue
+        expected = digests.get(name)
+        if not isinstance(expected, dict):
+            return f"its run.json records no size for {name!r}"
+        try:
+            size = os.path.getsize(folder / name)
+            if size != expected.get("bytes"):
+                return f"result file {name!r} has {size} bytes where its run.json records {expected.get('bytes')}"
+            if file_sha256(folder / name) != expected.get("sha256"):
+                return f"result file {name!r} differs from its run.json record (SHA-256)"
+        except OSError as e:
+            return f"result file {name!r} cannot be read ({e.strerror or e})"
+    return None
 
 
 def plan_batch(
@@ -90,7 +118,8 @@ def plan_batch(
     resume: bool,
     interrupt: Callable[[], None] | None = None,
 ) -> tuple[list[PlannedTrial], list[str]]:
-    """Read and check every trial; decide which to analyse, skip (``resume``) or report as bad input.
+    """Read and check every trial; decide which to analyse, skip (``resume``), report as bad input, or refuse
+    (its folder holds results, and no ``overwrite``).
 
     ``options`` is the run record's option set (JSON), compared with each folder's run.json on
     ``resume``. Returns the planned trials (in the given order) and notes on renamed folders.
@@ -110,12 +139,11 @@ def plan_batch(
             continue
         p.sha256 = digest.hexdigest()
         folder = out / name
-        if resume and is_up_to_date(folder, p.sha256, options, subject_sha256):
-            p.state, p.message = SKIPPED, "up to date (same trial bytes and options in its run.json)"
+        stale = stale_reason(folder, p.sha256, options, subject_sha256) if resume else None
+        if resume and stale is None:
+            p.state, p.message = SKIPPED, "up to date (same trial bytes, options and files as in its run.json)"
         elif not overwrite and folder.is_dir() and any(is_result_file(n) for n in os.listdir(folder)):
-            hint = "" if resume else " (or --resume to keep those made from the same trial and options)"
-            what = "results made from other trial bytes or options" if resume else "results"
-            p.state = BAD_INPUT
-            p.message = f"output folder '{folder}' already holds {what}; pass --overwrite to replace them{hint}"
+            p.state = EXISTS
+            p.message = f"'{folder}' already holds results" + (f" that are not up to date: {stale}" if resume else "")
         planned.append(p)
     return planned, notes

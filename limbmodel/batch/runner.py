@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import time
@@ -13,11 +14,18 @@ from pathlib import Path
 from typing import Any
 
 from limbmodel.batch.local import default_jobs, run_in_pool, run_in_process
-from limbmodel.batch.plan import BAD_INPUT, PENDING, SKIPPED, PlannedTrial, plan_batch
+from limbmodel.batch.plan import BAD_INPUT, EXISTS, PENDING, SKIPPED, PlannedTrial, plan_batch
 from limbmodel.batch.progress import TrialProgress
-from limbmodel.batch.summary import TrialSummary, write_summary
+from limbmodel.batch.summary import SUMMARY, TrialSummary, write_summary
 from limbmodel.batch.worker import TrialJob, TrialOutcome
-from limbmodel.errors import LimbModelError, OutputBusyError, OutputError, ResultsExistError
+from limbmodel.errors import (
+    InvalidParameterError,
+    KernelMismatchError,
+    LimbModelError,
+    OutputBusyError,
+    OutputError,
+    ResultsExistError,
+)
 from limbmodel.io import files, run_record
 from limbmodel.names import DEFAULT_ACTUATORS, DEFAULT_SINGULAR_COND
 
@@ -26,22 +34,79 @@ EXIT_OK, EXIT_FLAGGED, EXIT_BAD_INPUT, EXIT_OUTPUT_FAILED, EXIT_INTERNAL_ERROR =
 
 @dataclass
 class BatchReport:
-    """What a batch did: one :class:`TrialSummary` per trial (command-line order) and summary.csv's path."""
+    """What a batch did: one :class:`TrialSummary` per trial (command-line order) and summary.csv's path.
+
+    ``summary_error`` says why summary.csv could not be written ('' when it was): the trial folders are
+    written all the same, and the exit code is then at least 3.
+    """
 
     trials: list[TrialSummary]
     summary_path: Path
     notes: list[str]
+    summary_error: str = ""
 
     @property
     def exit_code(self) -> int:
-        """The worst of the trials' exit codes (0 ok, 1 frames flagged, 2 bad input, 3 output failed, 4 error)."""
-        return max((t.exit_code for t in self.trials), default=EXIT_OK)
+        """The worst of the trials' exit codes (0 ok, 1 frames flagged, 2 bad input, 3 output failed, 4 error),
+        and 3 if summary.csv could not be written."""
+        worst = max((t.exit_code for t in self.trials), default=EXIT_OK)
+        return max(worst, EXIT_OUTPUT_FAILED) if self.summary_error else worst
 
     def describe(self) -> str:
-        """One line: how many trials ended in each status, and where the summary is."""
+        """One line: how many trials ended in each status, and where the summary is (or why it is not)."""
         counts = Counter(t.status for t in self.trials)
         states = ", ".join(f"{n} {s}" for s, n in counts.items())
+        if self.summary_error:
+            written = sum(t.status in ("ok", "flagged") for t in self.trials)
+            return (
+                f"batch: {len(self.trials)} trials ({states}); {written} trial folders written in "
+                f"{self.summary_path.parent}, but summary.csv could not be written: {self.summary_error}"
+            )
         return f"batch: {len(self.trials)} trials ({states}); summary in {self.summary_path}"
+
+
+REFUSED_SHOWN = 5
+"""Folders named in the message of a batch refused for existing results (the rest are counted)."""
+
+
+def check_backend(jobs: int | None, scheduler: str | None) -> None:
+    """``jobs`` (``--jobs``) is a whole number >= 1 and is not given with ``scheduler`` (``--scheduler``), whose
+    address has a valid form (the API's and the command line's one rule)."""
+    from limbmodel.batch.dask_backend import check_address
+
+    if jobs is not None and scheduler is not None:
+        raise InvalidParameterError(
+            "--jobs and --scheduler exclude each other: the cluster decides how many run at once"
+        )
+    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
+        raise InvalidParameterError(f"--jobs must be a whole number >= 1, got {jobs!r}")
+    if scheduler is not None:
+        check_address(scheduler)
+
+
+def _refusal(refused: Sequence[PlannedTrial], total: int, resume: bool) -> ResultsExistError:
+    """The error of a batch refused because trial folders hold results and --overwrite was not given."""
+    shown = "; ".join(p.message for p in refused[:REFUSED_SHOWN])
+    more = f"; and {len(refused) - REFUSED_SHOWN} more" if len(refused) > REFUSED_SHOWN else ""
+    hint = "" if resume else " (or --resume to keep those made from the same trial bytes, options and subject)"
+    return ResultsExistError(
+        f"{len(refused)} of {total} trial folders already hold results, so nothing was written and summary.csv "
+        f"is unchanged: {shown}{more}. Pass --overwrite to replace them{hint}"
+    )
+
+
+def _skipped_row(planned: PlannedTrial, out: Path) -> TrialSummary:
+    """A trial skipped by --resume, with its real outcome read from its run.json: status, exit code, counts."""
+    previous = run_record.read_run_record(out / planned.folder) or {}
+    counts = previous.get("results", {})
+    flagged = {stem: c.get("flagged", 0) for stem, c in counts.items() if c.get("flagged", 0)}
+    if flagged:
+        where = ", ".join(f"{stem} {n}" for stem, n in flagged.items())
+        return TrialSummary(planned.path, planned.folder, "skipped", EXIT_FLAGGED, planned.frames, counts,
+                            f"{planned.message}; flagged frames in its run.json: {where}",
+                            previous.get("wall_s"))  # fmt: skip
+    return TrialSummary(planned.path, planned.folder, "skipped", EXIT_OK, planned.frames, counts, planned.message,
+                        previous.get("wall_s"))  # fmt: skip
 
 
 def run_batch(
@@ -66,17 +131,25 @@ def run_batch(
     ``analysis``: keyword arguments of :func:`limbmodel.analyze` (actuators, load_scales, weights,
     bounds, singular_cond, params...); ``subject`` (a TOML file) sets ``params`` (default the paper's).
     Every trial is read and checked first; a bad one is reported in the summary, the others run.
-    ``jobs`` trials run at once in a local process pool (default: the CPU cores), or on the
-    dask.distributed cluster at ``scheduler``. ``resume`` skips a trial whose folder's run.json
-    shows the same trial bytes, options and subject. ``options`` (default: ``analysis``, ``subject``
-    and ``plots``) and ``command_line`` go into each run.json. ``interrupt`` is called between
-    steps and may raise (KeyboardInterrupt) to stop: committed trial folders stay, nothing is
-    half-written, and summary.csv is left as it was. Only this process writes files.
+    If a trial's folder already holds results and ``overwrite`` is not given (and, with ``resume``, they
+    are not up to date), the whole batch is refused before anything is written: ResultsExistError naming
+    each such folder and why, summary.csv unchanged. ``jobs`` trials run at once in a local process pool
+    (default: the CPU cores), or on the dask.distributed cluster at ``scheduler`` (not both:
+    InvalidParameterError). ``resume`` skips a trial whose folder's run.json shows the same trial
+    bytes, options and subject, and whose files have the sizes and SHA-256 it records; the skipped
+    trial keeps its recorded outcome (exit code 1 if it had flagged frames). ``options`` (default:
+    ``analysis``, ``subject`` and ``plots``) and ``command_line`` go into each run.json.
+    ``interrupt`` is called between steps and may raise (KeyboardInterrupt) to stop: committed
+    trial folders stay, nothing is half-written, the pool's workers are killed, and summary.csv is
+    left as it was. Only this process writes files. A compiled kernel that does not match the
+    installed Pinocchio refuses the batch up front (KernelMismatchError).
     """
+    from limbmodel.model.kernel import kernel_module
     from limbmodel.model.params import PAPER
     from limbmodel.model.subject import read_subject
     from limbmodel.pipeline import check_options
 
+    check_backend(jobs, scheduler)
     check = interrupt or (lambda: None)
     out = Path(os.path.abspath(out))
     if out.exists() and not out.is_dir():
@@ -92,23 +165,31 @@ def run_batch(
             "plots": plots,
             "report": report,
         }
+    kernel_module()  # a kernel built for another Pinocchio refuses the whole batch, not each trial
     options_json = run_record.options_record(options)
     subject_json = run_record.subject_record(subject, analysis["params"])
     planned, notes = plan_batch(trials, out, options_json, subject_json["sha256"], overwrite, resume, check)
     for note in notes:
         print(f"limbmodel: note: {note}", file=sys.stderr)
+    refused = [p for p in planned if p.state == EXISTS]
+    if refused:
+        raise _refusal(refused, len(planned), resume)
 
     rows: dict[str, TrialSummary] = {}
     for p in planned:
         if p.state == BAD_INPUT:
             rows[p.folder] = TrialSummary(p.path, p.folder, "bad_input", EXIT_BAD_INPUT, p.frames, message=p.message)
         elif p.state == SKIPPED:
-            previous = run_record.read_run_record(out / p.folder) or {}
-            counts = previous.get("results", {})
-            rows[p.folder] = TrialSummary(p.path, p.folder, "skipped", EXIT_OK, p.frames, counts, p.message)
+            rows[p.folder] = _skipped_row(p, out)
     todo = [p for p in planned if p.state == PENDING]
     by_folder = {p.folder: p for p in todo}
-    job_list = [TrialJob(p.folder, p.trial, analysis) for p in todo]
+    n = jobs or default_jobs()
+    in_pool = scheduler is None and n > 1 and len(todo) > 1
+    # A pool worker reads its own trial (a few hundred bytes down the pipe, not the arrays); elsewhere the arrays go.
+    job_list = [
+        TrialJob(p.folder, None, analysis, p.path, p.sha256) if in_pool else TrialJob(p.folder, p.trial, analysis)
+        for p in todo
+    ]
     writer = _TrialWriter(out, plots, report, overwrite, command_line or [], options, subject_json, check)
     progress = TrialProgress(len(job_list), quiet=quiet)
     try:
@@ -120,14 +201,18 @@ def run_batch(
 
         outcomes = run_on_dask(job_list, scheduler, check)
     else:
-        n = jobs or default_jobs()
-        outcomes = run_in_process(job_list, check) if n == 1 or len(job_list) <= 1 else run_in_pool(job_list, n, check)
-    for job, outcome in outcomes:
-        rows[job.folder] = writer.write(by_folder[job.folder], outcome)
-        progress.advance(job.folder)
+        outcomes = run_in_pool(job_list, n, check) if in_pool else run_in_process(job_list, check)
+    with contextlib.closing(outcomes):  # an interrupt here stops the workers now, not when the generator is freed
+        for job, outcome in outcomes:
+            rows[job.folder] = writer.write(by_folder[job.folder], outcome)
+            progress.advance(job.folder)
     check()
     ordered = [rows[p.folder] for p in planned]
-    return BatchReport(ordered, write_summary(out, ordered), notes)
+    try:
+        summary_path = write_summary(out, ordered)
+    except OutputError as e:  # the trial folders are written: say so, do not claim nothing changed
+        return BatchReport(ordered, out / SUMMARY, notes, summary_error=str(e))
+    return BatchReport(ordered, summary_path, notes)
 
 
 class _TrialWriter:
@@ -142,6 +227,8 @@ class _TrialWriter:
             return TrialSummary(planned.path, planned.folder, status, code, planned.frames, counts or {}, message,
                                 wall_s)  # fmt: skip
 
+        if isinstance(outcome, KernelMismatchError):  # a worker's install, not the trial, is at fault
+            return row("failed", EXIT_BAD_INPUT, f"{type(outcome).__name__}: {outcome}")
         if isinstance(outcome, LimbModelError):
             return row("bad_input", EXIT_BAD_INPUT, str(outcome))
         if isinstance(outcome, BaseException):
@@ -181,7 +268,7 @@ class _TrialWriter:
                 options=self.options,
                 subject=self.subject_json, trial_path=planned.path, trial_sha256=planned.sha256 or "",
                 frames=len(result.trial), started_utc=outcome.started_utc,
-                wall_s=outcome.compute_s + time.perf_counter() - t0, versions=outcome.versions,
+                wall_s=outcome.compute_s + time.perf_counter() - t0, versions=outcome.versions, directory=rs.stage,
             )  # fmt: skip
             run_record.write_run_record(rs.stage, record)
             self.check()

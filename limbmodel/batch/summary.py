@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 import os
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,11 +34,29 @@ class TrialSummary:
     wall_s: float | None = None
 
 
+RESULT_ORDER = ("displacement", "velocities", "accelerations", "forces_three_actuator", "forces_multi_actuator")
+"""The order of the result files' columns in summary.csv (each by load scale k, ascending)."""
+
+
+def _result_rank(stem: str) -> tuple[int, float, str]:
+    """Where a result file's columns go: by :data:`RESULT_ORDER`, then by k; an unknown stem after them."""
+    match = re.fullmatch(r"(.+?)(?:_k([^_]+))?", stem)
+    base, k_text = (match.group(1), match.group(2)) if match else (stem, None)
+    try:
+        k = 1.0 if k_text is None else float(k_text)
+    except ValueError:
+        k = math.inf
+    rank = RESULT_ORDER.index(base) if base in RESULT_ORDER else len(RESULT_ORDER)
+    return rank, k, stem
+
+
 def summary_columns(rows: Sequence[TrialSummary]) -> list[str]:
-    """trial, folder, frames, status, exit_code, ``{file}_ok`` / ``{file}_flagged`` per result file, wall_s, message."""
-    analyses: list[str] = []
-    for row in rows:
-        analyses += [a for a in row.counts if a not in analyses]
+    """trial, folder, frames, status, exit_code, ``{file}_ok`` / ``{file}_flagged`` per result file, wall_s, message.
+
+    The result files come in one fixed order (:data:`RESULT_ORDER`, then k), whatever the rows' order or
+    where their counts were read from (a fresh analysis, or a skipped trial's run.json).
+    """
+    analyses = sorted({a for row in rows for a in row.counts}, key=_result_rank)
     per_analysis = [f"{a}_{what}" for a in analyses for what in ("ok", "flagged")]
     return ["trial", "folder", "frames", "status", "exit_code", *per_analysis, "wall_s", "message"]
 

@@ -1,6 +1,8 @@
 """The work of one trial, run wherever the batch runs it (this process, a local pool, a Dask worker).
 
-A job carries the trial's arrays, not its path, and returns arrays: workers need no shared filesystem.
+A job carries the trial's arrays (this process, Dask: workers need no shared filesystem), or its path
+and the SHA-256 of the bytes the batch checked (the local pool: the worker reads the trial itself, so
+only a few hundred bytes go down the pipe); it returns arrays.
 
 Test hook: if the environment variable ``LIMBMODEL_TEST_WORKER_EXIT`` holds ``FOLDER`` the process
 running that trial's job exits at once (``os._exit(70)``) on every attempt; ``FOLDER:MARKER``
@@ -16,6 +18,7 @@ import os
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from limbmodel.io.run_record import library_versions, utc_now
@@ -30,11 +33,33 @@ TEST_EXIT_WAIT_S = 120.0
 
 @dataclass(frozen=True)
 class TrialJob:
-    """One trial to analyse: its output folder's name, its arrays, and ``analyze``'s keyword arguments."""
+    """One trial to analyse: its output folder's name, ``analyze``'s keyword arguments, and the trial:
+    its arrays, or (``trial`` None) its file and the SHA-256 its bytes must still have."""
 
     folder: str
-    trial: Trial
+    trial: Trial | None
     analysis: Mapping[str, Any] = field(default_factory=dict)
+    path: Path | None = None
+    sha256: str | None = None
+
+    def load(self) -> Trial:
+        """The trial: its arrays, or the file read again (a TrialFormatError if its bytes changed since)."""
+        if self.trial is not None:
+            return self.trial
+        import hashlib
+
+        from limbmodel.errors import TrialFormatError
+        from limbmodel.io.trial import read_trial
+
+        if self.path is None:
+            raise ValueError("a TrialJob needs the trial's arrays or its path")
+        digest = hashlib.sha256()
+        trial = read_trial(self.path, digest=digest)
+        if self.sha256 is not None and digest.hexdigest() != self.sha256:
+            raise TrialFormatError(
+                str(self.path), "the file changed after the batch checked it (its SHA-256 differs); run the batch again"
+            )
+        return trial
 
 
 @dataclass(frozen=True)
@@ -54,7 +79,7 @@ def run_job(job: TrialJob, progress: Progress | None = None) -> TrialOutcome:
     from limbmodel.pipeline import analyze
 
     started, t0 = utc_now(), time.perf_counter()
-    result = analyze(job.trial, **job.analysis, progress=progress)
+    result = analyze(job.load(), **job.analysis, progress=progress)
     return TrialOutcome(job.folder, result, library_versions(), started, time.perf_counter() - t0)
 
 

@@ -5,8 +5,9 @@ result set's staging directory, so it is swapped in with the CSVs). It records w
 the files: the package and library versions, the command line, every option after defaults
 (taken generically from the parsed options: paths as strings, tuples as lists), the subject,
 the trial's path and the SHA-256 of the exact bytes read, the per-file counts of ok and
-flagged frames (read back from the written CSVs' ``status`` columns), the start time (UTC,
-ISO 8601) and the wall time in seconds. Keys carry units where the value has one.
+flagged frames (read back from the written CSVs' ``status`` columns), each result file's size
+and SHA-256 (``file_digests``: what ``batch --resume`` checks a folder's files against), the start
+time (UTC, ISO 8601) and the wall time in seconds. Keys carry units where the value has one.
 
 This module imports only the standard library.
 """
@@ -121,6 +122,15 @@ def subject_record(path: str | os.PathLike[str] | None, params: LimbParameters) 
     }
 
 
+def file_digests(directory: str | os.PathLike[str], names: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """Per file of ``directory`` named in ``names`` (run.json left out): ``{'bytes': size, 'sha256': hex}``."""
+    return {
+        name: {"bytes": os.path.getsize(Path(directory) / name), "sha256": file_sha256(Path(directory) / name)}
+        for name in sorted(names)
+        if name != RUN_RECORD
+    }
+
+
 def status_counts(statuses: Mapping[str, Sequence[str]]) -> dict[str, dict[str, Any]]:
     """Per result CSV (file name -> its per-frame status column), keyed by file stem: frames, ok, flagged per status."""
     counts: dict[str, dict[str, Any]] = {}
@@ -154,12 +164,16 @@ def build_run_record(
     started_utc: str,
     wall_s: float,
     versions: Mapping[str, str | None] | None = None,
+    directory: str | os.PathLike[str] | None = None,
 ) -> dict[str, Any]:
     """The run record of the result files ``files``; ``statuses`` maps each result CSV to the status column it holds.
 
-    ``versions`` are those of the process that computed the results (default: this one's).
+    ``versions`` are those of the process that computed the results (default: this one's). ``directory``
+    (where ``files`` are already written, e.g. the staging directory) adds their sizes and SHA-256.
     """
+    digests = {} if directory is None else {"file_digests": file_digests(directory, files)}
     return {
+        **digests,
         "record_format": RECORD_FORMAT,
         "limbmodel_version": (versions or library_versions())["limbmodel"],
         "versions": dict(versions or library_versions()),
