@@ -76,8 +76,10 @@ def check_address(address: str) -> tuple[str, str, int | None]:
     return scheme, host, int(port_text)
 
 
-def _probe(address: str, timeout_s: float) -> None:
-    """A ClusterError, at once, if nothing accepts a TCP connection at the address (its scheme runs over TCP)."""
+def check_reachable(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    """A ClusterError, fast, if dask.distributed is missing, the address is malformed, or nothing accepts a TCP
+    connection there within ``timeout_s`` (for the schemes that run over TCP)."""
+    import_distributed()
     scheme, host, port = check_address(address)
     if scheme not in _PROBED or port is None:
         return
@@ -103,7 +105,7 @@ def run_on_dask(
     """The jobs on the cluster whose scheduler is at ``address`` (e.g. tcp://HOST:8786), yielded as they finish."""
     distributed = import_distributed()
     check()
-    _probe(address, connect_timeout_s)
+    check_reachable(address, connect_timeout_s)
     try:
         client = distributed.Client(address, timeout=f"{connect_timeout_s}s", set_as_default=False)
     except Exception as e:  # a bad address (ValueError), a refused or timed-out connection (OSError)

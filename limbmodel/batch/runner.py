@@ -192,6 +192,10 @@ def run_batch(
     ]
     writer = _TrialWriter(out, plots, report, overwrite, command_line or [], options, subject_json, check)
     progress = TrialProgress(len(job_list), quiet=quiet)
+    if scheduler is not None and job_list:
+        from limbmodel.batch.dask_backend import check_reachable
+
+        check_reachable(scheduler)  # before anything is written
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
