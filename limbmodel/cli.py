@@ -347,7 +347,9 @@ def _add_batch_parser(sub, analyze_parser: argparse.ArgumentParser) -> None:
         "batch", help=BATCH_HELP, description="Analyze many trials: DIR/<trial stem>/ gets the files analyze "
         "writes (run.json included), DIR/summary.csv one row per trial (DIR is --out). Every trial is read and "
         "checked before "
-        "any work starts; a trial with bad input is reported in the summary and the others still run. The exit "
+        "any work starts; a trial with bad input is reported in the summary and the others still run. A trial "
+        "folder that already holds results refuses the whole batch (exit 2, nothing written, summary.csv "
+        "unchanged) unless --overwrite is given. The exit "
         "code is the worst of the trials' (0, 1, 2, 3, 4 as for analyze); 130/143 if interrupted.",
         epilog=f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}",
     )  # fmt: skip
@@ -362,7 +364,8 @@ def _add_batch_parser(sub, analyze_parser: argparse.ArgumentParser) -> None:
                     "(needs the [dask] extra); workers need no shared filesystem")  # fmt: skip
     pb.add_argument("--resume", action="store_true",
                     help="skip a trial whose folder is complete and was made from the same trial bytes and options "
-                    "(its run.json says so)")  # fmt: skip
+                    "(its run.json says so, and its files have the sizes and SHA-256 run.json records); a skipped "
+                    "trial keeps its recorded outcome")  # fmt: skip
 
 
 def _positive_int(text: str) -> int:
@@ -382,12 +385,22 @@ def _batch_command(args: argparse.Namespace, interrupt: InterruptGuard, command_
 
     check_backend(args.jobs, args.scheduler)  # before the subject is read (run_batch checks it again)
     analysis = _analysis_kwargs(args, _scales_of(args))
-    report = run_batch(
-        args.trials, args.out, analysis=analysis, subject=args.subject, plots=args.plots or args.report,
-        report=args.report, overwrite=args.overwrite,
-        resume=args.resume, jobs=args.jobs, scheduler=args.scheduler, options=args, command_line=command_line,
-        quiet=args.quiet, interrupt=interrupt.check,
-    )  # fmt: skip
+    try:
+        report = run_batch(
+            args.trials, args.out, analysis=analysis, subject=args.subject, plots=args.plots or args.report,
+            report=args.report, overwrite=args.overwrite,
+            resume=args.resume, jobs=args.jobs, scheduler=args.scheduler, options=args, command_line=command_line,
+            quiet=args.quiet, interrupt=interrupt.check,
+        )  # fmt: skip
+    except KeyboardInterrupt as e:
+        written = getattr(e, "written", None)
+        if not written:
+            raise  # nothing committed: main's "previous results untouched" is true
+        signum = e.signum if isinstance(e, Interrupted) else signal.SIGINT
+        print(f"\nlimbmodel: interrupted by {signal.Signals(signum).name}; {len(written)} trial folders written "
+              f"before it stay (complete): {', '.join(written)}; the other trials' folders and summary.csv are "
+              "untouched", file=sys.stderr)  # fmt: skip
+        return 128 + signum
     print(report.describe(), file=sys.stderr)
     return report.exit_code
 

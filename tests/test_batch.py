@@ -258,6 +258,8 @@ def test_sigint_after_the_first_trial_exits_130_and_leaves_no_half_file(
     assert (out / "summary.csv").read_text(encoding="utf-8") == "old summary\n"
     written = [p.name for p in out.iterdir() if p.is_dir()]
     assert len(written) == 1  # exactly the first finished trial, complete
+    assert f"1 trial folders written before it stay (complete): {written[0]}" in res.err
+    assert "previous results untouched" not in res.err
     record = json.loads((out / written[0] / "run.json").read_text(encoding="utf-8"))
     assert sorted(p.name for p in (out / written[0]).iterdir()) == record["files"]
     assert hidden_leftovers(out) == []

@@ -140,9 +140,10 @@ def run_batch(
     trial keeps its recorded outcome (exit code 1 if it had flagged frames). ``options`` (default:
     ``analysis``, ``subject`` and ``plots``) and ``command_line`` go into each run.json.
     ``interrupt`` is called between steps and may raise (KeyboardInterrupt) to stop: committed
-    trial folders stay, nothing is half-written, the pool's workers are killed, and summary.csv is
-    left as it was. Only this process writes files. A compiled kernel that does not match the
-    installed Pinocchio refuses the batch up front (KernelMismatchError).
+    trial folders stay (the exception's ``written`` attribute lists them), nothing is half-written,
+    the pool's workers are killed, and summary.csv is left as it was. Only this process writes
+    files. A compiled kernel that does not match the installed Pinocchio refuses the batch up front
+    (KernelMismatchError).
     """
     from limbmodel.model.kernel import kernel_module
     from limbmodel.model.params import PAPER
@@ -206,11 +207,15 @@ def run_batch(
         outcomes = run_on_dask(job_list, scheduler, check)
     else:
         outcomes = run_in_pool(job_list, n, check) if in_pool else run_in_process(job_list, check)
-    with contextlib.closing(outcomes):  # an interrupt here stops the workers now, not when the generator is freed
-        for job, outcome in outcomes:
-            rows[job.folder] = writer.write(by_folder[job.folder], outcome)
-            progress.advance(job.folder)
-    check()
+    try:
+        with contextlib.closing(outcomes):  # an interrupt stops the workers now, not when the generator is freed
+            for job, outcome in outcomes:
+                rows[job.folder] = writer.write(by_folder[job.folder], outcome)
+                progress.advance(job.folder)
+        check()
+    except KeyboardInterrupt as e:
+        e.written = [f for f, r in rows.items() if r.status in ("ok", "flagged")]  # type: ignore[attr-defined]
+        raise
     ordered = [rows[p.folder] for p in planned]
     try:
         summary_path = write_summary(out, ordered)
