@@ -324,12 +324,14 @@ def get_argument_parser() -> argparse.ArgumentParser:
         description="Write DIR/model.osim: the limb as an OpenSim 4.x model, with the package's coordinate names "
         "and signs, the two loops closed by WeldConstraints. With a trial, solve its displacement and write "
         "DIR/motion.mot (time, then the 15 coordinates; angles in degrees, hD, r1x, r1y in m); frames that do not "
-        "solve are left out. OpenSim is not needed to export.", epilog=f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}",
+        "solve are left out. With --subject, the model (masses, inertias, bone vectors) and the motion are the "
+        "subject's. OpenSim is not needed to export.", epilog=f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}",
     )  # fmt: skip
     po.add_argument("trial", type=Path, nargs="?", default=None, help="trial CSV file (optional)")
     po.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created if missing)")
     po.add_argument("--overwrite", action="store_true", help="replace model.osim / motion.mot already in DIR")
     po.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    po.add_argument("--subject", type=Path, default=None, help=SUBJECT_HELP)
     pv.add_argument("--debug", action="store_true", help="on an internal error, print the full traceback")
     _add_batch_parser(sub, pa)
     return parser
@@ -499,11 +501,12 @@ def _export_opensim_command(args: argparse.Namespace, interrupt: InterruptGuard)
     from limbmodel.interop.opensim import export_opensim
     from limbmodel.io.trial import read_trial
 
+    params = _subject_params(args.subject)
     interrupt.check()
     trial = read_trial(args.trial) if args.trial is not None else None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the omitted frames are reported below
-        result = export_opensim(args.out, trial, overwrite=args.overwrite)
+        result = export_opensim(args.out, trial, params=params, overwrite=args.overwrite)
     interrupt.check()
     if not args.quiet:
         print(f"wrote {result.model_path}", file=sys.stderr)

@@ -307,3 +307,44 @@ def test_cli_bad_trial_writes_nothing(tmp_path, capsys):
     assert cli.main(["export-opensim", str(bad), "--out", str(out)]) == cli.EXIT_BAD_INPUT
     assert "limbmodel: error:" in capsys.readouterr().err
     assert not out.exists()
+
+
+SUBJECT_TOML = "mass_kg = 62.0\nupper_arm_mass_fraction = 0.03\nupper_arm_scale = 0.9\nforearm_scale = 1.1\n"
+
+
+def test_cli_subject_reaches_the_exported_model_in_opensim(osim, tmp_path):
+    """``export-opensim --subject``: OpenSim reads the subject's bone masses and the scaled joint offsets."""
+    subject = tmp_path / "s.toml"
+    subject.write_text(SUBJECT_TOML)
+    params = limbmodel.read_subject(subject)
+    trial, out = _demo_slice(tmp_path), tmp_path / "out"
+    assert cli.main(["export-opensim", str(trial), "--subject", str(subject), "--out", str(out), "--quiet"]) == 0
+    model = osim.Model(str(out / MODEL_FILE))
+    model.initSystem()
+    expected = {"humerus": params.m2_kg, "radius": params.m3_kg, "ulna": params.m4_kg}
+    assert expected["humerus"] == pytest.approx(0.03 * 62.0) and expected["radius"] != limbmodel.PAPER.m3_kg
+    for bone, mass in expected.items():
+        assert model.getBodySet().get(bone).getMass() == pytest.approx(mass, rel=1e-15)
+    offsets = {"humeroradial": params.r3_AB, "humeroulnar": params.r3_AC, "radioulnar": params.r15_CD,
+               "wrist": params.r7_BE}  # fmt: skip
+    np.testing.assert_allclose(params.r3_AB, 0.9 * limbmodel.PAPER.r3_AB, atol=1e-15)
+    for joint, offset in offsets.items():
+        frame = osim.PhysicalOffsetFrame.safeDownCast(model.getJointSet().get(joint).getParentFrame())
+        translation = frame.get_translation()
+        np.testing.assert_allclose([translation.get(i) for i in range(3)], offset, atol=1e-15, err_msg=joint)
+    # the motion was solved on the subject's limb: its first frame closes the subject's loops
+    motion = limbmodel.solve_displacement(load(params), limbmodel.read_trial(trial).inputs)
+    rows = (out / MOTION_FILE).read_text().split("endheader\n")[1].splitlines()
+    names, first = rows[0].split("\t"), [float(x) for x in rows[1].split("\t")]
+    assert first[names.index("hD")] == pytest.approx(float(motion["hD"][0]), abs=1e-12)
+    paper = limbmodel.solve_displacement(load(), limbmodel.read_trial(trial).inputs)
+    assert abs(float(paper["hD"][0]) - float(motion["hD"][0])) > 1e-6
+
+
+def test_cli_export_bad_subject_exits_2_and_writes_nothing(tmp_path, capsys):
+    subject = tmp_path / "s.toml"
+    subject.write_text("mass_kg = -1\n")
+    out = tmp_path / "out"
+    assert cli.main(["export-opensim", "--subject", str(subject), "--out", str(out)]) == cli.EXIT_BAD_INPUT
+    assert "key 'mass_kg'" in capsys.readouterr().err
+    assert not out.exists()
