@@ -210,7 +210,7 @@ BAD_FILES = {
     "time_decreasing": (replace_field(2, "t_s", "0.005"), 4, "t_s", ["does not increase"]),
     "r1z_varies": (replace_field(2, "r1z_mm", "5.001"), 4, "r1z_mm", ["r1z", "constant"]),
     "huge_field": (good_text(rows=[ROWS[0], ROWS[1] + "," + "9" * 200_000]), 3, None, ["malformed CSV"]),
-    "unterminated_quote": (good_text(rows=[ROWS[0], '0.01,"279.2', ROWS[2]]), 3, None, ["2 fields"]),
+    "unterminated_quote": (good_text(rows=[ROWS[0], '0.01,"279.2', ROWS[2]]), 3, "r1x_mm", ["unclosed quote"]),
 }
 
 

@@ -6,8 +6,9 @@ Units live in the column names and are converted to SI here, at the file boundar
 
 Row numbering: every ``row`` in a :class:`~limbmodel.errors.TrialFormatError` is the line
 number of the file as an editor shows it, counting from 1: the header is row 1 (when it is
-the first line) and the first data row is row 2. Blank lines are skipped but still counted;
-a record whose quoted field spans several lines is named by the line it starts on.
+the first line) and the first data row is row 2. Blank lines are skipped but still counted.
+A data row must be one line: a quote left open at its end is refused, naming that line and the
+column where the quote opens, rather than read on into the following rows.
 """
 
 from __future__ import annotations
@@ -347,17 +348,66 @@ def _read_values(path: Path, lines: Iterator[tuple[int, list[str]]]) -> tuple[ar
 
 
 def _records(path: Path, lines: Iterable[str]) -> Iterator[tuple[int, list[str]]]:
-    """(file line where it starts, stripped fields) of each non-blank CSV record of ``lines``."""
-    reader = csv.reader(lines)
-    start = 1
+    """(file line where it starts, stripped fields) of each non-blank CSV record of ``lines``.
+
+    The CSV is read strictly, so that a stray quote cannot silently merge or truncate rows: a data record must
+    end on the line it starts on (a quoted field left open there is refused, naming the line and the column
+    where the quote opens), and a closing quote must be followed by ',' or the line end. Only the header may
+    hold a quoted line break (it is then refused as an unprintable column name).
+    """
+    header: list[str] | None = None
+    pending: tuple[int, str] | None = None  # (line number, text) of a line whose record has not ended yet
+
+    def feed() -> Iterator[str]:
+        nonlocal pending
+        for number, text in enumerate(lines, start=1):
+            if pending is not None and header is not None:
+                raise _open_quote_error(path, *pending, header)
+            if pending is None:
+                pending = (number, text)
+            yield text
+
+    reader = csv.reader(feed(), strict=True, skipinitialspace=True)
     try:
         for fields in reader:
+            start = pending[0] if pending is not None else reader.line_num  # pending: set by the record's first line
+            pending = None
             fields = [f.strip() for f in fields]
             if fields not in ([], [""]):
+                if header is None:
+                    header = fields
                 yield start, fields
-            start = reader.line_num + 1
     except csv.Error as e:
-        raise TrialFormatError(path, f"malformed CSV: {e}", row=reader.line_num) from None
+        number, text = pending if pending is not None else (reader.line_num, "")
+        if "unexpected end of data" in str(e):
+            raise _open_quote_error(path, number, text, header or []) from None
+        if "expected after" in str(e):
+            raise TrialFormatError(
+                path, "malformed CSV: text after the closing quote of a quoted field (a quoted value must be "
+                "followed by ',' or the end of the line)", row=number,
+            ) from None  # fmt: skip
+        raise TrialFormatError(path, f"malformed CSV: {e}", row=number) from None
+
+
+def _open_quote_error(path: Path, line: int, text: str, header: list[str]) -> TrialFormatError:
+    """The error for a record that line ``line`` (``text``) starts and does not end: a quote it leaves open."""
+    field, in_quotes, at_start, opened = 0, False, True, 0
+    for ch in text.rstrip("\r\n"):
+        if in_quotes:
+            in_quotes = ch != '"'  # a doubled quote closes and at once reopens: same state
+        elif ch == ",":
+            field, at_start = field + 1, True
+        elif ch == '"' and at_start:
+            in_quotes, opened = True, field
+        elif not ch.isspace():
+            at_start = False
+    column = header[opened] if opened < len(header) else None
+    where = "" if column is not None else f" (field {opened + 1})"
+    return TrialFormatError(
+        path, f"unclosed quote: the quoted field{where} that opens on this line does not close on it; a trial row "
+        "is one line, and the rows after it would be read into this field; remove the stray '\"' or close it",
+        line, column,
+    )  # fmt: skip
 
 
 def _check_row(

@@ -241,19 +241,42 @@ def _analysis_kind(result: TrialAnalysis) -> str:
     )
 
 
+_BACKSLASHED = frozenset("\\`*_{}[]()#!")
+_ENTITIES = {"&": "&amp;", "<": "&lt;", ">": "&gt;", "|": "&#124;", "~": "&#126;", "$": "&#36;"}
+
+
+def markdown_text(text: str) -> str:
+    """``text`` (a file name, say) as Markdown that renders as exactly that text, on one line.
+
+    Characters that Markdown reads as markup are backslash-escaped (``\\ ` * _ { } [ ] ( ) # !``, escapes that
+    CommonMark and Python-Markdown both honour) or written as HTML entities (``& < > | ~ $``: HTML, tables,
+    strike-through, math). Unprintable characters (a line break in a file name) are shown as their Python escape,
+    e.g. ``\\n``, so the text cannot end a heading or start a new block.
+    """
+    out = []
+    for ch in text:
+        if not ch.isprintable():
+            out.append(repr(ch)[1:-1].replace("\\", "\\\\"))
+        elif ch in _BACKSLASHED:
+            out.append("\\" + ch)
+        else:
+            out.append(_ENTITIES.get(ch, ch))
+    return "".join(out)
+
+
 def render_report(result: TrialAnalysis) -> str:
-    """The markdown text of report.md."""
+    """The markdown text of report.md; the trial's file name is escaped (:func:`markdown_text`)."""
     trial, motion = result.trial, result.motion
     n = len(motion)
     t = motion.t_s
-    name = trial.path.name if trial.path is not None else "(in-memory trial)"
+    name = markdown_text(trial.path.name) if trial.path is not None else "(in-memory trial)"
     scales = sorted(result.three)
     rate = (n - 1) / (t[-1] - t[0]) if n > 1 and t[-1] > t[0] else float("nan")
     L: list[str] = [f"# limbmodel report: {name}", "", f"Model and method: {CITATION}", ""]
 
     L += ["## Trial", ""]
     L.append(
-        f"- trial `{name}`: **{n} frames**, t = {t[0]:g}–{t[-1]:g} s ({rate:.4g} Hz), r1z = {motion.r1z_m * 1e3:g} mm"
+        f"- trial {name}: **{n} frames**, t = {t[0]:g}–{t[-1]:g} s ({rate:.4g} Hz), r1z = {motion.r1z_m * 1e3:g} mm"
     )
     L.append(f"- load scales analysed: k = {', '.join(map(_k, scales))} (k multiplies the robot load F_d, T_d; "
              "not gravity)")  # fmt: skip

@@ -1,0 +1,176 @@
+"""Hostile inputs (issue 20): stray quotes in a trial, absurd numbers in a subject file, a Markdown-hostile trial
+name, θ11 shifted by whole turns, a motion solved on another limb. Each is refused with a clear error or a
+per-frame status, or read correctly: never a silent wrong result, never a traceback."""
+
+from __future__ import annotations
+
+import html.parser
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import limbmodel
+from limbmodel import cli
+from limbmodel.errors import TrialFormatError
+from limbmodel.io.trial import read_trial
+
+DEMO_LINES = limbmodel.demo_trial_path().read_text(encoding="utf-8").splitlines()
+
+
+def _trial_file(tmp_path: Path, lines: list[str], name: str = "t.csv") -> Path:
+    path = tmp_path / name
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8", newline="")
+    return path
+
+
+def _with_note(rows: int = 10) -> list[str]:
+    """The demo trial's header and first ``rows`` rows, with an extra (ignored) column ``note``, empty."""
+    return [DEMO_LINES[0] + ",note"] + [line + "," for line in DEMO_LINES[1 : rows + 1]]
+
+
+# --- stray quotes in a trial ----------------------------------------------------------------------
+
+
+def test_unclosed_quote_is_refused_naming_its_line_and_column(tmp_path, capsys):
+    """Issue 20 #1: `,"oops` at the end of data row 3 (file line 4) of a 10-row trial; it used to read 3 frames."""
+    lines = _with_note()
+    lines[3] += '"oops'
+    path = _trial_file(tmp_path, lines)
+    with pytest.raises(TrialFormatError, match="unclosed quote") as info:
+        read_trial(path)
+    assert (info.value.row, info.value.column) == (4, "note")
+    out = tmp_path / "out"
+    assert cli.main(["analyze", str(path), "--out", str(out)]) == cli.EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "row 4, column 'note': unclosed quote" in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("row", [1, 5, 10])
+def test_unclosed_quote_on_any_row_is_refused(tmp_path, row):
+    """The first, a middle and the last data row (where the file ends inside the quote)."""
+    lines = _with_note()
+    lines[row] += '"oops'
+    with pytest.raises(TrialFormatError, match="unclosed quote") as info:
+        read_trial(_trial_file(tmp_path, lines))
+    assert info.value.row == row + 1
+
+
+def test_unclosed_quote_in_a_numeric_field_names_that_column(tmp_path):
+    lines = _with_note()
+    fields = lines[2].split(",")
+    fields[4] = '"' + fields[4]
+    lines[2] = ",".join(fields)
+    with pytest.raises(TrialFormatError) as info:
+        read_trial(_trial_file(tmp_path, lines))
+    assert (info.value.row, info.value.column) == (3, "theta11_deg")
+
+
+def test_quote_closed_rows_later_does_not_swallow_the_rows_between(tmp_path):
+    """`,"oops` on one row and `oops"` three rows later: one well-formed CSV field that would eat 3 rows."""
+    lines = _with_note()
+    lines[3] += '"oops'
+    lines[6] = lines[6].rsplit(",", 1)[0] + ',oops"'
+    with pytest.raises(TrialFormatError, match="unclosed quote") as info:
+        read_trial(_trial_file(tmp_path, lines))
+    assert info.value.row == 4
+
+
+def test_quoted_fields_on_one_line_are_read(tmp_path):
+    """Quoted values, quotes inside a quoted note ("") and commas inside it: every row, every value."""
+    lines = [DEMO_LINES[0] + ",note"]
+    for line in DEMO_LINES[1:11]:
+        fields = line.split(",")
+        fields[1] = f'"{fields[1]}"'
+        lines.append(",".join(fields) + ',"said ""ouch"", then, rested"')
+    trial = read_trial(_trial_file(tmp_path, lines))
+    expected = read_trial(_trial_file(tmp_path, DEMO_LINES[:11], "plain.csv"))
+    assert len(trial) == 10
+    np.testing.assert_array_equal(trial.inputs, expected.inputs)
+
+
+def test_quote_inside_an_unquoted_value_is_not_a_number(tmp_path):
+    lines = _with_note()
+    fields = lines[2].split(",")
+    fields[6] = fields[6][:2] + '"' + fields[6][2:]
+    lines[2] = ",".join(fields)
+    with pytest.raises(TrialFormatError, match="not a number") as info:
+        read_trial(_trial_file(tmp_path, lines))
+    assert (info.value.row, info.value.column) == (3, "Fdy_N")
+
+
+def test_quote_in_the_middle_of_an_ignored_column_is_read(tmp_path):
+    """A quote that does not open a field is a character of it (RFC 4180 leaves it to the reader): all rows."""
+    lines = _with_note()
+    lines[3] += 'said "ouch'
+    assert len(read_trial(_trial_file(tmp_path, lines))) == 10
+
+
+def test_text_after_a_closing_quote_is_refused(tmp_path):
+    """`"1.5"2`: a lenient reader makes it 1.52; here it is malformed CSV, naming the row."""
+    lines = _with_note()
+    fields = lines[4].split(",")
+    fields[6] = f'"{fields[6]}"2'
+    lines[4] = ",".join(fields)
+    with pytest.raises(TrialFormatError, match="text after the closing quote") as info:
+        read_trial(_trial_file(tmp_path, lines))
+    assert info.value.row == 5
+
+
+def test_line_break_inside_a_quoted_field_is_refused(tmp_path):
+    """A quoted note with a line break: a trial row is one line, so it is refused, naming where it opens."""
+    lines = _with_note()
+    lines[3] += '"first line'
+    lines.insert(4, 'second line"')
+    with pytest.raises(TrialFormatError, match="unclosed quote") as info:
+        read_trial(_trial_file(tmp_path, lines))
+    assert (info.value.row, info.value.column) == (4, "note")
+
+
+# --- report.md escapes the trial name --------------------------------------------------------------
+
+
+class _Text(html.parser.HTMLParser):
+    """The text of the first <h1> and of the first <li> of rendered HTML."""
+
+    def __init__(self):
+        super().__init__(convert_charrefs=True)
+        self.tags: list[str] = []
+        self.text: dict[str, str] = {}
+
+    def handle_starttag(self, tag, attrs):
+        self.tags.append(tag)
+
+    def handle_endtag(self, tag):
+        self.tags.pop()
+
+    def handle_data(self, data):
+        if self.tags and self.tags[0] in ("h1", "ul"):
+            key = self.tags[0]
+            if key == "h1" or len(self.text.get("ul", "")) < 200:
+                self.text[key] = self.text.get(key, "") + data
+
+
+HOSTILE_NAMES = [
+    "*bold* _it_ `code` [link](x) #h <b>x<i> &amp; |a|b| ~~s~~ $x$ \\.csv",
+    "# heading.csv",
+    "line\nbreak.csv",
+]
+
+
+@pytest.mark.parametrize("name", HOSTILE_NAMES)
+def test_report_title_renders_the_trial_name_as_given(tmp_path, name):
+    markdown = pytest.importorskip("markdown")
+    from limbmodel.report.markdown import render_report
+
+    path = _trial_file(tmp_path, DEMO_LINES[:9], name)
+    report = render_report(limbmodel.analyze(read_trial(path)))
+    title = report.splitlines()[0]
+    assert title.startswith("# limbmodel report: ") and "\n" not in title
+    assert report.splitlines()[1] == ""  # the name cannot start a new line or block
+    parser = _Text()
+    parser.feed(markdown.markdown(report))
+    shown = name.replace("\n", "\\n")  # an unprintable character is shown as its escape
+    assert parser.text["h1"] == f"limbmodel report: {shown}"
+    assert parser.text["ul"].lstrip().startswith(f"trial {shown}: 8 frames")
