@@ -174,3 +174,101 @@ def test_report_title_renders_the_trial_name_as_given(tmp_path, name):
     shown = name.replace("\n", "\\n")  # an unprintable character is shown as its escape
     assert parser.text["h1"] == f"limbmodel report: {shown}"
     assert parser.text["ul"].lstrip().startswith(f"trial {shown}: 8 frames")
+
+
+# --- absurd numbers in a subject file --------------------------------------------------------------
+
+HUGE = "9" * 400
+SCALAR_KEYS = {  # key: its valid range as the message states it
+    "mass_kg": "0 < mass_kg <= 1000 kg",
+    "upper_arm_mass_fraction": "0 < upper_arm_mass_fraction < 1",
+    "forearm_mass_fraction": "0 < forearm_mass_fraction < 1",
+    "radius_mass_share": "0 < radius_mass_share < 1",
+    "upper_arm_scale": "0 < upper_arm_scale <= 10",
+    "forearm_scale": "0 < forearm_scale <= 10",
+    "gravity_m_s2": "0 <= gravity_m_s2 <= 1000 m/s²",
+}
+SCALAR_VALUES = {
+    "huge_int": HUGE,
+    "huge_negative_int": "-" + HUGE,
+    "huge_hex_int": "0x" + "f" * 4000,  # 4817 digits: beyond Python's int-to-text limit
+    "inf": "inf",
+    "minus_inf": "-inf",
+    "nan": "nan",
+    "bool": "true",
+    "string": '"62"',
+    "array": "[62.0]",
+    "table": "{ value = 62 }",
+    "date": "1979-05-27",
+    "above_range": "1e300",
+    "below_range": "-1e300",
+}
+
+
+def _subject(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "s.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def _assert_bad_subject(capsys, subject: Path, key: str, *words: str) -> None:
+    """``limbmodel model --subject``: exit 2, one line naming the file, the key and ``words``."""
+    assert cli.main(["model", "--subject", str(subject)]) == cli.EXIT_BAD_INPUT
+    captured = capsys.readouterr()
+    err = captured.err
+    assert captured.out == "" and err.count("\n") == 1 and len(err) < 400, err
+    assert err.startswith(f"limbmodel: error: {subject}, key '{key}': "), err
+    for word in words:
+        assert word in err, err
+
+
+@pytest.mark.parametrize("value", sorted(SCALAR_VALUES))
+@pytest.mark.parametrize("key", sorted(SCALAR_KEYS))
+def test_every_subject_number_refuses_absurd_values(tmp_path, capsys, key, value):
+    """Issue 20 #15 and its sweep: exit 2, one line with the key and its valid range; never exit 4."""
+    _assert_bad_subject(capsys, _subject(tmp_path, f"{key} = {SCALAR_VALUES[value]}\n"), key, SCALAR_KEYS[key])
+
+
+POINT_VALUES = {
+    "huge_int": f"[1.0, {HUGE}, 3.0]",
+    "huge_hex_int": f"[1.0, 0x{'f' * 4000}, 3.0]",
+    "inf": "[1.0, inf, 3.0]",
+    "nan": "[nan, 2.0, 3.0]",
+    "bool": "[1.0, true, 3.0]",
+    "string": '["1", 2.0, 3.0]',
+    "nested": "[[1.0], 2.0, 3.0]",
+    "too_short": "[1.0, 2.0]",
+    "too_long": "[1.0, 2.0, 3.0, 4.0]",
+    "empty": "[]",
+    "scalar": "280.0",
+    "beyond_10_m": "[1.0, 2.0e4, 3.0]",
+}
+
+
+@pytest.mark.parametrize("value", sorted(POINT_VALUES))
+@pytest.mark.parametrize("point", ["r3_AB", "r15_4m"])
+def test_every_subject_point_refuses_absurd_values(tmp_path, capsys, point, value):
+    subject = _subject(tmp_path, f"[points_mm]\n{point} = {POINT_VALUES[value]}\n")
+    _assert_bad_subject(capsys, subject, f"points_mm.{point}", "3 finite numbers in mm", "±10000 mm")
+
+
+def test_integer_beyond_pythons_digit_limit_is_bad_input(tmp_path, capsys):
+    """tomllib itself fails (ValueError) on a 5000-digit decimal integer: still exit 2, one line."""
+    subject = _subject(tmp_path, f"mass_kg = {'9' * 5000}\n")
+    assert cli.main(["model", "--subject", str(subject)]) == cli.EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "more than 4300 digits" in err
+
+
+def test_deeply_nested_subject_is_bad_input(tmp_path, capsys):
+    subject = _subject(tmp_path, "mass_kg = " + "[" * 5000 + "]" * 5000 + "\n")
+    assert cli.main(["model", "--subject", str(subject)]) == cli.EXIT_BAD_INPUT
+    assert "nested too deeply" in capsys.readouterr().err
+
+
+def test_numbers_at_the_ends_of_the_ranges_are_accepted(tmp_path):
+    p = limbmodel.read_subject(_subject(tmp_path, "mass_kg = 1000\nupper_arm_scale = 10\ngravity_m_s2 = 0\n"))
+    assert (p.operator_mass_kg, p.gravity_m_s2) == (1000.0, 0.0)
+    np.testing.assert_allclose(p.r3_AB, 10 * limbmodel.PAPER.r3_AB, rtol=1e-15)
+    p = limbmodel.read_subject(_subject(tmp_path, "mass_kg = 70\n[points_mm]\nr3_2m = [-10000, 0, 10000]\n"))
+    np.testing.assert_array_equal(p.r3_2m, [-10.0, 0.0, 10.0])
