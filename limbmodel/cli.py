@@ -23,6 +23,7 @@ import textwrap
 import threading
 import time
 import traceback
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -112,42 +113,93 @@ class StderrProgress:
         self.stream = stream if stream is not None else sys.stderr
         self.quiet, self.interrupt = quiet, interrupt
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
-        self._stage, self._t0, self._last = None, 0.0, 0.0
+        self._stage, self._last = None, 0.0
+        self._t0 = self._previous = time.perf_counter()
 
     def __call__(self, stage: str, done: int, total: int) -> None:
+        """Report ``done`` of ``total`` frames of ``stage``; a stage is timed from its ``done = 0`` call, else from
+        the previous call (the end of the previous stage, or the creation of this object)."""
         if self.interrupt is not None:
             self.interrupt.check()
         if self.quiet:
             return
         now = time.perf_counter()
         if stage != self._stage:
-            self._stage, self._t0, self._last = stage, now, 0.0
+            self._stage, self._last = stage, 0.0
+            self._t0 = now if done == 0 else self._previous
+        self._previous = now
         if self.tty and (now - self._last > 0.1 or done == total):
             self._last = now
             self.stream.write(f"\r{stage}: {done}/{total} frames")
         if done == total:
-            ms = (now - self._t0) * 1e3
-            self.stream.write(f"{'' if self.tty else stage + ':'} {total} frames in {ms:.0f} ms\n")
+            took = format_duration(now - self._t0)
+            self.stream.write(f"{'' if self.tty else stage + ':'} {total} frames in {took}\n")
         self.stream.flush()
 
 
+def format_duration(seconds: float) -> str:
+    """A duration with 3 significant digits in a unit that suits it: '12.3 µs', '45.1 ms', '2.35 s', '125 s'."""
+    for unit, factor in (("µs", 1e6), ("ms", 1e3)):
+        if seconds * factor < 999.5:
+            return f"{seconds * factor:.3g} {unit}"
+    return f"{seconds:.3g} s" if seconds < 999.5 else f"{seconds:.0f} s"
+
+
+def route_warnings(quiet: bool) -> warnings.catch_warnings:
+    """Python warnings (NumPy's, SciPy's, matplotlib's RuntimeWarnings...) during a command: ignored with
+    ``--quiet``, else each shown once per place as one line on stderr, ``limbmodel: warning: ...``.
+
+    Returns the entered ``catch_warnings`` context; exiting it restores the caller's warning filters. Pool
+    workers forked meanwhile (``batch``) inherit the filters.
+    """
+    context = warnings.catch_warnings()
+    context.__enter__()
+    if quiet:
+        warnings.simplefilter("ignore")
+    else:
+        warnings.showwarning = _show_warning
+    return context
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"limbmodel: warning: {category.__name__}: {message}", file=sys.stderr)
+
+
 def summarize(result: TrialAnalysis, stream=None) -> None:
-    """One line per analysis on stderr (or ``stream``): frames ok, failed and singular."""
+    """One line per analysis on stderr (or ``stream``): frames ok, and the others counted by status.
+
+    The displacement's max closure residual is over its solved frames ('ok'), whose residual meets the
+    tolerance; the failed ones are counted instead (their residual is not a result).
+    """
+    from limbmodel.status import status_counts
+
     stream = stream if stream is not None else sys.stderr
     m = result.motion
     n = len(m)
-    line = f"displacement: {int(m.ok.sum())}/{n} frames ok, max closure residual {m.closure_residual.max():.1e}"
+
+    def counts(status, ignore: tuple[str, ...] = ()) -> str:
+        """' (unreachable 3, no_convergence 1)': the frames not ok (nor in ``ignore``), by status; '' if none."""
+        other = [s for s in status if s != "ok" and s not in ignore]
+        return f" ({status_counts(other)})" if other else ""
+
+    ok = int(m.ok.sum())
+    line = f"displacement: {ok}/{n} frames ok{counts(m.status)}"
+    if ok:
+        solved = "" if ok == n else f" over the {ok} solved frames"
+        line += f", max closure residual {m.closure_residual[m.ok].max():.1e}{solved}"
     print(line, file=stream)
     rates = result.rates
     if rates is not None:
         filtered = f", inputs low-passed at {rates.lowpass_hz:g} Hz" if rates.lowpass_hz is not None else ""
-        print(f"rates: {int(rates.ok.sum())}/{n} frames ok{filtered}; force analyses are dynamic", file=stream)
+        print(f"rates: {int(rates.ok.sum())}/{n} frames ok{counts(rates.status)}{filtered}; force analyses are "
+              "dynamic", file=stream)  # fmt: skip
     for k, r in result.three.items():
         sing = int(r.singular.sum())
         note = f", {sing} singular (actuators {','.join(r.actuators)}; forces not reported there)" if sing else ""
-        print(f"three-actuator k={k:g}: {int((r.status == 'ok').sum())}/{n} frames ok{note}", file=stream)
+        ok3 = int((r.status == "ok").sum())
+        print(f"three-actuator k={k:g}: {ok3}/{n} frames ok{counts(r.status, ('singular',))}{note}", file=stream)
     for k, r in result.multi.items():
-        print(f"multi-actuator k={k:g}: {int((r.status == 'ok').sum())}/{n} frames ok", file=stream)
+        print(f"multi-actuator k={k:g}: {int((r.status == 'ok').sum())}/{n} frames ok{counts(r.status)}", file=stream)
 
 
 class HelpFormatter(argparse.HelpFormatter):
@@ -279,7 +331,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
         p.add_argument(
             "--quiet",
             action="store_true",
-            help="print nothing but errors and the reason for exit 1 (no progress, no summary)",
+            help="print nothing but errors and the reason for exit 1 (no progress, no summary, no warnings)",
         )
         p.add_argument("--subject", type=Path, default=None, help=SUBJECT_HELP)
         p.add_argument("--debug", action="store_true", help="on an internal error, print the full traceback")
@@ -552,11 +604,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``limbmodel`` command; returns the exit code (see the module docstring)."""
     interrupt = InterruptGuard()
     args = None
+    warning_filters = None
     try:
         try:
             args = get_argument_parser().parse_args(argv)
         except SystemExit as e:  # --help, or a usage error argparse has already printed
             return e.code if isinstance(e.code, int) else EXIT_BAD_INPUT
+        warning_filters = route_warnings(quiet=getattr(args, "quiet", False))
         if args.command == "model":
             return _model_command(args)
         if args.command == "view":  # the live viewer serves until Ctrl-C, handled inside
@@ -597,6 +651,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"limbmodel: internal error: {type(e).__name__}: {e}{hint}", file=sys.stderr)
         return EXIT_INTERNAL_ERROR
     finally:
+        if warning_filters is not None:
+            warning_filters.__exit__(None, None, None)
         interrupt.restore()
 
 

@@ -37,8 +37,8 @@ from limbmodel.physics.statics import (
 from limbmodel.status import Status
 
 Progress = Callable[[str, int, int], None]
-"""progress(stage, done, total), called as each stage advances: every 256 frames of the displacement, after each
-chunk of 2048 frames of the force analyses, and at the end of each."""
+"""progress(stage, done, total), called as each stage advances: with done = 0 as it starts, every 256 frames of the
+displacement, after each chunk of 2048 frames of the force analyses, and at the end of each."""
 
 
 @dataclass(repr=False)
@@ -93,16 +93,21 @@ class TrialAnalysis:
 
         The file level is the CSV name without ``.csv`` (``displacement``, ``forces_three_actuator``,
         ``forces_multi_actuator_k1.5``...), so ``df["displacement"]`` equals ``motion.to_dataframe()``; units
-        are the files' (deg, mm, N, N·m).
+        are the files' (deg, mm, N, N·m). A dynamic analysis also has ``velocities`` and ``accelerations``
+        (deg or mm per s and per s², as velocities.csv and accelerations.csv).
         """
-        from limbmodel.io.dataframes import import_pandas
+        from limbmodel.io.dataframes import columns_to_dataframe, import_pandas
         from limbmodel.io.files import planned_files
+        from limbmodel.io.writers import rates_columns
 
         pd = import_pandas()
-        parts = {"displacement": self.motion}
-        parts |= {planned_files([k])[1].removesuffix(".csv"): r for k, r in self.three.items()}
-        parts |= {planned_files([k])[2].removesuffix(".csv"): r for k, r in self.multi.items()}
-        return pd.concat([p.to_dataframe() for p in parts.values()], axis=1, keys=list(parts))
+        frames = {"displacement": self.motion.to_dataframe()}
+        if self.rates is not None:
+            frames |= {name: columns_to_dataframe(rates_columns(self.rates, order))
+                       for order, name in ((1, "velocities"), (2, "accelerations"))}  # fmt: skip
+        frames |= {planned_files([k])[1].removesuffix(".csv"): r.to_dataframe() for k, r in self.three.items()}
+        frames |= {planned_files([k])[2].removesuffix(".csv"): r.to_dataframe() for k, r in self.multi.items()}
+        return pd.concat(list(frames.values()), axis=1, keys=list(frames))
 
 
 def check_options(
@@ -195,7 +200,10 @@ def analyze(
     limb = (limb or load(params)).at_r1z(trial.r1z_m)
 
     def stage(name: str):
-        return None if progress is None else (lambda k, n: progress(name, k, n))
+        if progress is None:
+            return None
+        progress(name, 0, len(trial))  # the stage starts now (the CLI times each stage from here)
+        return lambda k, n: progress(name, k, n)
 
     motion = solve_displacement(limb, trial.inputs, trial.t_s, settings=settings, progress=stage("displacement"))
     out = TrialAnalysis(trial, motion)

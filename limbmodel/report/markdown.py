@@ -145,6 +145,12 @@ def _nanmax(a: np.ndarray) -> float:
     return float(np.nanmax(a)) if np.isfinite(a).any() else float("nan")
 
 
+def _nanmin(a: np.ndarray) -> float:
+    """The least non-NaN value, NaN (and no RuntimeWarning) when every frame is NaN."""
+    a = np.asarray(a, float)
+    return float(np.nanmin(a)) if np.isfinite(a).any() else float("nan")
+
+
 def _symbol(name: str) -> str:
     return name.replace("theta", "θ")
 
@@ -307,7 +313,7 @@ def render_report(result: TrialAnalysis) -> str:
         count = sum(x.frames for x in runs)
         where = "at every load scale" if same and len(scales) > 1 else f"at k = {_k(k)}"
         L.append(f"- singular frames {where}: **{count}** of {n}, in {len(runs)} run(s); "
-                 f"max cond {_nanmax(r.cond):.3g}, min cond {np.nanmin(r.cond):.3g}")  # fmt: skip
+                 f"max cond {_nanmax(r.cond):.3g}, min cond {_nanmin(r.cond):.3g}")  # fmt: skip
         if runs:
             L += ["", "| run | frames | t (s) | θ11 (deg) | max cond |", "|---|---|---|---|---|"]
             for i, x in enumerate(runs, 1):
