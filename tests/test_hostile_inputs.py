@@ -272,3 +272,76 @@ def test_numbers_at_the_ends_of_the_ranges_are_accepted(tmp_path):
     np.testing.assert_allclose(p.r3_AB, 10 * limbmodel.PAPER.r3_AB, rtol=1e-15)
     p = limbmodel.read_subject(_subject(tmp_path, "mass_kg = 70\n[points_mm]\nr3_2m = [-10000, 0, 10000]\n"))
     np.testing.assert_array_equal(p.r3_2m, [-10.0, 0.0, 10.0])
+
+
+# --- θ11 given whole turns away ------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def slice_inputs():
+    """The demo trial's first 120 frames: (t_s, inputs) and their motion."""
+    trial = read_trial(limbmodel.demo_trial_path())
+    t_s, inputs = trial.t_s[:120], trial.inputs[:120]
+    return t_s, inputs, limbmodel.solve_displacement(limbmodel.load(), inputs, t_s)
+
+
+@pytest.mark.parametrize("turns", [1, 2, -1, 3])
+def test_theta11_shifted_by_whole_turns_solves_the_same_posture(slice_inputs, turns):
+    """θ11 is periodic: θ11 + 360° k is the same posture; every frame solves, θ11 as given, the rest unchanged."""
+    t_s, inputs, base = slice_inputs
+    shifted = inputs.copy()
+    shifted[:, 2] += 2 * np.pi * turns
+    limb = limbmodel.load()
+    motion = limbmodel.solve_displacement(limb, shifted, t_s)
+    assert base.ok.all() and motion.ok.all()
+    np.testing.assert_array_equal(motion["theta11"], shifted[:, 2])
+    others = [i for i in range(limb.nq) if i != limb.index("theta11")]
+    np.testing.assert_allclose(motion.q[:, others], base.q[:, others], rtol=0, atol=1e-12)
+    assert motion.closure_residual.max() < 1e-10
+
+
+@pytest.mark.parametrize(("opening_deg", "turns"), [(-93.5, 0), (80.0, 0), (266.5, 1), (700.0, 2), (-400.0, -1)])
+def test_home_posture_takes_the_turns_nearest_the_opening_theta11(opening_deg, turns):
+    from limbmodel.physics.kinematics import natural_home
+
+    limb = limbmodel.load()
+    q0, v0 = natural_home(limb)
+    q, v = natural_home(limb, near_theta11_rad=np.deg2rad(opening_deg))
+    assert v[2] == pytest.approx(v0[2] + 2 * np.pi * turns, abs=1e-15)
+    assert q[limb.index("theta11")] == v[2]
+    np.testing.assert_array_equal(np.delete(q, limb.index("theta11")), np.delete(q0, limb.index("theta11")))
+    for frame in ("radius", "wrist_plane_link", "loop1_robot"):  # the same posture: every body where it was
+        np.testing.assert_allclose(limb.frame_placement(q, frame).homogeneous,
+                                   limb.frame_placement(q0, frame).homogeneous, rtol=0, atol=1e-13)  # fmt: skip
+
+
+def test_home_turns_follow_the_first_frames_median_not_one_sample(slice_inputs):
+    """One first sample off by 360° does not shift the home posture: the other frames' θ11 decide."""
+    from limbmodel.physics.kinematics import _opening_theta11
+
+    _, inputs, _ = slice_inputs
+    theta11 = inputs[:, 2].copy()
+    theta11[0] += 2 * np.pi
+    assert abs(_opening_theta11(theta11) - np.median(inputs[1:5, 2])) < np.deg2rad(5)
+    theta11[:3] = np.nan
+    assert _opening_theta11(theta11) == pytest.approx(np.median(inputs[3:8, 2]))
+    assert _opening_theta11(np.full(4, np.nan)) is None
+
+
+def test_cli_trial_at_theta11_plus_720_deg_exits_0(tmp_path, capsys):
+    lines = DEMO_LINES[:31]
+    column = lines[0].split(",").index("theta11_deg")
+    shifted = [lines[0]]
+    for line in lines[1:]:
+        fields = line.split(",")
+        fields[column] = repr(float(fields[column]) + 720.0)
+        shifted.append(",".join(fields))
+    out = tmp_path / "out"
+    assert cli.main(["analyze", str(_trial_file(tmp_path, shifted)), "--out", str(out), "--quiet"]) == cli.EXIT_OK
+    assert capsys.readouterr().err == ""
+    rows = (out / "displacement.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    given = [float(x.split(",")[column]) for x in shifted[1:]]
+    written = [float(r.split(",")[header.index("theta11_deg")]) for r in rows[1:]]
+    np.testing.assert_allclose(written, given, rtol=0, atol=1e-6)
+    assert min(given) > 600

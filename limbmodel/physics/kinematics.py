@@ -8,6 +8,7 @@ the size of a change is the largest of its unit-free components (the max-norm).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -268,19 +269,36 @@ class Motion(FrameSeries):
         return columns_to_dataframe(displacement_columns(self))
 
 
-def natural_home(limb: LimbModel) -> tuple[np.ndarray, np.ndarray]:
+def natural_home(limb: LimbModel, near_theta11_rad: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The natural posture and the inputs (r1x m, r1y m, theta11 rad) it nearly closes at.
 
     The natural posture: docs/conventions.md, "The assembly branch".
 
-    The wrist inputs are where the natural posture puts J_E = J_B + R_0_7 ⁷r_BE; theta11 is the posture's own.
+    The wrist inputs are where the natural posture puts J_E = J_B + R_0_7 ⁷r_BE; theta11 is the posture's own,
+    or with ``near_theta11_rad`` (a trial's first θ11) the posture's own plus the whole turns (2π k) that bring
+    it nearest that value. θ11 is a revolute angle, so a whole turn changes no body's placement: the posture is
+    the same, and a trial given at θ11 + 360° (or 720°) continues from it exactly as the unshifted trial does.
     """
-    q = limb.natural_posture(0.0, 0.0, NATURAL_POSTURE["theta11"])
+    theta11 = NATURAL_POSTURE["theta11"]
+    if near_theta11_rad is not None and math.isfinite(near_theta11_rad):
+        theta11 += 2.0 * math.pi * round((near_theta11_rad - theta11) / (2.0 * math.pi))
+    q = limb.natural_posture(0.0, 0.0, theta11)
     radius = limb.frame_placement(q, "radius")
     j_e = radius.translation + radius.rotation @ limb.params.r7_BE
-    values = np.array([j_e[0], j_e[1], NATURAL_POSTURE["theta11"]])
+    values = np.array([j_e[0], j_e[1], theta11])
     q[limb.indices(INPUTS)] = values
     return q, values
+
+
+HOME_TURN_FRAMES = 5
+"""The whole turns added to the natural posture's θ11 are chosen from the median θ11 of this many first frames,
+so that one corrupted first sample cannot choose them."""
+
+
+def _opening_theta11(theta11_rad: np.ndarray) -> float | None:
+    """The median of the first :data:`HOME_TURN_FRAMES` finite θ11 values, rad (None if there is none)."""
+    first = theta11_rad[np.isfinite(theta11_rad)][:HOME_TURN_FRAMES]
+    return float(np.median(first)) if first.size else None
 
 
 def solve_displacement(
@@ -296,7 +314,9 @@ def solve_displacement(
 
     ``locked_values`` is (N, 3): the values of the ``locked`` coordinates per frame
     (m or rad; by default r1x, r1y, theta11). By default (no ``q0``, the inputs locked) every frame is
-    continued from the closed natural posture (:func:`natural_home`) or the last good frame. With ``q0``,
+    continued from the closed natural posture (:func:`natural_home`, its θ11 shifted by the whole turns that
+    bring it nearest the trial's opening θ11: a trial at θ11 + 360° solves as the unshifted one, with θ11 as
+    given) or the last good frame. With ``q0``,
     or other locked coordinates, the first good frame is solved from ``q0`` (by default the natural
     posture) by Newton alone, and each later frame is continued from the last good one.
     """
@@ -312,7 +332,7 @@ def solve_displacement(
             guess_inputs.get("r1x", 0.0), guess_inputs.get("r1y", 0.0), guess_inputs.get("theta11", np.deg2rad(-93.5))
         )
         if solver.locked == INPUTS:
-            home = natural_home(limb)
+            home = natural_home(limb, near_theta11_rad=_opening_theta11(values[:, 2]))
     tracker = BranchTracker(solver, q0)
     if home is not None:
         tracker.start_at(
