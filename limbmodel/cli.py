@@ -28,7 +28,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from limbmodel.errors import LimbModelError, OutputBusyError, OutputError
-from limbmodel.names import COORDINATES, DEFAULT_ACTUATORS, DEFAULT_SINGULAR_COND, PAPER_S1_M, QP_VARIABLES
+from limbmodel.names import (
+    COORDINATES,
+    DEFAULT_ACTUATORS,
+    DEFAULT_SINGULAR_COND,
+    DEFAULT_SPIKE_THRESHOLD,
+    PAPER_S1_M,
+    QP_VARIABLES,
+)
 
 if TYPE_CHECKING:
     from limbmodel.pipeline import TrialAnalysis
@@ -138,6 +145,8 @@ def summarize(result: TrialAnalysis, stream=None) -> None:
     n = len(m)
     line = f"displacement: {int(m.ok.sum())}/{n} frames ok, max closure residual {m.closure_residual.max():.1e}"
     print(line, file=stream)
+    if result.conditioning is not None:
+        print(f"conditioning: {result.conditioning.summary()}", file=stream)
     rates = result.rates
     if rates is not None:
         filtered = f", inputs low-passed at {rates.lowpass_hz:g} Hz" if rates.lowpass_hz is not None else ""
@@ -231,16 +240,62 @@ def _bound(text: str) -> tuple[str, tuple[float, float]]:
     return name.strip(), (lo, hi)
 
 
+def _cutoff(text: str) -> str | float:
+    """``--lowpass-hz F|auto|none``: a number of Hz, 'auto' or 'none' (its range: the conditioning's check)."""
+    if text.strip().lower() in ("auto", "none"):
+        return text.strip().lower()
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a cut-off is a number of Hz, 'auto' or 'none'; got '{text}'") from None
+
+
+def _on_off(text: str) -> bool:
+    if text.lower() not in ("on", "off"):
+        raise argparse.ArgumentTypeError(f"must be 'on' or 'off', got '{text}'")
+    return text.lower() == "on"
+
+
+def _whole(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got '{text}'")
+    return value
+
+
+def conditioning_options(p: argparse.ArgumentParser) -> None:
+    """--lowpass-hz, --lowpass-loads-hz, --spikes, --spike-threshold, --fill-gaps, --r1z-tolerance-mm."""
+    g = p.add_argument_group("signal conditioning of the inputs and loads (docs/conditioning.md)")
+    g.add_argument("--lowpass-hz", type=_cutoff, default=None, metavar="F|auto|none",
+                   help="low-pass r1x, r1y, θ11 and the loads F_d, T_d before the analyses (static and dynamic "
+                   "alike): zero-lag 4th-order Butterworth, -3 dB at F Hz (0 < F < Nyquist; needs uniform "
+                   "sampling); auto: the cut-off by Winter's residual analysis; none (default): unfiltered",
+                   )  # fmt: skip
+    g.add_argument("--lowpass-loads-hz", type=_cutoff, default=None, metavar="F|auto",
+                   help="another cut-off for the loads F_d, T_d (default: the inputs')")  # fmt: skip
+    g.add_argument("--spikes", type=_on_off, default=True, metavar="on|off",
+                   help="the spike test (Hampel) on every input and load channel: a spike's frame gets the status "
+                   "input_spike and NaN numbers (default on)")  # fmt: skip
+    g.add_argument("--spike-threshold", type=float, default=DEFAULT_SPIKE_THRESHOLD, metavar="K",
+                   help="a sample departing from its 11-sample median by more than K robust standard deviations "
+                   f"is a spike (default {DEFAULT_SPIKE_THRESHOLD:g})")  # fmt: skip
+    g.add_argument("--fill-gaps", type=_whole, default=0, metavar="N",
+                   help="bridge runs of up to N missing or spiked samples by cubic interpolation: status "
+                   "interpolated, with numbers (default 0: none)")  # fmt: skip
+    g.add_argument("--r1z-tolerance-mm", type=float, default=1.0, metavar="MM",
+                   help="largest spread of r1z over the trial accepted as jitter; the median is used (default 1)")
+
+
 def dynamics_options(p: argparse.ArgumentParser) -> None:
-    """--dynamics, --lowpass-hz and --damping: the dynamic analysis along the measured motion."""
+    """--dynamics and --damping: the dynamic analysis along the measured motion."""
     g = p.add_argument_group("dynamics (Newton–Euler along the measured motion)")
     g.add_argument("--dynamics", action="store_true",
-                   help="include the bones' inertia: joint rates from not-a-knot splines of r1x, r1y, θ11; "
-                   "also writes velocities.csv and accelerations.csv (and, with figures, a static vs dynamic "
-                   "comparison)")  # fmt: skip
-    g.add_argument("--lowpass-hz", type=float, default=None, metavar="F",
-                   help="low-pass the inputs before differentiating them: zero-lag 4th-order Butterworth, "
-                   "-3 dB at F Hz (0 < F < Nyquist; needs --dynamics and uniform sampling)")  # fmt: skip
+                   help="include the bones' inertia: joint rates from not-a-knot splines of r1x, r1y, θ11 (low-passed "
+                   "with --lowpass-hz); also writes velocities.csv and accelerations.csv (and, with figures, a "
+                   "static vs dynamic comparison)")  # fmt: skip
     g.add_argument("--damping", default=None, metavar="COORD=B,...",
                    help="viscous joint damping tau = -b q', e.g. theta4=0.02,theta9=0.01; b in N·m·s/rad for "
                    "angles, N·s/m for hD, r1x, r1y (needs --dynamics; enters the three-actuator frictionless "
@@ -284,6 +339,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
         p.add_argument("--subject", type=Path, default=None, help=SUBJECT_HELP)
         p.add_argument("--debug", action="store_true", help="on an internal error, print the full traceback")
         dynamics_options(p)
+        conditioning_options(p)
 
     epilog = f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}"
     pa = sub.add_parser(
@@ -407,13 +463,20 @@ def _analysis_kwargs(args: argparse.Namespace, load_scales: Sequence[float]) -> 
     from limbmodel.pipeline import check_options
 
     w = args.weights or (1.0,) * 5
+    from limbmodel.signal import ConditioningOptions
+
     dynamics = {"dynamics": args.dynamics, "lowpass_hz": args.lowpass_hz, "damping": args.damping}
+    conditioning = {
+        "lowpass_loads_hz": args.lowpass_loads_hz, "spikes": args.spikes, "spike_threshold": args.spike_threshold,
+        "fill_gaps": args.fill_gaps, "r1z_tolerance_m": args.r1z_tolerance_mm * 1e-3,
+    }  # fmt: skip
     kwargs = dict(
         actuators=args.actuators, load_scales=tuple(load_scales), weights=SharingWeights(args.s1, *w),
         bounds=dict(args.bound) or None, singular_cond=args.singular_cond, params=_subject_params(args.subject),
-        **dynamics,
+        **dynamics, **conditioning,
     )  # fmt: skip
     check_options(kwargs["actuators"], kwargs["load_scales"], kwargs["bounds"], kwargs["singular_cond"], **dynamics)
+    ConditioningOptions(args.lowpass_hz, **conditioning)  # every conditioning option checked before any work
     figures = args.command == "demo" or getattr(args, "plots", False) or getattr(args, "report", False)
     kwargs["compare_static"] = bool(figures and args.dynamics)  # the static vs dynamic figure needs both
     return kwargs
@@ -434,7 +497,7 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard, comman
     kwargs = _analysis_kwargs(args, scales)
     interrupt.check()
     digest = hashlib.sha256()
-    trial = read_trial(trial_path, digest=digest)
+    trial = read_trial(trial_path, digest=digest, r1z_tolerance_m=kwargs["r1z_tolerance_m"])
     with_report = args.command == "demo" or args.report
     figures = with_report or args.plots
     names = files.planned_files(scales, dynamics=args.dynamics)
@@ -462,11 +525,14 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard, comman
     if not args.quiet:
         summarize(result)
         print(f"wrote {len(paths)} files to {args.out}", file=sys.stderr)
-    if 2 * int((~result.motion.ok).sum()) > len(result.motion):  # most frames failed: a unit mix-up?
-        from limbmodel.io.trial import unit_hints
+    from limbmodel.io.trial import unit_hints
+    from limbmodel.signal.hints import rates_noise_hint
 
-        for hint in unit_hints(trial):
-            print(f"limbmodel: hint: {hint}", file=sys.stderr)
+    hints = unit_hints(trial)  # whatever the frames' status
+    if args.dynamics and args.lowpass_hz is None:  # differentiating noise is never silent
+        hints += rates_noise_hint(result)
+    for hint in hints:
+        print(f"limbmodel: hint: {hint}", file=sys.stderr)
     # The demo crosses a three-actuator singularity on purpose: flagged there, not failed.
     failed = result.failed_frames(singular_is_failure=args.command != "demo")
     if failed:  # the reason for exit 1: printed even with --quiet
@@ -488,6 +554,7 @@ def _write_run_json(result_set, result, args, command_line, params, trial_record
         files=staged, statuses=files.output_statuses(result), command_line=command_line, options=args,
         subject=run_record.subject_record(args.subject, params), trial_path=trial_path,
         trial_sha256=trial_sha256, frames=frames, started_utc=started_utc, wall_s=time.perf_counter() - t0,
+        conditioning=None if result.conditioning is None else result.conditioning.to_json(),
     )  # fmt: skip
     run_record.write_run_record(result_set.stage, record)
 

@@ -47,3 +47,6 @@ coordinates multiplied by |³r_AB|), so it does not depend on the length unit. O
 
 PAPER_S1_M = 0.01
 """The paper's scale factor s1 on |F43| in the load-sharing objective, m."""
+
+DEFAULT_SPIKE_THRESHOLD = 6.0
+"""Default threshold k of the Hampel spike test, in robust standard deviations (limbmodel.signal.spikes)."""

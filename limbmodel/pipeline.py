@@ -12,17 +12,18 @@ of that joint's wrench and adds no equation: damping does not change its results
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from limbmodel.errors import InvalidParameterError
-from limbmodel.io.trial import Trial
+from limbmodel.io.trial import DEFAULT_R1Z_TOLERANCE_M, Trial
 from limbmodel.model.limb import LimbModel, load
 from limbmodel.model.params import PAPER, LimbParameters
-from limbmodel.names import DEFAULT_ACTUATORS, DEFAULT_SINGULAR_COND
+from limbmodel.names import COORDINATES, DEFAULT_ACTUATORS, DEFAULT_SINGULAR_COND, INPUTS
 from limbmodel.physics.damping import DampingCoefficients, damping_torque
 from limbmodel.physics.kinematics import Motion, SolverSettings, solve_displacement, validate_coordinate_set
 from limbmodel.physics.rates import Rates, solve_rates
@@ -34,7 +35,9 @@ from limbmodel.physics.statics import (
     check_singular_cond,
     frame_chunks,
 )
-from limbmodel.status import Status
+from limbmodel.signal import ConditioningOptions, ConditioningRecord, condition
+from limbmodel.signal.spikes import DEFAULT_SPIKE_THRESHOLD
+from limbmodel.status import VALID_STATUSES, Status
 
 Progress = Callable[[str, int, int], None]
 """progress(stage, done, total), called as each stage advances: every 256 frames of the displacement, after each
@@ -49,6 +52,8 @@ class TrialAnalysis:
     static, and ``three``/``multi`` are quasi-static); ``damping`` its viscous coefficients
     (None: frictionless). ``static_three``/``static_multi`` are the quasi-static analyses of
     the same trial, kept beside dynamic ones when asked for (``compare_static``), else empty.
+    ``trial`` is the conditioned trial the analyses ran on and ``conditioning`` the record of
+    what :func:`limbmodel.signal.condition` did to the trial given (None: not conditioned).
     """
 
     trial: Trial
@@ -59,6 +64,7 @@ class TrialAnalysis:
     damping: DampingCoefficients | None = None
     static_three: dict[float, ThreeActuatorResult] = field(default_factory=dict)
     static_multi: dict[float, MultiActuatorResult] = field(default_factory=dict)
+    conditioning: ConditioningRecord | None = None
 
     @property
     def dynamic(self) -> bool:
@@ -67,16 +73,17 @@ class TrialAnalysis:
 
     def failed_frames(self, singular_is_failure: bool = True) -> int:
         """Number of frames with no valid result in some analysis ('singular' counted as failed or not)."""
-        bad = ~self.motion.ok
+        valid = [str(s) for s in VALID_STATUSES]  # 'interpolated' frames hold numbers
+        bad = ~np.isin(self.motion.status, valid)
         if self.rates is not None:
-            bad |= ~self.rates.ok
+            bad |= ~np.isin(self.rates.status, valid)
         for r in self.three.values():
-            s = r.status != Status.OK
+            s = ~np.isin(r.status, valid)
             if not singular_is_failure:
                 s &= r.status != Status.SINGULAR
             bad |= s
         for r in self.multi.values():
-            bad |= r.status != Status.OK
+            bad |= ~np.isin(r.status, valid)
         return int(bad.sum())
 
     def __repr__(self) -> str:
@@ -116,9 +123,10 @@ def check_options(
 ) -> tuple[str, str, str]:
     """Reject bad analysis options before any work is done; return the actuators as a tuple.
 
-    ``lowpass_hz`` and ``damping`` belong to the dynamic analysis and need ``dynamics``; the
-    cut-off is checked against the trial's Nyquist frequency later, in :func:`solve_rates`.
-    Load scales must be finite, >= 0 and distinct (each one keys its results).
+    ``damping`` belongs to the dynamic analysis and needs ``dynamics``; ``lowpass_hz`` (Hz, 'auto' or
+    None) applies to every analysis and is checked against the trial's Nyquist frequency when the trial
+    is conditioned, before the displacement. Load scales must be finite, >= 0 and distinct (each one keys
+    its results).
     """
     for k in load_scales:
         check_load_scale(k)
@@ -133,23 +141,14 @@ def check_options(
 def check_dynamics_options(
     dynamics: bool, lowpass_hz: float | None, damping: DampingCoefficients | Mapping[str, float] | None
 ) -> DampingCoefficients | None:
-    """Reject a low-pass cut-off or damping without ``dynamics``; return the damping as coefficients."""
+    """Reject damping without ``dynamics`` and a bad low-pass cut-off; return the damping as coefficients."""
     coefficients = None if damping is None else _as_damping(damping)
-    if not dynamics:
-        for given, what, flag in ((lowpass_hz is not None, "a low-pass cut-off", "--lowpass-hz"),
-                                  (coefficients is not None, "damping", "--damping")):  # fmt: skip
-            if given:
-                raise InvalidParameterError(
-                    f"{what} applies to the dynamic analysis only (joint rates are zero in statics); "
-                    f"pass dynamics=True (command line: add --dynamics to {flag}) or leave it out"
-                )
-    if lowpass_hz is not None:
-        try:
-            cutoff = float(lowpass_hz)
-        except (TypeError, ValueError):
-            cutoff = math.nan
-        if not (math.isfinite(cutoff) and cutoff > 0):
-            raise InvalidParameterError(f"lowpass_hz must be a cut-off frequency in Hz > 0, got {lowpass_hz!r}")
+    if not dynamics and coefficients is not None:
+        raise InvalidParameterError(
+            "damping applies to the dynamic analysis only (joint rates are zero in statics); "
+            "pass dynamics=True (command line: add --dynamics to --damping) or leave it out"
+        )
+    ConditioningOptions(lowpass_hz=lowpass_hz)  # its checks: a number > 0, 'auto' or None
     return coefficients
 
 
@@ -173,17 +172,31 @@ def analyze(
     limb: LimbModel | None = None,
     progress: Progress | None = None,
     dynamics: bool = False,
-    lowpass_hz: float | None = None,
+    lowpass_hz: float | str | None = None,
     damping: DampingCoefficients | Mapping[str, float] | None = None,
     compare_static: bool = False,
+    lowpass_loads_hz: float | str | None = None,
+    spikes: bool = True,
+    spike_threshold: float = DEFAULT_SPIKE_THRESHOLD,
+    fill_gaps: int = 0,
+    r1z_tolerance_m: float = DEFAULT_R1Z_TOLERANCE_M,
 ) -> TrialAnalysis:
-    """Run the displacement analysis, then the three- and multi-actuator analyses at each load scale.
+    """Condition the trial, run the displacement analysis, then the three- and multi-actuator analyses at each
+    load scale.
 
-    A given ``limb`` is not changed: the analyses run on a copy at the trial's r1z.
+    A given ``limb`` is not changed: the analyses run on a copy at the trial's r1z (its median).
+
+    The trial is first conditioned (:func:`limbmodel.signal.condition`, docs/conditioning.md): r1z's spread
+    checked against ``r1z_tolerance_m``, missing values and (``spikes``, threshold ``spike_threshold``) spikes
+    flagged, runs of up to ``fill_gaps`` of them bridged, and the inputs and loads low-passed at
+    ``lowpass_hz`` (Hz, ``'auto'``: residual analysis, None: off; ``lowpass_loads_hz`` another cut-off for
+    the loads). A frame flagged in its inputs is left out of the displacement (the continuation steps over
+    it) and has that status and NaN numbers in every result; a frame flagged in its loads, in the force
+    results. Bridged frames hold numbers, with the status 'interpolated'.
 
     ``dynamics`` makes both force analyses Newton–Euler's with the rates of
-    :func:`~limbmodel.physics.rates.solve_rates` (``lowpass_hz``: optional zero-lag low-pass of
-    the inputs, Hz); frames whose rates are not 'ok' (e.g. 'short_run') keep that status in the
+    :func:`~limbmodel.physics.rates.solve_rates`, from the conditioned inputs (not filtered a second time);
+    frames whose rates are not 'ok' (e.g. 'short_run', or a flagged frame: a gap) keep that status in the
     force results, with NaN numbers. ``damping`` (coordinate -> b ≥ 0, N·m·s/rad or N·s/m for
     hD, r1x, r1y; needs ``dynamics``) makes the three-actuator frictionless conditions read
     "generalized force along the axis = −b q̇"; the multi-actuator analysis solves for the
@@ -192,29 +205,95 @@ def analyze(
     """
     actuators = check_options(actuators, load_scales, bounds, singular_cond)
     coefficients = check_dynamics_options(dynamics, lowpass_hz, damping)
-    limb = (limb or load(params)).at_r1z(trial.r1z_m)
+    options = ConditioningOptions(lowpass_hz, lowpass_loads_hz, spikes, spike_threshold, fill_gaps, r1z_tolerance_m)
+    trial, record = condition(trial, options)
+    limb = (limb or load(params)).at_r1z(record.r1z_m)
 
     def stage(name: str):
         return None if progress is None else (lambda k, n: progress(name, k, n))
 
-    motion = solve_displacement(limb, trial.inputs, trial.t_s, settings=settings, progress=stage("displacement"))
-    out = TrialAnalysis(trial, motion)
+    motion = _displacement(limb, trial, record, settings, stage("displacement"))
+    loads = _with_flags(motion, record.load_status)  # a frame whose load is flagged has no forces
+    out = TrialAnalysis(trial, motion, conditioning=record)
     if not dynamics or compare_static:
-        static = _force_analyses(limb, trial, motion, actuators, load_scales, weights, bounds, singular_cond, stage)
+        static = _force_analyses(limb, trial, loads, actuators, load_scales, weights, bounds, singular_cond, stage)
         out.three, out.multi = static
         if dynamics:
             out.static_three, out.static_multi = static
-    if not dynamics:
-        return out
-    rates = solve_rates(limb, motion, lowpass_hz)
-    moving = dataclasses.replace(motion, status=rates.status)  # the motion's statuses, or 'short_run'/'non_finite'
-    friction = damping_torque(limb, coefficients, rates.velocity) if coefficients else None
-    out.rates, out.damping = rates, coefficients
-    out.three, out.multi = _force_analyses(
-        limb, trial, moving, actuators, load_scales, weights, bounds, singular_cond, stage,
-        rates=rates, generalized_forces=friction, label="dynamic ",
-    )  # fmt: skip
+    if dynamics:
+        rates = solve_rates(limb, motion)  # the inputs are filtered already (if asked): not a second time
+        cutoff = record.cutoff_hz["r1x"]
+        rates = dataclasses.replace(rates, lowpass_hz=cutoff)
+        moving = _with_flags(dataclasses.replace(motion, status=rates.status), record.load_status)
+        friction = damping_torque(limb, coefficients, rates.velocity) if coefficients else None
+        out.rates, out.damping = rates, coefficients
+        out.three, out.multi = _force_analyses(
+            limb, trial, moving, actuators, load_scales, weights, bounds, singular_cond, stage,
+            rates=rates, generalized_forces=friction, label="dynamic ",
+        )  # fmt: skip
+    _mark_interpolated(out, record)
     return out
+
+
+def _displacement(
+    limb: LimbModel, trial: Trial, record: ConditioningRecord, settings: SolverSettings | None, progress
+) -> Motion:
+    """The displacement of the frames whose inputs hold numbers, solved in one call (the continuation steps
+    over the others), scattered back: flagged frames have NaN numbers and their conditioning status."""
+    valid = record.input_valid
+    if valid.all():
+        return solve_displacement(limb, trial.inputs, trial.t_s, settings=settings, progress=progress)
+    n = len(trial)
+    if not valid.any():
+        q = np.full((n, limb.nq), np.nan)
+        nan = np.full(n, np.nan)
+        return Motion(trial.t_s, q, nan, record.input_status.astype(str), np.zeros(n, dtype=int), INPUTS,
+                      limb.r1z_m, {c: limb.index(c) for c in COORDINATES}, nan.copy())  # fmt: skip
+    part = solve_displacement(limb, trial.inputs[valid], trial.t_s[valid], settings=settings, progress=progress)
+
+    def scatter(values: np.ndarray, fill: float | int) -> np.ndarray:
+        full = np.full((n, *values.shape[1:]), fill, dtype=values.dtype)
+        full[valid] = values
+        return full
+
+    status = record.input_status.astype(object)
+    status[valid] = part.status
+    return dataclasses.replace(
+        part, t_s=np.asarray(trial.t_s, float), q=scatter(part.q, np.nan),
+        closure_residual=scatter(part.closure_residual, np.nan), status=status.astype(str),
+        iterations=scatter(part.iterations, 0), closure_cond=scatter(part.closure_cond, np.nan),
+    )  # fmt: skip
+
+
+def _with_flags(motion: Motion, flags: np.ndarray) -> Motion:
+    """``motion`` with the flagged frames' status (input_spike, missing_input) where it is 'ok'."""
+    hit = motion.ok & np.isin(flags, (Status.INPUT_SPIKE.value, Status.MISSING_INPUT.value))
+    if not hit.any():
+        return motion
+    status = np.asarray(motion.status, dtype=object).copy()
+    status[hit] = flags[hit]
+    return dataclasses.replace(motion, status=status.astype(str))
+
+
+def _mark_interpolated(out: TrialAnalysis, record: ConditioningRecord) -> None:
+    """Give the bridged frames the status 'interpolated' where their analysis is 'ok': the inputs' in every
+    result, the loads' in the force results."""
+    inputs = record.input_status == Status.INTERPOLATED.value
+    either = inputs | (record.load_status == Status.INTERPOLATED.value)
+    if not either.any():
+        return
+
+    def mark(result, frames: np.ndarray):
+        status = np.asarray(result.status, dtype=object).copy()
+        status[frames & result.ok] = Status.INTERPOLATED.value
+        return dataclasses.replace(result, status=status.astype(str))
+
+    out.motion = mark(out.motion, inputs)
+    if out.rates is not None:
+        out.rates = mark(out.rates, inputs)
+    for results in (out.three, out.multi, out.static_three, out.static_multi):
+        for k, r in results.items():
+            results[k] = mark(r, either)
 
 
 def _force_analyses(

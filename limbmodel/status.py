@@ -22,6 +22,9 @@ class Status(str, Enum):
     MAX_ITERATIONS = "max_iterations"
     NON_FINITE = "non_finite"
     SHORT_RUN = "short_run"
+    INPUT_SPIKE = "input_spike"
+    MISSING_INPUT = "missing_input"
+    INTERPOLATED = "interpolated"
 
     def __str__(self) -> str:
         return self.value
@@ -42,7 +45,14 @@ STATUS_MEANINGS: dict[Status, str] = {
     Status.MAX_ITERATIONS: "multi-actuator: ProxSuite stopped at its iteration cap before its tolerance",
     Status.NON_FINITE: "the numbers overflowed or were not finite (an absurd load)",
     Status.SHORT_RUN: "rates: too few consecutive solved frames here to differentiate (4, more with a low-pass)",
+    Status.INPUT_SPIKE: "an input or load sample of this frame departs from its neighbours (Hampel test); NaN",
+    Status.MISSING_INPUT: "an input or load value of this frame is missing (an empty or NaN cell); NaN",
+    Status.INTERPOLATED: "an input or load value was missing or a spike and is bridged by a cubic spline "
+    "(--fill-gaps); the numbers are those of the bridged input",
 }
+
+VALID_STATUSES: frozenset[Status] = frozenset({Status.OK, Status.INTERPOLATED})
+"""Statuses of frames that hold numbers ('interpolated' ones from bridged input)."""
 
 
 def status_counts(statuses) -> str:

@@ -23,12 +23,10 @@ from limbmodel.physics.rates import (
     MIN_SPLINE_FRAMES,
     RatesSolver,
     input_rates,
-    lowpass,
-    lowpass_gain,
-    lowpass_padding,
     ok_runs,
     solve_rates,
 )
+from limbmodel.signal.filters import lowpass, lowpass_gain, lowpass_padding
 from limbmodel.status import Status
 
 TOL = 1e-10  # the constraint residuals the rates must reach (m/s, rad/s; m/s², rad/s²)

@@ -182,6 +182,7 @@ class _TrialWriter:
                 subject=self.subject_json, trial_path=planned.path, trial_sha256=planned.sha256 or "",
                 frames=len(result.trial), started_utc=outcome.started_utc,
                 wall_s=outcome.compute_s + time.perf_counter() - t0, versions=outcome.versions,
+                conditioning=None if result.conditioning is None else result.conditioning.to_json(),
             )  # fmt: skip
             run_record.write_run_record(rs.stage, record)
             self.check()

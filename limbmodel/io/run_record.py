@@ -4,7 +4,8 @@ Every ``analyze``, ``demo`` and ``batch`` trial folder holds a ``run.json`` (wri
 result set's staging directory, so it is swapped in with the CSVs). It records what produced
 the files: the package and library versions, the command line, every option after defaults
 (taken generically from the parsed options: paths as strings, tuples as lists), the subject,
-the trial's path and the SHA-256 of the exact bytes read, the per-file counts of ok and
+the trial's path and the SHA-256 of the exact bytes read, what the signal conditioning did
+(``conditioning``: the cut-off per channel, the spikes, gaps and r1z spread), the per-file counts of ok and
 flagged frames (read back from the written CSVs' ``status`` columns), the start time (UTC,
 ISO 8601) and the wall time in seconds. Keys carry units where the value has one.
 
@@ -154,12 +155,16 @@ def build_run_record(
     started_utc: str,
     wall_s: float,
     versions: Mapping[str, str | None] | None = None,
+    conditioning: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The run record of the result files ``files``; ``statuses`` maps each result CSV to the status column it holds.
 
-    ``versions`` are those of the process that computed the results (default: this one's).
+    ``versions`` are those of the process that computed the results (default: this one's). ``conditioning``
+    is :meth:`limbmodel.signal.ConditioningRecord.to_json` of the analysis (cut-offs per channel, flagged
+    frames, r1z spread; None if the trial was not conditioned).
     """
     return {
+        "conditioning": None if conditioning is None else json_value(conditioning),
         "record_format": RECORD_FORMAT,
         "limbmodel_version": (versions or library_versions())["limbmodel"],
         "versions": dict(versions or library_versions()),

@@ -29,8 +29,8 @@ from limbmodel.errors import TrialFormatError
 if TYPE_CHECKING:
     from hashlib import _Hash
 
-R1Z_TOLERANCE_M = 1e-9
-"""How far r1z (a constant of the F_R joint) may vary over a trial, m."""
+DEFAULT_R1Z_TOLERANCE_M = 1e-3
+"""Largest spread (max − min) of r1z, a constant of the set-up measured with jitter, accepted by default, m."""
 
 _LENGTH = {"mm": 1e-3, "m": 1.0}
 _ANGLE = {"deg": math.pi / 180.0, "rad": 1.0}
@@ -84,8 +84,10 @@ class Trial:
 
     @property
     def r1z_m(self) -> float:
-        """The constant height of the robot plane, m."""
-        return float(self.r1_m[0, 2])
+        """The constant height of the robot plane: the median of the column's values, m (NaN if it has none)."""
+        z = self.r1_m[:, 2]
+        z = z[np.isfinite(z)]
+        return float(np.median(z)) if z.size else math.nan
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -262,29 +264,40 @@ def _is_number(text: str) -> bool:
     return True
 
 
-def _parse_value(path: Path, text: str, line: int, column: str) -> float:
-    """A finite float, or a TrialFormatError naming the row and column."""
+def _parse_value(path: Path, text: str, line: int, column: str, missing_ok: bool = False) -> float:
+    """A finite float, or a TrialFormatError naming the row and column; with ``missing_ok``, an empty or NaN
+    cell is NaN (a missing value, flagged frame by frame by the conditioning)."""
     if not text:
+        if missing_ok:
+            return math.nan
         raise TrialFormatError(path, "empty value", line, column)
     try:
         value = float(text)
     except ValueError:
         raise TrialFormatError(path, f"not a number: {text[:40]!r}", line, column) from None
     if math.isnan(value):
+        if missing_ok:
+            return math.nan
         raise TrialFormatError(path, "value is NaN", line, column)
     if math.isinf(value):
         raise TrialFormatError(path, "value is infinite", line, column)
     return value
 
 
-def read_trial(path: str | os.PathLike[str], digest: _Hash | None = None) -> Trial:
+def read_trial(
+    path: str | os.PathLike[str], digest: _Hash | None = None, r1z_tolerance_m: float | None = None
+) -> Trial:
     """Read a trial CSV (the README's "Inputs and outputs") and convert it to SI.
 
     Column order is free, extra columns are ignored, whitespace around names and values
     is tolerated. Any bad input raises :class:`~limbmodel.errors.TrialFormatError` naming
     the file, the row (file line number, header = 1) and the column: among them a file that is
     not a regular file (FIFO, device), larger than MAX_TRIAL_BYTES, and |theta11| beyond
-    THETA11_LIMIT_RAD. The file is streamed: memory grows by 88 bytes per row, not with its text.
+    THETA11_LIMIT_RAD, a column without a single value and, if ``r1z_tolerance_m`` is given, an r1z whose
+    spread exceeds it (:func:`check_r1z`; the analysis checks it anyway, with its own tolerance). An empty or
+    NaN cell of any other column than the time is a missing value: NaN in the arrays, flagged by the
+    conditioning (:mod:`limbmodel.signal`). The file is streamed: memory
+    grows by 88 bytes per row, not with its text.
 
     ``digest`` (a ``hashlib`` object, optional) is updated with the exact bytes read: after a
     successful read, the whole file as it was read (run.json records its SHA-256).
@@ -294,7 +307,10 @@ def read_trial(path: str | os.PathLike[str], digest: _Hash | None = None) -> Tri
         values, units = _read_values(path, _records(path, _text_lines(path, f, digest)))
     a = np.frombuffer(values, dtype=float).reshape(-1, len(TRIAL_QUANTITIES))
     a.setflags(write=False)
-    return Trial(path, a[:, 0], a[:, 1:4], a[:, 4], a[:, 5:8], a[:, 8:11], units=units)
+    trial = Trial(path, a[:, 0], a[:, 1:4], a[:, 4], a[:, 5:8], a[:, 8:11], units=units)
+    if r1z_tolerance_m is not None:
+        check_r1z(trial, r1z_tolerance_m)
+    return trial
 
 
 def _read_values(path: Path, lines: Iterator[tuple[int, list[str]]]) -> tuple[array, dict[str, str]]:
@@ -309,7 +325,6 @@ def _read_values(path: Path, lines: Iterator[tuple[int, list[str]]]) -> tuple[ar
     metres = [i for i, q in enumerate(TRIAL_QUANTITIES) if q.startswith("r1") and units[q] == "m"]
     fast = [(i, factor) for i, _, factor in columns.values()]
     values = array("d")
-    first_row: list[float] | None = None
     previous: list[float] = []
     for line, fields in lines:
         _check_comment(path, fields, line)
@@ -320,8 +335,11 @@ def _read_values(path: Path, lines: Iterator[tuple[int, list[str]]]) -> tuple[ar
             clean = all(map(math.isfinite, row))
         except ValueError:
             clean = False
-        if not clean:
-            row = [_parse_value(path, fields[i], line, name) * factor for i, name, factor in columns.values()]
+        if not clean:  # every column but the time may hold a missing value
+            row = [
+                _parse_value(path, fields[i], line, name, missing_ok=k > 0) * factor
+                for k, (i, name, factor) in enumerate(columns.values())
+            ]
         if abs(row[4]) > THETA11_LIMIT_RAD:
             message = f"|theta11| = {math.degrees(abs(row[4])):.6g} deg is beyond the 720 deg bound"
             if units["theta11"] == "rad":
@@ -335,14 +353,15 @@ def _read_values(path: Path, lines: Iterator[tuple[int, list[str]]]) -> tuple[ar
                     f"look like millimetres; did you mean {q}_mm?"
                 )
                 raise TrialFormatError(path, message, line, names[i])
-        if first_row is None:
-            first_row = row
-        else:
-            _check_row(path, row, previous, first_row, line, names)
+        if previous:
+            _check_time(path, row, previous, line, names)
         values.extend(row)
         previous = row
-    if first_row is None:
+    if not previous:
         raise TrialFormatError(path, "no data rows after the header")
+    a = np.frombuffer(values, dtype=float).reshape(-1, len(TRIAL_QUANTITIES))
+    for j in np.flatnonzero(np.isnan(a).all(axis=0)):
+        raise TrialFormatError(path, "every value of the column is missing", column=names[j])
     return values, units
 
 
@@ -360,43 +379,77 @@ def _records(path: Path, lines: Iterable[str]) -> Iterator[tuple[int, list[str]]
         raise TrialFormatError(path, f"malformed CSV: {e}", row=reader.line_num) from None
 
 
-def _check_row(
-    path: Path, row: list[float], previous: list[float], first: list[float], line: int, names: list[str]
-) -> None:
-    """Time strictly increases and r1z stays at its first value (rows in SI, TRIAL_QUANTITIES order)."""
-    t, r1z = row[0], row[3]
+def _check_time(path: Path, row: list[float], previous: list[float], line: int, names: list[str]) -> None:
+    """Time strictly increases (rows in SI, TRIAL_QUANTITIES order)."""
+    t = row[0]
     if not t > previous[0]:
         raise TrialFormatError(
             path, f"time {t!r} s does not increase (previous row: {previous[0]!r} s)", line, names[0]
         )
-    if abs(r1z - first[3]) > R1Z_TOLERANCE_M:
-        message = f"r1z must be constant over the trial: {r1z!r} m differs from the first row's {first[3]!r} m"
-        raise TrialFormatError(path, message, line, names[3])
+
+
+def check_r1z(trial: Trial, tolerance_m: float = DEFAULT_R1Z_TOLERANCE_M) -> tuple[float, float]:
+    """(r1z used, m: the median; its spread max − min, m) if the spread is within ``tolerance_m``.
+
+    Beyond it, a :class:`~limbmodel.errors.TrialFormatError` (a trial read from a file: naming the row of the
+    value farthest from the median) or an :class:`~limbmodel.errors.InvalidParameterError` (in memory), with
+    the spread in the column's own unit.
+    """
+    from limbmodel.errors import InvalidParameterError
+
+    z = np.asarray(trial.r1_m[:, 2], dtype=float)
+    finite = np.isfinite(z)
+    if not finite.any():
+        raise InvalidParameterError("r1z has no value: every sample is missing")
+    median = float(np.median(z[finite]))
+    spread = float(np.ptp(z[finite]))
+    if not spread <= tolerance_m:
+        unit = trial.units.get("r1z", "m")
+        scale = 1e3 if unit == "mm" else 1.0
+        worst = int(np.nanargmax(np.abs(z - median)))
+        message = (
+            f"r1z, a constant of the set-up, varies by {spread * scale:.6g} {unit} over the trial (from "
+            f"{np.nanmin(z) * scale:.6g} to {np.nanmax(z) * scale:.6g} {unit}), beyond the tolerance of "
+            f"{tolerance_m * scale:.6g} {unit}; raise it with --r1z-tolerance-mm (r1z_tolerance_m) if that is jitter"
+        )
+        if trial.path is not None:
+            raise TrialFormatError(trial.path, message, column=f"r1z_{unit}")
+        raise InvalidParameterError(message + f" (frame {worst}, counted from 0, is the farthest from the median)")
+    return median, spread
 
 
 METRES_UNDER_MM = 5e-3
 """Wrist coordinates all within this (m) of the shoulder under ``_mm`` names look like metres: no arm folds so far."""
 
+WRIST_MOVES_M = 0.02
+"""A wrist path longer than this (m, tens of millimetres) with θ11 all within ±2π under ``_deg`` makes θ11 look
+like radians: a real forearm turns by degrees as the wrist moves."""
+
 
 def unit_hints(trial: Trial) -> list[str]:
-    """Likely unit mistakes in a trial whose displacement mostly failed (values plausible in another unit).
+    """Likely unit mistakes in a trial that still solves (values plausible in another unit), naming the column.
 
     The unambiguous cases (``_m`` values beyond :data:`R1_LIMIT_M`, ``_rad`` values beyond
-    :data:`THETA11_LIMIT_RAD`) are already refused by :func:`read_trial`; these are the ones that only the
-    failing frames make suspicious: r1x, r1y under ``_mm`` all within :data:`METRES_UNDER_MM` of the shoulder
-    (metres), theta11 under ``_rad`` beyond 2π (degrees), theta11 under ``_deg`` all within ±2π deg (radians).
+    :data:`THETA11_LIMIT_RAD`) are already refused by :func:`read_trial`. Hinted, whatever the frames' status:
+    r1x, r1y under ``_mm`` all within :data:`METRES_UNDER_MM` of the shoulder (metres); theta11 under ``_rad``
+    beyond 2π (degrees); theta11 under ``_deg`` all within ±2π deg while the wrist moves by more than
+    :data:`WRIST_MOVES_M` (radians). Missing values (NaN) are ignored.
     """
-    hints = []
+    hints: list[str] = []
     u = trial.units
-    if not u or not len(trial):
+    r1 = trial.r1_m[:, :2]
+    th = np.abs(trial.theta11_rad)
+    if not u or not np.isfinite(r1).any() or not np.isfinite(th).any():
         return hints
-    r_mm = float(np.abs(trial.r1_m[:, :2]).max()) * 1e3
+    r_mm = float(np.nanmax(np.abs(r1))) * 1e3
     if u.get("r1x") == "mm" and u.get("r1y") == "mm" and r_mm < METRES_UNDER_MM * 1e3:
         hints.append(f"r1x_mm, r1y_mm values look like metres (all within {r_mm:.3g} mm); did you mean r1x_m, r1y_m?")
-    th = float(np.abs(trial.theta11_rad).max())
-    if u.get("theta11") == "rad" and th > 2.0 * math.pi:
-        hints.append(f"theta11_rad values look like degrees (up to {th:.4g}); did you mean theta11_deg?")
-    if u.get("theta11") == "deg" and math.degrees(th) <= 2.0 * math.pi:
-        hints.append(f"theta11_deg values look like radians (all within {math.degrees(th):.3g}); did you mean "
-                     "theta11_rad?")  # fmt: skip
+    th_max = float(np.nanmax(th))
+    if u.get("theta11") == "rad" and th_max > 2.0 * math.pi:
+        hints.append(f"theta11_rad values look like degrees (up to {th_max:.4g}); did you mean theta11_deg?")
+    finite = np.isfinite(r1).all(axis=1)
+    path_m = float(np.linalg.norm(np.ptp(r1[finite], axis=0))) if finite.any() else 0.0
+    if u.get("theta11") == "deg" and math.degrees(th_max) <= 2.0 * math.pi and path_m > WRIST_MOVES_M:
+        hints.append(f"theta11_deg values look like radians (all within {math.degrees(th_max):.3g} while the wrist "
+                     f"moves by {path_m * 1e3:.0f} mm); did you mean theta11_rad?")  # fmt: skip
     return hints

@@ -10,23 +10,13 @@ would extrapolate that cubic beyond the trial, but it is only evaluated at the
 samples.) The spline handles non-uniform sampling.
 
 **Optional low-pass filter** (``lowpass_hz``, off by default), applied to the inputs
-before the spline, for the rates only: the motion's q is not re-solved (filter the
-trial before :func:`~limbmodel.physics.kinematics.solve_displacement` to analyse
-filtered positions). It is a 2nd-order digital Butterworth run forwards and backwards
-(``scipy.signal.filtfilt``): a **4th-order zero-lag** filter whose magnitude is the
-square of the single pass, ``G(f) = 1 / (1 + (tan(π f/fs) / tan(π f_d/fs))^4)``, with
-no phase shift. The design frequency ``f_d`` is corrected (Winter's correction for a
-two-pass filter, done exactly in the digital domain) so that **``lowpass_hz`` is the
--3 dB frequency of the combined filter**: G(lowpass_hz) = 1/√2. Valid cut-offs are
-0 < lowpass_hz < fs/2. At the ends of a trial the signal is padded by odd reflection
-about the end sample (``filtfilt(padtype='odd')``: the padding keeps the end value and
-slope, and flips the curvature) and the filter starts from its steady state for the
-first padded value. The padding is as long as the filter's start-up transient takes to
-decay 10⁶-fold (from its poles; 42 samples at 6 Hz and 100 Hz, see
-:func:`lowpass_padding`) rather than filtfilt's default 9 samples, which on the demo
-trial leaves start-up transients of ~1 rad/s² in the end accelerations; what remains at
-the ends (~1e-2 rad/s² there) comes from the flipped curvature. A run must be longer
-than the padding. The filter needs uniform sampling and refuses otherwise.
+before the spline, for the rates only: the motion's q is not re-solved. This is for a motion
+solved from unfiltered inputs; :func:`limbmodel.pipeline.analyze` filters the trial itself
+before the displacement (:mod:`limbmodel.signal`), and then takes the rates from those filtered
+inputs without filtering again. The filter is :func:`limbmodel.signal.filters.lowpass`: a
+4th-order zero-lag Butterworth, -3 dB at ``lowpass_hz``, with odd end padding as long as its
+start-up transient takes to decay 10⁶-fold (42 samples at 6 Hz and 100 Hz); a run must be longer
+than the padding. It needs uniform sampling and refuses otherwise.
 
 **Closed-loop rates.** With the relative-twist Jacobian J (12, nv) of both loops
 (:meth:`~limbmodel.physics.closure.ClosureEvaluator.twist_jacobian_at`), the velocity
@@ -58,105 +48,11 @@ from limbmodel.model.limb import LimbModel
 from limbmodel.names import COORDINATES
 from limbmodel.physics.kinematics import Motion
 from limbmodel.physics.results import FrameSeries
+from limbmodel.signal.filters import lowpass, lowpass_padding, sampling_frequency, validate_cutoff
 from limbmodel.status import Status, status_counts
 
 MIN_SPLINE_FRAMES = 4
 """Fewest consecutive samples the not-a-knot spline is fitted to (with 4 it is one cubic)."""
-
-BUTTERWORTH_PASS_ORDER = 2
-"""Order of each pass of the low-pass filter; forwards and backwards make 4th order, zero lag."""
-
-TRANSIENT_DECAY = 1e-6
-"""The low-pass padding lasts until the filter's start-up transient has decayed to this fraction."""
-
-UNIFORM_SAMPLING_RTOL = 1e-4
-"""Largest deviation of a time step from the median step, relative to it, that counts as uniform."""
-
-_WINTER_CORRECTION = (2.0**0.5 - 1.0) ** (1.0 / (2 * BUTTERWORTH_PASS_ORDER))
-"""Two passes of a Butterworth of order n are -3 dB where tan(π f/fs) = this × tan(π f_d/fs)."""
-
-
-def sampling_frequency(t_s: np.ndarray) -> float:
-    """Sampling frequency (Hz) of uniformly sampled times; InvalidParameterError if they are not uniform."""
-    t = np.asarray(t_s, dtype=float)
-    if t.ndim != 1 or t.size < 2:
-        raise InvalidParameterError(f"a sampling frequency needs at least 2 sample times, got {t.size}")
-    dt = np.diff(t)
-    step = float(np.median(dt))
-    if not step > 0:
-        raise InvalidParameterError("sample times must increase")
-    worst = int(np.argmax(np.abs(dt - step)))
-    if abs(dt[worst] - step) > UNIFORM_SAMPLING_RTOL * step:
-        raise InvalidParameterError(
-            f"the low-pass filter needs uniform sampling, but the step from t = {t[worst]:.9g} s to "
-            f"{t[worst + 1]:.9g} s is {dt[worst]:.9g} s against a median step of {step:.9g} s; "
-            "resample the trial uniformly or leave the filter off (the spline alone handles uneven sampling)"
-        )
-    return 1.0 / step
-
-
-def validate_cutoff(lowpass_hz: float, fs_hz: float) -> float:
-    """``lowpass_hz`` as a float if 0 < lowpass_hz < fs/2 (Nyquist), else InvalidParameterError.
-
-    fs is known to :data:`UNIFORM_SAMPLING_RTOL`, so a cut-off that close to Nyquist is refused too.
-    """
-    nyquist = 0.5 * fs_hz
-    try:
-        cutoff = float(lowpass_hz)
-    except (TypeError, ValueError):
-        cutoff = float("nan")
-    if not (0.0 < cutoff < nyquist * (1.0 - UNIFORM_SAMPLING_RTOL)):
-        raise InvalidParameterError(
-            f"lowpass_hz must be a number of Hz > 0 and below the Nyquist frequency: 0 < lowpass_hz < "
-            f"{nyquist:g} Hz for this trial sampled at {fs_hz:g} Hz; got {lowpass_hz!r}"
-        )
-    return cutoff
-
-
-def lowpass_design_hz(lowpass_hz: float, fs_hz: float) -> float:
-    """Design frequency (Hz) of each Butterworth pass so that both passes are -3 dB at ``lowpass_hz``."""
-    warped = np.tan(np.pi * lowpass_hz / fs_hz) / _WINTER_CORRECTION
-    return float(fs_hz / np.pi * np.arctan(warped))
-
-
-def lowpass_gain(f_hz: np.ndarray, lowpass_hz: float, fs_hz: float) -> np.ndarray:
-    """Amplitude gain of :func:`lowpass` at frequencies ``f_hz`` (1 at 0 Hz, 1/√2 at the cut-off)."""
-    design = lowpass_design_hz(lowpass_hz, fs_hz)
-    ratio = np.tan(np.pi * np.asarray(f_hz, float) / fs_hz) / np.tan(np.pi * design / fs_hz)
-    return 1.0 / (1.0 + ratio ** (2 * BUTTERWORTH_PASS_ORDER))
-
-
-def _lowpass_design(lowpass_hz: float, fs_hz: float) -> tuple[np.ndarray, np.ndarray, int]:
-    """Butterworth coefficients (b, a) of one pass and the padding (samples) for a cut-off."""
-    from scipy.signal import butter  # scipy.signal and scipy.interpolate load on first use: they are slow
-
-    b, a = butter(BUTTERWORTH_PASS_ORDER, lowpass_design_hz(lowpass_hz, fs_hz), fs=fs_hz)
-    slowest_pole = float(np.abs(np.roots(a)).max())
-    return b, a, int(np.ceil(np.log(TRANSIENT_DECAY) / np.log(slowest_pole)))
-
-
-def lowpass_padding(lowpass_hz: float, fs_hz: float) -> int:
-    """Samples each end is padded with: the filter's transient decays 10⁶-fold over them (42 at 6 Hz, 100 Hz)."""
-    return _lowpass_design(validate_cutoff(lowpass_hz, fs_hz), fs_hz)[2]
-
-
-def lowpass(t_s: np.ndarray, x: np.ndarray, lowpass_hz: float) -> np.ndarray:
-    """4th-order zero-lag Butterworth low-pass of ``x`` (N, ...) along time, -3 dB at ``lowpass_hz``.
-
-    See the module docstring for the filter, its cut-off convention and what it does at the ends.
-    Needs uniform sampling and more samples than :func:`lowpass_padding`.
-    """
-    x = np.asarray(x, dtype=float)
-    fs = sampling_frequency(t_s)
-    b, a, padding = _lowpass_design(validate_cutoff(lowpass_hz, fs), fs)
-    if x.shape[0] <= padding:
-        raise InvalidParameterError(
-            f"the low-pass filter at {lowpass_hz:g} Hz needs at least {padding + 1} consecutive samples at "
-            f"{fs:g} Hz (it pads {padding} on each end); got {x.shape[0]}"
-        )
-    from scipy.signal import filtfilt
-
-    return filtfilt(b, a, x, axis=0, padtype="odd", padlen=padding)
 
 
 def input_rates(t_s: np.ndarray, x: np.ndarray, lowpass_hz: float | None = None) -> tuple[np.ndarray, np.ndarray]:
