@@ -528,7 +528,7 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard, comman
     from limbmodel.io.trial import unit_hints
     from limbmodel.signal.hints import rates_noise_hint
 
-    hints = unit_hints(trial)  # whatever the frames' status
+    hints = unit_hints(trial, most_failed=2 * int((~result.motion.ok).sum()) > len(result.motion))
     if args.dynamics and args.lowpass_hz is None:  # differentiating noise is never silent
         hints += rates_noise_hint(result)
     for hint in hints:

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import limbmodel
@@ -298,14 +298,12 @@ BAD_FILES = [
         _renamed("theta11_deg", "theta11_grad"),
         ("column 'theta11_grad'", "theta11_deg", "theta11_rad"),
     ),
-    Case("nan_value", _mutated("nan.csv", _set(3, "r1y_mm", "nan")), ("nan.csv", "row 5", "column 'r1y_mm'", "NaN")),
     Case(
         "non_numeric_value",
         _mutated("text.csv", _set(3, "Fdz_N", "ten")),
         ("text.csv", "row 5", "column 'Fdz_N'", "not a number", "'ten'"),
     ),
     Case("infinite_value", _mutated("inf.csv", _set(0, "Tdx_Nm", "-inf")), ("row 2", "column 'Tdx_Nm'", "infinite")),
-    Case("empty_value", _mutated("hole.csv", _set(7, "theta11_deg", "")), ("row 9", "column 'theta11_deg'", "empty")),
     Case(
         "time_not_increasing",
         _mutated("time.csv", _non_increasing),
@@ -315,11 +313,6 @@ BAD_FILES = [
         "time_repeated",
         _mutated("same.csv", lambda d: d[1].__setitem__(COL["t_s"], d[0][COL["t_s"]])),
         ("row 3", "column 't_s'", "does not increase"),
-    ),
-    Case(
-        "r1z_not_constant",
-        _mutated("r1z.csv", _set(7, "r1z_mm", "1.0")),
-        ("r1z.csv", "row 9", "column 'r1z_mm'", "constant"),
     ),
     Case("ragged_row", _mutated("ragged.csv", _ragged), ("ragged.csv", "row 4", "fields")),
     Case("trial_is_a_directory", _directory_trial, ("adir.csv", "directory")),
@@ -866,7 +859,7 @@ def test_console_script_exit_codes(tmp_path: Path) -> None:
     far_rows[4][COL["r1x_mm"]] = "2000"
     far = write_trial(tmp_path / "far.csv", far_rows)
     bad_rows = rows(10)
-    bad_rows[6][COL["Fdy_N"]] = "NaN"
+    bad_rows[6][COL["Fdy_N"]] = "abc"  # (a NaN is a missing value: that frame's status)
     bad = write_trial(tmp_path / "bad.csv", bad_rows)
 
     def sh(*argv) -> subprocess.CompletedProcess:
@@ -882,7 +875,7 @@ def test_console_script_exit_codes(tmp_path: Path) -> None:
     p = sh("analyze", bad, "--out", tmp_path / "o2")
     assert p.returncode == 2
     assert p.stdout == ""
-    assert p.stderr.strip() == f"limbmodel: error: {bad}, row 8, column 'Fdy_N': value is NaN"
+    assert p.stderr.strip() == f"limbmodel: error: {bad}, row 8, column 'Fdy_N': not a number: 'abc'"
     assert not (tmp_path / "o2").exists()
     p = sh("analyze", good, "--out", tmp_path / "o3", "--weights", "1,2")
     assert p.returncode == 2 and not (tmp_path / "o3").exists()
@@ -997,6 +990,7 @@ def _is_number(text: str) -> bool:
 )
 def test_any_non_numeric_cell_is_named(row: int, column: str, text: str, capsys) -> None:
     """Whatever non-numeric text lands in a cell: exit 2, one line naming file, row and column."""
+    assume(COL[column] == 0 or text.strip() != "")  # an empty cell elsewhere than t_s is a missing value
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         data = rows(4)

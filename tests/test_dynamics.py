@@ -248,7 +248,7 @@ def test_damping_leaves_the_multi_actuator_analysis_alone(brisk, brisk_damped):
     assert np.nanmax(np.abs(brisk.three[1.0].efforts - brisk_damped.three[1.0].efforts)) > 1e-3
 
 
-@pytest.mark.parametrize("options", [{"damping": {"theta4": 0.02}}, {"lowpass_hz": 6.0}])
+@pytest.mark.parametrize("options", [{"damping": {"theta4": 0.02}}])  # a low-pass applies to statics too
 def test_dynamics_options_without_dynamics_are_refused(trial, options):
     with pytest.raises(InvalidParameterError, match="dynamics"):
         analyze(trial, **options)
@@ -470,7 +470,6 @@ def test_cli_dynamics_with_plots_writes_the_comparison(small_trial, tmp_path, ca
     ("options", "needles"),
     [
         (["--damping", "theta4=0.02"], ("damping", "--dynamics")),
-        (["--lowpass-hz", "6"], ("low-pass", "--dynamics")),
         (["--dynamics", "--damping", "theta99=1"], ("theta99", "theta4")),
         (["--dynamics", "--damping", "theta4=-1"], ("theta4", ">= 0")),
         (["--dynamics", "--lowpass-hz", "60"], ("lowpass_hz", "Nyquist")),

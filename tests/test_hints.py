@@ -108,7 +108,9 @@ def test_unit_hints_cover_radians_and_degrees_mixups():
     degrees = Trial(**as_np, theta11_rad=np.full(n, 8.0), units={**units, "theta11": "rad"})
     assert unit_hints(degrees) == ["theta11_rad values look like degrees (up to 8); did you mean theta11_deg?"]
     radians = Trial(**as_np, theta11_rad=np.full(n, math.radians(-1.6)), units={**units, "theta11": "deg"})
-    assert unit_hints(radians) == ["theta11_deg values look like radians (all within 1.6); did you mean theta11_rad?"]
+    assert unit_hints(radians, most_failed=True) == [
+        "theta11_deg values look like radians (all within 1.6); did you mean theta11_rad?"
+    ]  # the wrist does not move: hinted only when most frames fail
     fine = Trial(**as_np, theta11_rad=np.full(n, -1.6), units={**units, "theta11": "deg"})
     assert unit_hints(fine) == []
     assert unit_hints(Trial(**as_np, theta11_rad=np.full(n, 8.0))) == []  # no file units: no hint

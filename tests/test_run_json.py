@@ -57,7 +57,7 @@ def test_analyze_writes_run_json_matching_trial_options_and_csvs(tmp_path: Path,
         r[COL["r1x_mm"]] = "900"
     trial = write_trial(tmp_path / "trial.csv", data)
     out = tmp_path / "out"
-    argv = ["analyze", trial, "--out", out, "--quiet"]
+    argv = ["analyze", trial, "--out", out, "--quiet", "--spikes", "off"]  # on, they would be input_spike
     before = datetime.now(timezone.utc).replace(microsecond=0)
     t0 = time.perf_counter()
     assert run(argv, capsys).code == 1

@@ -64,10 +64,10 @@ def assert_valid_trial(t: Trial) -> None:
     assert t.t_s.shape == (n,) and t.theta11_rad.shape == (n,)
     assert t.r1_m.shape == t.Fd_N.shape == t.Td7_Nm.shape == (n, 3)
     assert t.inputs.shape == (n, 3)
-    for a in (t.t_s, t.r1_m, t.theta11_rad, t.Fd_N, t.Td7_Nm):
-        assert np.all(np.isfinite(a))
+    assert np.all(np.isfinite(t.t_s))
+    for a in (t.r1_m, t.theta11_rad, t.Fd_N, t.Td7_Nm):  # NaN: a missing value, flagged by the conditioning
+        assert not np.any(np.isinf(a))
     assert np.all(np.diff(t.t_s) > 0)
-    assert np.all(np.abs(t.r1_m[:, 2] - t.r1z_m) <= 1e-9)
 
 
 # --- reading the demo trial -------------------------------------------------------------------------
@@ -201,14 +201,12 @@ BAD_FILES = {
     "too_few_fields": (good_text(rows=[ROWS[0], ROWS[1].rsplit(",", 1)[0], ROWS[2]]), 3, None, ["10 fields", "11"]),
     "too_many_fields": (good_text(rows=[ROWS[0], ROWS[1], ROWS[2] + ",7"]), 4, None, ["12 fields"]),
     "non_numeric": (replace_field(1, "Fdy_N", "abc"), 3, "Fdy_N", ["not a number", "abc"]),
-    "empty_value": (replace_field(2, "r1y_mm", "  "), 4, "r1y_mm", ["empty value"]),
-    "nan": (replace_field(0, "theta11_deg", "NaN"), 2, "theta11_deg", ["NaN"]),
-    "nan_lower": (replace_field(1, "Tdx_Nm", " nan "), 3, "Tdx_Nm", ["NaN"]),
+    "empty_time": (replace_field(2, "t_s", "  "), 4, "t_s", ["empty value"]),  # elsewhere: a missing value
+    "nan_time": (replace_field(1, "t_s", " nan "), 3, "t_s", ["NaN"]),
     "infinite": (replace_field(2, "Fdz_N", "-inf"), 4, "Fdz_N", ["infinite"]),
     "overflow": (replace_field(1, "t_s", "1e999"), 3, "t_s", ["infinite"]),
     "time_equal": (replace_field(1, "t_s", "0.00"), 3, "t_s", ["does not increase"]),
     "time_decreasing": (replace_field(2, "t_s", "0.005"), 4, "t_s", ["does not increase"]),
-    "r1z_varies": (replace_field(2, "r1z_mm", "5.001"), 4, "r1z_mm", ["r1z", "constant"]),
     "huge_field": (good_text(rows=[ROWS[0], ROWS[1] + "," + "9" * 200_000]), 3, None, ["malformed CSV"]),
     "unterminated_quote": (good_text(rows=[ROWS[0], '0.01,"279.2', ROWS[2]]), 3, None, ["2 fields"]),
 }

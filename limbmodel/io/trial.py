@@ -426,14 +426,15 @@ WRIST_MOVES_M = 0.02
 like radians: a real forearm turns by degrees as the wrist moves."""
 
 
-def unit_hints(trial: Trial) -> list[str]:
+def unit_hints(trial: Trial, most_failed: bool = False) -> list[str]:
     """Likely unit mistakes in a trial that still solves (values plausible in another unit), naming the column.
 
     The unambiguous cases (``_m`` values beyond :data:`R1_LIMIT_M`, ``_rad`` values beyond
     :data:`THETA11_LIMIT_RAD`) are already refused by :func:`read_trial`. Hinted, whatever the frames' status:
     r1x, r1y under ``_mm`` all within :data:`METRES_UNDER_MM` of the shoulder (metres); theta11 under ``_rad``
     beyond 2π (degrees); theta11 under ``_deg`` all within ±2π deg while the wrist moves by more than
-    :data:`WRIST_MOVES_M` (radians). Missing values (NaN) are ignored.
+    :data:`WRIST_MOVES_M`, or with a still wrist when ``most_failed`` (most frames' displacement failed):
+    radians. Missing values (NaN) are ignored.
     """
     hints: list[str] = []
     u = trial.units
@@ -449,7 +450,8 @@ def unit_hints(trial: Trial) -> list[str]:
         hints.append(f"theta11_rad values look like degrees (up to {th_max:.4g}); did you mean theta11_deg?")
     finite = np.isfinite(r1).all(axis=1)
     path_m = float(np.linalg.norm(np.ptp(r1[finite], axis=0))) if finite.any() else 0.0
-    if u.get("theta11") == "deg" and math.degrees(th_max) <= 2.0 * math.pi and path_m > WRIST_MOVES_M:
-        hints.append(f"theta11_deg values look like radians (all within {math.degrees(th_max):.3g} while the wrist "
-                     f"moves by {path_m * 1e3:.0f} mm); did you mean theta11_rad?")  # fmt: skip
+    if u.get("theta11") == "deg" and math.degrees(th_max) <= 2.0 * math.pi and (path_m > WRIST_MOVES_M or most_failed):
+        moving = f" while the wrist moves by {path_m * 1e3:.0f} mm" if path_m > WRIST_MOVES_M else ""
+        hints.append(f"theta11_deg values look like radians (all within {math.degrees(th_max):.3g}{moving}); did you "
+                     "mean theta11_rad?")  # fmt: skip
     return hints

@@ -288,18 +288,23 @@ def _resolve_cutoff(
     if option is None:
         return None
     if option != "auto":
-        return validate_cutoff(float(option), fs, f"{name} (--{name.replace('_', '-')})")
-    found = []
+        return validate_cutoff(float(option), fs, name, "--" + name.replace("_", "-"))
+    varying = []
     for c in channels:
         j = CHANNELS.index(c)
         good = ~flagged[:, j]
-        if np.ptp(x[good, j]) == 0:  # a constant channel carries nothing to choose a cut-off by
-            continue
-        bridged = _bridge(t, x[:, j], good, _runs(~good))
-        longest = max(_runs(np.isfinite(bridged)), key=lambda r: r[1] - r[0])
-        residual[c] = residual_cutoff(bridged[longest[0] : longest[1]], fs)
-        found.append(residual[c])
-    return max(found) if found else None
+        if np.ptp(x[good, j]) > 0:  # a constant channel carries nothing to choose a cut-off by
+            varying.append(j)
+    if not varying:
+        return None
+    n = len(t)
+    bridged = np.column_stack(
+        [_bridge(t, x[:, j], ~flagged[:, j], _interior(_runs(flagged[:, j]), n, n)) for j in varying]
+    )
+    start, stop = max(_runs(np.isfinite(bridged).all(axis=1)), key=lambda r: r[1] - r[0])
+    found = residual_cutoff(bridged[start:stop], fs)
+    residual.update({CHANNELS[j]: float(f) for j, f in zip(varying, found, strict=True)})
+    return float(found.max())
 
 
 def _filtered(t: np.ndarray, x: np.ndarray, flagged: np.ndarray, cutoff_hz: float, fs: float) -> np.ndarray:

@@ -67,8 +67,9 @@ def sampling_frequency(t_s: np.ndarray) -> float:
     return 1.0 / step
 
 
-def validate_cutoff(lowpass_hz: float, fs_hz: float, what: str = "lowpass_hz (--lowpass-hz)") -> float:
-    """``lowpass_hz`` as a float if 0 < lowpass_hz < fs/2 (Nyquist), else InvalidParameterError naming ``what``."""
+def validate_cutoff(lowpass_hz: float, fs_hz: float, what: str = "lowpass_hz", flag: str | None = None) -> float:
+    """``lowpass_hz`` as a float if 0 < lowpass_hz < fs/2 (Nyquist), else InvalidParameterError naming ``what``
+    (and the command line's ``flag``, if given)."""
     nyquist = 0.5 * fs_hz
     try:
         cutoff = float(lowpass_hz)
@@ -76,8 +77,9 @@ def validate_cutoff(lowpass_hz: float, fs_hz: float, what: str = "lowpass_hz (--
         cutoff = float("nan")
     if not (0.0 < cutoff < nyquist * (1.0 - NYQUIST_RTOL)):
         raise InvalidParameterError(
-            f"the low-pass cut-off {what} must be a number of Hz > 0 and below the Nyquist frequency: "
-            f"0 < cut-off < {nyquist:g} Hz for this trial sampled at {fs_hz:g} Hz; got {lowpass_hz!r}"
+            f"the low-pass cut-off must be a number of Hz > 0 and below the Nyquist frequency: "
+            f"0 < {what} < {nyquist:g} Hz for this trial sampled at {fs_hz:g} Hz; got {lowpass_hz!r}"
+            + ("" if flag is None else f" ({flag} on the command line)")
         )
     return cutoff
 
@@ -138,27 +140,30 @@ def lowpass(t_s: np.ndarray, x: np.ndarray, lowpass_hz: float) -> np.ndarray:
 
 
 def residual_curve(x: np.ndarray, fs_hz: float) -> tuple[np.ndarray, np.ndarray]:
-    """(candidate cut-offs f, Hz; RMS residual R(f) between ``x`` (N,) and ``x`` filtered at f), for
-    :data:`RESIDUAL_CANDIDATES` values of f from 0.005 fs to 0.45 fs."""
+    """(candidate cut-offs f (F,), Hz; RMS residuals R(f) (F, ...) between ``x`` (N, ...) and ``x`` filtered at
+    f, per column), for :data:`RESIDUAL_CANDIDATES` values of f from 0.005 fs to 0.45 fs."""
     x = np.asarray(x, dtype=float)
-    cutoffs = np.linspace(0.005 * fs_hz, 0.45 * fs_hz, RESIDUAL_CANDIDATES)
-    residuals = np.empty(cutoffs.size)
+    cutoffs = np.round(np.linspace(0.005 * fs_hz, 0.45 * fs_hz, RESIDUAL_CANDIDATES), 9)
+    residuals = np.empty((cutoffs.size, *x.shape[1:]))
     for i, f in enumerate(cutoffs):
         sos, padding = lowpass_design(float(f), fs_hz)
-        residuals[i] = np.sqrt(np.mean((x - filter_sos(sos, padding, x)) ** 2))
+        residuals[i] = np.sqrt(np.mean((x - filter_sos(sos, padding, x)) ** 2, axis=0))
     return cutoffs, residuals
 
 
-def residual_cutoff(x: np.ndarray, fs_hz: float) -> float:
-    """Winter's residual-analysis cut-off (Hz) of one signal (N,), uniformly sampled at ``fs_hz``.
+def residual_cutoff(x: np.ndarray, fs_hz: float) -> np.ndarray:
+    """Winter's residual-analysis cut-off (Hz) of each column of ``x`` (N, ...), uniformly sampled at ``fs_hz``.
 
     See the module docstring. A signal without noise (its residual line meets the axis at or below
     zero) gets the highest candidate cut-off, 0.45 fs.
     """
     cutoffs, residuals = residual_curve(x, fs_hz)
+    flat = residuals.reshape(cutoffs.size, -1)
     tail = cutoffs >= 0.25 * fs_hz
-    slope, intercept = np.polyfit(cutoffs[tail], residuals[tail], 1)
-    below = np.flatnonzero(residuals <= intercept)
-    if intercept <= 0 or below.size == 0:
-        return float(cutoffs[-1])
-    return float(cutoffs[below[0]])
+    slope, intercept = np.polyfit(cutoffs[tail], flat[tail], 1)
+    chosen = np.full(flat.shape[1], cutoffs[-1])
+    for j in range(flat.shape[1]):
+        below = np.flatnonzero(flat[:, j] <= intercept[j])
+        if intercept[j] > 0 and below.size:
+            chosen[j] = cutoffs[below[0]]
+    return chosen.reshape(residuals.shape[1:])

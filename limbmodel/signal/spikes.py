@@ -1,24 +1,34 @@
-"""Spike detection: a Hampel test on each input and load channel.
+"""Spike detection: a Hampel test on each input and load channel, along the neighbourhood's trend.
 
-A sample is a spike when it departs from the median of its neighbourhood (the ``2·HALF_WINDOW + 1``
-samples centred on it; at the ends of a run, the first or last full window) by more than
-``threshold × scale``. The scale is the larger of
+The neighbourhood of a sample is the ``2·HALF_WINDOW + 1`` samples centred on it (at the first and last
+``HALF_WINDOW`` samples, the first or last full window). The sample is a spike when, in either of two versions
+of its neighbourhood ``y``, it departs from the median of ``y`` by more than
+``threshold × scale × (1 + |offset| / 2)``: ``y`` is the window as it is (Hampel's test), or the window less its
+trend, ``y[j] = x[j] − s·(j − i)`` with ``s`` the slope between the medians of the window's two halves (so that
+a sample on a fast movement is compared with the movement's line, not with values it has passed; the slope's
+own error makes this version the weaker one where noise dominates, hence both). ``offset`` is how far the
+sample is from the window's centre (0 but at the ends, where the trend is extrapolated). The scale is the
+larger of
 
-* the neighbourhood's own spread, 1.4826 × its median absolute deviation (the Hampel filter's MAD
-  scale, which is the standard deviation for Gaussian noise): on a clean movement it is of the order
-  of the samples' step, so a smooth signal never departs by more than about 1.4 of it (at a turning point);
-* the channel's white-noise level, estimated from the whole channel as 1.4826 × the MAD of its
-  4th differences over √70 (a 4th difference of white noise has variance 70 σ²; one of a smooth
-  movement sampled at ≥ 50 Hz is negligible beside it): this keeps an 11-sample window whose MAD
-  happens to be small from flagging noise;
-* the data's resolution: the smallest step between successive distinct values that occurs at least
-  3 times (a channel written with few decimals moves by whole steps, and a constant stretch has a MAD
-  of 0; a lone spike's two steps are not a resolution).
+* the neighbourhood's spread, 1.4826 × the MAD of ``y`` (Hampel's scale: the standard deviation for Gaussian
+  noise). A clean movement departs from its median by about 2 of it at most (a sharp turn, where the velocity
+  reverses from one sample to the next; a smooth turning point, less than 1);
+* the channel's white-noise level, estimated from the whole channel as 1.4826 × the MAD of its 4th differences
+  over √70 (a 4th difference of white noise has variance 70 σ²; one of a smooth movement sampled at ≥ 50 Hz is
+  negligible beside it): this keeps a window whose spread happens to be small from flagging noise;
+* the data's resolution: the smallest step between successive distinct values that occurs at least 3 times (a
+  channel written with few decimals moves by whole steps, and a constant stretch has a MAD of 0; a lone spike's
+  two steps are not a resolution).
 
-The default threshold, :data:`DEFAULT_SPIKE_THRESHOLD` = 6, makes a flag from Gaussian noise alone a
-one-in-10⁸ event per sample, while any departure beyond 6 noise levels (e.g. 2 mm on an r1 channel
-with 0.3 mm of noise) is caught. Up to ``HALF_WINDOW`` successive spikes in one window are still
-caught: the median ignores them.
+Two kinds of samples are not spikes without computing more: one whose neighbourhood is monotone (a spike
+breaks the monotony, unless it is smaller than the movement's steps), and one with at least
+``HALF_WINDOW + 1`` samples of its neighbourhood within ``threshold`` × the channel's floor (noise level,
+resolution) of it. This makes the test O(n): the medians are computed only for the few other samples.
+
+The default threshold, :data:`DEFAULT_SPIKE_THRESHOLD` = 6, puts a flag from Gaussian noise alone beyond
+6 noise levels, a one-in-10⁸ event per sample, while any departure beyond 6 noise levels from the movement's
+line (e.g. 2 mm on an r1 channel with 0.3 mm of noise) is caught. Up to ``HALF_WINDOW`` successive spikes in
+one window are still caught: the medians ignore them.
 """
 
 from __future__ import annotations
@@ -32,7 +42,7 @@ HALF_WINDOW = 5
 
 
 MAD_TO_SIGMA = 1.4826
-"""Standard deviation of Gaussian noise per unit of its median absolute deviation."""
+"""Standard deviation of Gaussian noise per unit of its median absolute deviation (for the noise level)."""
 
 _DIFF4_NOISE = np.sqrt(70.0)
 """Standard deviation of the 4th difference of unit white noise."""
@@ -61,16 +71,9 @@ def resolution(x: np.ndarray) -> float:
 
 
 def hampel(x: np.ndarray, threshold: float = DEFAULT_SPIKE_THRESHOLD) -> np.ndarray:
-    """Spike flags (n, c) of the samples ``x`` (n, c), one column per channel, tested column by column.
-
-    Every value must be finite. A signal shorter than the window (11 samples) is not tested.
-
-    The window's median and MAD are computed only for the samples that can be flagged, found in O(n): a
-    monotone window's median is its middle sample (the tested one, inside the signal), and a sample with at
-    least ``HALF_WINDOW + 1`` of its window within d of it is within d of the median (the median is the
-    (HALF_WINDOW + 1)-th order statistic), d being ``threshold`` × the channel's floor (noise level,
-    resolution), below which nothing is flagged. NumPy alone, a few µs a frame for the 9 channels.
-    """
+    """Spike flags (n, c) of the samples ``x`` (n, c), one column per channel, tested column by column
+    (module docstring). Every value must be finite. A signal shorter than the window (11 samples) is not
+    tested. NumPy alone, a few µs a frame for the 9 channels of a trial."""
     x = np.asarray(x, dtype=float)
     if x.ndim == 1:
         x = x[:, None]
@@ -96,12 +99,18 @@ def hampel(x: np.ndarray, threshold: float = DEFAULT_SPIKE_THRESHOLD) -> np.ndar
     candidate = np.ones(x.shape, dtype=bool)  # the first and last h samples: always tested in full
     candidate[inner] = ~monotone & (near <= h)
     rows, cols = np.nonzero(candidate)
-    # each sample's window: centred, or the first / last full one at the ends
-    start = np.clip(rows - h, 0, n - width)
+    start = np.clip(rows - h, 0, n - width)  # each sample's window: centred, or the first / last full one
     windows = np.lib.stride_tricks.sliding_window_view(x, width, axis=0)  # (n - width + 1, c, width)
     w = windows[start, cols]  # (candidates, width)
-    median = np.median(w, axis=-1)
-    mad = np.median(np.abs(w - median[:, None]), axis=-1)
-    departure = np.abs(x[rows, cols] - median)
-    flags[rows, cols] = departure > threshold * np.maximum(MAD_TO_SIGMA * mad, floor[cols])
+    allowance = threshold * (1.0 + 0.5 * np.abs(rows - start - h))
+    value = x[rows, cols]
+    # Hampel's test on the window as it is, and on the window less its trend (slope between its halves' medians)
+    med = np.median(w, axis=1)
+    scale = np.maximum(MAD_TO_SIGMA * np.median(np.abs(w - med[:, None]), axis=1), floor[cols])
+    spike = np.abs(value - med) > allowance * scale
+    slope = (np.median(w[:, h + 1 :], axis=1) - np.median(w[:, :h], axis=1)) / (h + 1)
+    y = w - slope[:, None] * (np.arange(width)[None, :] + (start - rows)[:, None])  # detrended about the sample
+    med = np.median(y, axis=1)
+    scale = np.maximum(MAD_TO_SIGMA * np.median(np.abs(y - med[:, None]), axis=1), floor[cols])
+    flags[rows, cols] = spike | (np.abs(value - med) > allowance * scale)
     return flags
