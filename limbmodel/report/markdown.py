@@ -241,6 +241,42 @@ def _analysis_kind(result: TrialAnalysis) -> str:
     )
 
 
+def _conditioning_section(result: TrialAnalysis) -> list[str]:
+    """'## Signal conditioning': the cut-offs (and whether inputs and loads differ), spikes, gaps, r1z spread."""
+    c = result.conditioning
+    if c is None:
+        return []
+    from limbmodel.signal.conditioning import INPUT_CHANNELS, LOAD_CHANNELS
+
+    def cutoffs(channels: tuple[str, ...]) -> str:
+        values = sorted({c.cutoff_hz[ch] for ch in channels}, key=lambda v: (v is None, v))
+        return ", ".join("unfiltered" if v is None else f"{v:.4g} Hz" for v in values)
+
+    L = ["## Signal conditioning", ""]
+    L.append(f"- low-pass (zero-lag 4th-order Butterworth, -3 dB at the cut-off): inputs r1x, r1y, θ11 "
+             f"{cutoffs(INPUT_CHANNELS)}; loads F_d, T_d {cutoffs(LOAD_CHANNELS)}")  # fmt: skip
+    if {c.cutoff_hz[ch] for ch in INPUT_CHANNELS} != {c.cutoff_hz[ch] for ch in LOAD_CHANNELS}:
+        L.append("- **the inputs and the loads are filtered at different cut-offs**: the inertial terms and the "
+                 "measured loads then differ in bandwidth, which makes artefacts in the joint loads")  # fmt: skip
+    if c.residual_analysis_hz:
+        found = ", ".join(f"{ch} {hz:.4g} Hz" for ch, hz in c.residual_analysis_hz.items())
+        L.append(f"- residual analysis (Winter) per channel: {found}; the highest is used for all")
+    n = c.counts()
+    spikes = f"{n['spikes']} samples flagged" if c.spikes_tested else "off"
+    L.append(f"- spike test (Hampel, threshold {c.spike_threshold:g}): {spikes}; missing values: {n['missing']}; "
+             f"bridged by cubic interpolation (--fill-gaps {c.fill_gaps}): {n['interpolated']}")  # fmt: skip
+    for kind in ("spikes", "missing", "interpolated"):
+        where = {ch: v for ch, v in getattr(c, kind).items() if v.size}
+        if where:
+            shown = "; ".join(f"{ch} at t = " + ", ".join(f"{result.trial.t_s[i]:g}" for i in v[:8])
+                              + (" …" if v.size > 8 else "") + " s" for ch, v in where.items())  # fmt: skip
+            L.append(f"  - {kind}: {shown}")
+    L.append(f"- r1z: median {c.r1z_m * 1e3:.6g} mm used, spread {c.r1z_spread_m * 1e3:.3g} mm "
+             f"(tolerance {c.options.r1z_tolerance_m * 1e3:g} mm)")  # fmt: skip
+    L.append("")
+    return L
+
+
 def render_report(result: TrialAnalysis) -> str:
     """The markdown text of report.md."""
     trial, motion = result.trial, result.motion
@@ -259,6 +295,7 @@ def render_report(result: TrialAnalysis) -> str:
              "not gravity)")  # fmt: skip
     L.append(f"- {_analysis_kind(result)}")
     L.append("")
+    L += _conditioning_section(result)
 
     L += ["## Displacement analysis", ""]
     ok = int(motion.ok.sum())

@@ -35,6 +35,8 @@ FONT_SIZE = 10
 SMALL_FONT_SIZE = 9
 SINGULAR_COLOR = "tab:red"
 FAILED_COLOR = "0.55"
+INTERPOLATED_COLOR = "tab:cyan"
+INTERPOLATED_LABEL = "interpolated input (--fill-gaps)"
 THREE_COLOR = "tab:purple"
 SPAN_ALPHA = 0.3
 SINGULAR_LABEL = "singular actuator set"
@@ -140,7 +142,7 @@ def frame_masks(obj: Motion | Result) -> tuple[np.ndarray, np.ndarray]:
     singular = status == Status.SINGULAR
     if isinstance(obj, ThreeActuatorResult):
         singular = singular | np.asarray(obj.singular, dtype=bool)
-    failed = (status != Status.OK) & ~singular
+    failed = (status != Status.OK) & (status != Status.INTERPOLATED) & ~singular  # interpolated: marked apart
     return singular, failed
 
 
@@ -176,7 +178,8 @@ def shade_frames(ax: Axes, t_s: np.ndarray, mask: np.ndarray, color: str, label:
 
 
 def _shade_invalid(axes: Sequence[Axes], t_s: np.ndarray, objs: Sequence[Motion | Result]) -> list:
-    """Shade the union of the objects' singular and failed frames on every axis; return legend handles."""
+    """Shade the union of the objects' singular, failed (flagged inputs included: input_spike, missing_input)
+    and interpolated frames on every axis; return legend handles."""
     n = len(t_s)
     singular, failed = np.zeros(n, bool), np.zeros(n, bool)
     actuators: tuple[str, ...] = ()
@@ -188,10 +191,16 @@ def _shade_invalid(axes: Sequence[Axes], t_s: np.ndarray, objs: Sequence[Motion 
             actuators = o.actuators
     sing_label = SINGULAR_LABEL + (f" ({', '.join(map(_symbol, actuators))})" if actuators else "")
     failed_label = f"no valid result ({', '.join(_failed_statuses(objs))})"
+    interpolated = np.zeros(n, bool)
+    for o in objs:
+        interpolated |= np.asarray(o.status).astype(str) == Status.INTERPOLATED
     for ax in axes:
         shade_frames(ax, t_s, singular, SINGULAR_COLOR, sing_label)
         shade_frames(ax, t_s, failed, FAILED_COLOR, failed_label)
+        shade_frames(ax, t_s, interpolated, INTERPOLATED_COLOR, INTERPOLATED_LABEL)
     handles = []
+    if interpolated.any():
+        handles.append(Patch(facecolor=INTERPOLATED_COLOR, alpha=SPAN_ALPHA, label=INTERPOLATED_LABEL))
     if singular.any():
         handles.append(Patch(facecolor=SINGULAR_COLOR, alpha=SPAN_ALPHA, label=sing_label))
     if failed.any():
