@@ -61,3 +61,16 @@ class MissingDependencyError(LimbModelError, ImportError):
 
 class KernelMismatchError(LimbModelError, ImportError):
     """The compiled kernel was built against another Pinocchio than the one installed; says how to rebuild."""
+
+
+class MuscleFormatError(LimbModelError, ValueError):
+    """A muscle set file that cannot be read: names the file and, where there are, the muscle and the key."""
+
+    def __init__(self, path: str, message: str, muscle: str | None = None, key: str | None = None):
+        self.path, self.muscle, self.key = str(path), muscle, key
+        where = self.path
+        if muscle is not None:
+            where += f", muscle '{muscle}'"
+        if key is not None:
+            where += f", key '{key}'"
+        super().__init__(f"{where}: {message}")
