@@ -22,6 +22,7 @@ class Status(str, Enum):
     MAX_ITERATIONS = "max_iterations"
     NON_FINITE = "non_finite"
     SHORT_RUN = "short_run"
+    RESERVE_DOMINATED = "reserve_dominated"
 
     def __str__(self) -> str:
         return self.value
@@ -42,6 +43,7 @@ STATUS_MEANINGS: dict[Status, str] = {
     Status.MAX_ITERATIONS: "multi-actuator: ProxSuite stopped at its iteration cap before its tolerance",
     Status.NON_FINITE: "the numbers overflowed or were not finite (an absurd load)",
     Status.SHORT_RUN: "rates: too few consecutive solved frames here to differentiate (4, more with a low-pass)",
+    Status.RESERVE_DOMINATED: "muscle-driven: a reserve actuator carries more than half its coordinate's load",
 }
 
 

@@ -18,7 +18,7 @@ import pinocchio as pin
 
 from limbmodel.errors import InvalidParameterError
 from limbmodel.model.limb import LimbModel
-from limbmodel.muscles.muscleset import MuscleSet
+from limbmodel.muscles.muscleset import MuscleSet, same_limb
 from limbmodel.muscles.registration import BONES
 
 BONE_FRAMES: dict[str, str] = {"humerus": "humerus", "radius": "radius", "ulna": "ulna"}
@@ -47,7 +47,7 @@ class MuscleGeometry:
     """
 
     def __init__(self, limb: LimbModel, muscles: MuscleSet):
-        if muscles.params != limb.params:
+        if not same_limb(muscles.params, limb.params):
             raise InvalidParameterError(
                 "the muscle set is not on this limb's bones; use muscles.for_limb(limb.params) first"
             )
@@ -126,7 +126,8 @@ class MuscleGeometry:
             pin.updateFramePlacements(model, data)
             rot = [np.eye(3)] + [data.oMf[f].rotation for f in self._frame_ids]
             origin = [np.zeros(3)] + [data.oMf[f].translation for f in self._frame_ids]
-            points = np.array([origin[k] + rot[k] @ p for k, p in zip(self.point_bones, self.local_points)])
+            pairs = zip(self.point_bones, self.local_points, strict=True)
+            points = np.array([origin[k] + rot[k] @ p for k, p in pairs])
             seg = np.linalg.norm(points[self.segment_to] - points[self.segment_from], axis=1)
             out[t] = self._sum @ seg
         return out

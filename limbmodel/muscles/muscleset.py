@@ -20,6 +20,7 @@ The points are given for the paper's limb. :meth:`MuscleSet.for_limb` carries th
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import sys
@@ -96,7 +97,7 @@ class MuscleSet:
 
         The identity when ``params`` is this set's own limb.
         """
-        if params == self.params:
+        if same_limb(params, self.params):
             return self
         transforms = limb_to_limb(self.params, params)
         factor = (params.operator_mass_kg / self.params.operator_mass_kg) ** (2.0 / 3.0)
@@ -109,6 +110,13 @@ class MuscleSet:
             for m in self.muscles
         )
         return MuscleSet(muscles, self.source, params)
+
+
+def same_limb(a: LimbParameters, b: LimbParameters) -> bool:
+    """Whether two limbs have the same parameters (their bone vectors compared element by element)."""
+    return a is b or all(
+        np.array_equal(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(LimbParameters)
+    )
 
 
 def default_muscles() -> MuscleSet:
@@ -185,7 +193,8 @@ def _muscle(entry: Any, source: str, index: int) -> Muscle:
             raise MuscleFormatError(source, f"unknown key; valid keys are {', '.join(_MUSCLE_KEYS)}", name, key)
     force = entry.get("max_isometric_force_N")
     if isinstance(force, bool) or not isinstance(force, (int, float)) or not (math.isfinite(force) and force > 0):
-        raise MuscleFormatError(source, f"must be a finite number > 0 (N), got {force!r}", name, "max_isometric_force_N")
+        message = f"must be a finite number > 0 (N), got {force!r}"
+        raise MuscleFormatError(source, message, name, "max_isometric_force_N")
     points = entry.get("points")
     if not isinstance(points, list) or len(points) < 2:
         raise MuscleFormatError(source, "must be a list of two or more points", name, "points")
