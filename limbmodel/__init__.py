@@ -57,6 +57,9 @@ _EXPORTS: dict[str, str] = {
     "closure_jacobian": "physics.closure",
     "closure_residual": "physics.closure",
     "read_trial": "io.trial",
+    "MuscleFormatError": "errors",
+    "read_muscles": "muscles.muscleset",
+    "muscle_driven": "muscles.analysis",
     "BatchReport": "batch",
     "run_batch": "batch",
 }
@@ -74,6 +77,7 @@ __all__ = [
     "LimbModelError",
     "LimbParameters",
     "MissingDependencyError",
+    "MuscleFormatError",
     "Motion",
     "MultiActuatorResult",
     "OutputError",
@@ -95,6 +99,8 @@ __all__ = [
     "demo_trial_path",
     "load",
     "multi_actuator",
+    "muscle_driven",
+    "read_muscles",
     "read_subject",
     "read_trial",
     "run_batch",
@@ -124,6 +130,7 @@ if TYPE_CHECKING:
         InvalidParameterError,
         LimbModelError,
         MissingDependencyError,
+        MuscleFormatError,
         OutputError,
         SubjectFormatError,
         TrialFormatError,
@@ -133,6 +140,8 @@ if TYPE_CHECKING:
     from limbmodel.model.limb import LimbModel, load
     from limbmodel.model.params import PAPER, LimbParameters
     from limbmodel.model.subject import read_subject
+    from limbmodel.muscles.analysis import muscle_driven
+    from limbmodel.muscles.muscleset import read_muscles
     from limbmodel.names import COORDINATES, DEFAULT_ACTUATORS, INPUTS
     from limbmodel.physics.closure import closure_jacobian, closure_residual
     from limbmodel.physics.damping import DampingCoefficients, damping_torque

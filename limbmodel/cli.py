@@ -295,6 +295,10 @@ def get_argument_parser() -> argparse.ArgumentParser:
                     "analyse each: forces_*_actuator_k{K}.csv, no suffix for k = 1")  # fmt: skip
     pa.add_argument("--plots", action="store_true", help="also write the PNG figures (off by default)")
     pa.add_argument("--report", action="store_true", help="also write report.md, with the figures (as demo does)")
+    pa.add_argument("--muscles", nargs="?", const="default", default=None, metavar="FILE",
+                    help="also run the muscle-driven analysis (static optimization, joint contact forces): "
+                    "muscles.csv and forces_muscle_driven.csv; FILE is a muscle set TOML (default: the shipped "
+                    "Holzbaur et al. 2005 set; docs/muscles.md). Put it after the trial")  # fmt: skip
     common(pa)
     pd = sub.add_parser(
         "demo", help=f"analyze the bundled paper-like trial at k = {', '.join(map(str, DEMO_LOAD_SCALES))}, "
@@ -414,6 +418,10 @@ def _analysis_kwargs(args: argparse.Namespace, load_scales: Sequence[float]) -> 
         **dynamics,
     )  # fmt: skip
     check_options(kwargs["actuators"], kwargs["load_scales"], kwargs["bounds"], kwargs["singular_cond"], **dynamics)
+    if getattr(args, "muscles", None) is not None:  # read now: a bad file is bad input before any analysis
+        from limbmodel.muscles.analysis import as_muscle_set
+
+        kwargs["muscles"] = as_muscle_set(args.muscles)
     figures = args.command == "demo" or getattr(args, "plots", False) or getattr(args, "report", False)
     kwargs["compare_static"] = bool(figures and args.dynamics)  # the static vs dynamic figure needs both
     return kwargs
@@ -437,7 +445,7 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard, comman
     trial = read_trial(trial_path, digest=digest)
     with_report = args.command == "demo" or args.report
     figures = with_report or args.plots
-    names = files.planned_files(scales, dynamics=args.dynamics)
+    names = files.planned_files(scales, dynamics=args.dynamics, muscles="muscles" in kwargs)
     if figures:
         from limbmodel.report.markdown import planned_report_files
 

@@ -59,6 +59,8 @@ class TrialAnalysis:
     damping: DampingCoefficients | None = None
     static_three: dict[float, ThreeActuatorResult] = field(default_factory=dict)
     static_multi: dict[float, MultiActuatorResult] = field(default_factory=dict)
+    muscles: dict = field(default_factory=dict)
+    """The muscle-driven analyses (:class:`~limbmodel.muscles.results.MuscleDrivenResult`) by load scale, if asked."""
 
     @property
     def dynamic(self) -> bool:
@@ -77,6 +79,8 @@ class TrialAnalysis:
             bad |= s
         for r in self.multi.values():
             bad |= r.status != Status.OK
+        for r in self.muscles.values():  # a reserve-dominated frame has valid numbers, flagged
+            bad |= (r.status != Status.OK) & (r.status != Status.RESERVE_DOMINATED)
         return int(bad.sum())
 
     def __repr__(self) -> str:
@@ -176,6 +180,7 @@ def analyze(
     lowpass_hz: float | None = None,
     damping: DampingCoefficients | Mapping[str, float] | None = None,
     compare_static: bool = False,
+    muscles=None,
 ) -> TrialAnalysis:
     """Run the displacement analysis, then the three- and multi-actuator analyses at each load scale.
 
@@ -188,7 +193,9 @@ def analyze(
     hD, r1x, r1y; needs ``dynamics``) makes the three-actuator frictionless conditions read
     "generalized force along the axis = −b q̇"; the multi-actuator analysis solves for the
     joints' total wrenches, damper included, so damping does not enter it. ``compare_static``
-    also runs the quasi-static analyses into ``static_three``/``static_multi``.
+    also runs the quasi-static analyses into ``static_three``/``static_multi``. ``muscles`` (a
+    :class:`~limbmodel.muscles.muscleset.MuscleSet`, the path of a muscle set file, or ``"default"``) also runs
+    the muscle-driven analysis at each load scale into ``muscles`` (dynamic with ``dynamics``).
     """
     actuators = check_options(actuators, load_scales, bounds, singular_cond)
     coefficients = check_dynamics_options(dynamics, lowpass_hz, damping)
@@ -205,6 +212,7 @@ def analyze(
         if dynamics:
             out.static_three, out.static_multi = static
     if not dynamics:
+        out.muscles = _muscle_analyses(limb, trial, motion, muscles, load_scales, stage)
         return out
     rates = solve_rates(limb, motion, lowpass_hz)
     moving = dataclasses.replace(motion, status=rates.status)  # the motion's statuses, or 'short_run'/'non_finite'
@@ -214,7 +222,22 @@ def analyze(
         limb, trial, moving, actuators, load_scales, weights, bounds, singular_cond, stage,
         rates=rates, generalized_forces=friction, label="dynamic ",
     )  # fmt: skip
+    out.muscles = _muscle_analyses(limb, trial, moving, muscles, load_scales, stage, rates)
     return out
+
+
+def _muscle_analyses(limb, trial, motion, muscles, load_scales, stage, rates=None) -> dict:
+    """The muscle-driven analysis at each load scale (none without ``muscles``), with ``rates`` dynamic."""
+    if muscles is None:
+        return {}
+    from limbmodel.muscles.analysis import muscle_driven
+
+    v = None if rates is None else rates.velocity
+    a = None if rates is None else rates.acceleration
+    return {
+        k: muscle_driven(limb, motion, trial.Fd_N, trial.Td7_Nm, muscles, k, v, a, progress=stage(f"muscles k={k:g}"))
+        for k in load_scales
+    }
 
 
 def _force_analyses(

@@ -58,7 +58,7 @@ if TYPE_CHECKING:
 
 _RESULT_NAME = re.compile(
     r"(displacement|velocities|accelerations|forces_(three|multi)_actuator(_k[0-9.e+-]+)?)\.csv|report\.md|run\.json"
-    r"|model\.osim|motion\.mot"
+    r"|model\.osim|motion\.mot|(muscles|forces_muscle_driven)(_k[0-9.e+-]+)?\.csv"
     r"|fig(1[3-9]|2[0-2])_[A-Za-z0-9_]+\.png|compare_three_vs_multi\.png|compare_static_vs_dynamic\.png"
 )
 _LEFTOVER = ("stage", "ready", "old")
@@ -84,8 +84,13 @@ def _outputs(result: TrialAnalysis) -> dict[str, tuple[Callable[[Path, Any], Non
         items += [(write_velocities, rates), (write_accelerations, rates)]
     items += [(write_three_actuator, r) for r in result.three.values()]
     items += [(write_multi_actuator, r) for r in result.multi.values()]
-    # analyze() runs both force analyses at the same load scales, in the order planned_files names them.
-    return dict(zip(planned_files(list(result.three), dynamics=rates is not None), items, strict=True))
+    if result.muscles:
+        from limbmodel.muscles.results import write_contact_forces, write_muscles
+
+        items += [(w, r) for r in result.muscles.values() for w in (write_muscles, write_contact_forces)]
+    # analyze() runs every force analysis at the same load scales, in the order planned_files names them.
+    names = planned_files(list(result.three), dynamics=rates is not None, muscles=bool(result.muscles))
+    return dict(zip(names, items, strict=True))
 
 
 def output_writers(result: TrialAnalysis) -> dict[str, Callable[[Path], None]]:
@@ -98,13 +103,16 @@ def output_statuses(result: TrialAnalysis) -> dict[str, np.ndarray]:
     return {name: res.status for name, (_, res) in _outputs(result).items()}
 
 
-def planned_files(load_scales: Sequence[float], dynamics: bool = False) -> list[str]:
-    """Names of the result files an analysis at these load scales writes (with the rates when ``dynamics``)."""
+def planned_files(load_scales: Sequence[float], dynamics: bool = False, muscles: bool = False) -> list[str]:
+    """Names of the result files an analysis at these load scales writes (with the rates when ``dynamics``,
+    the muscle-driven analysis's with ``muscles``)."""
     names = ["displacement.csv"]
     if dynamics:
         names += ["velocities.csv", "accelerations.csv"]
     names += [f"forces_three_actuator{_scale_tag(k)}.csv" for k in load_scales]
     names += [f"forces_multi_actuator{_scale_tag(k)}.csv" for k in load_scales]
+    if muscles:
+        names += [f"{stem}{_scale_tag(k)}.csv" for k in load_scales for stem in ("muscles", "forces_muscle_driven")]
     return names
 
 

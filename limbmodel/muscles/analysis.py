@@ -14,13 +14,15 @@ its subtree, about its centre. docs/muscles.md, "Joint contact forces".
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 
 import numpy as np
 
+from limbmodel.errors import InvalidParameterError
 from limbmodel.model.limb import LimbModel
 from limbmodel.muscles.geometry import BONE_FRAMES, MuscleGeometry, PathGeometry
-from limbmodel.muscles.muscleset import MuscleSet, default_muscles
+from limbmodel.muscles.muscleset import DEFAULT_SET, MuscleSet, default_muscles, read_muscles
 from limbmodel.muscles.optimization import N_LOOP, MuscleQP, SOSettings
 from limbmodel.muscles.registration import BONES
 from limbmodel.muscles.results import MuscleDrivenResult
@@ -32,6 +34,18 @@ from limbmodel.status import Status
 
 RADIOULNAR_LOOP = 1
 """Index of the radioulnar loop in :data:`limbmodel.model.limb.LOOP_CUTS` (loop 1, the robot plane, is free)."""
+
+
+def as_muscle_set(muscles: MuscleSet | str | os.PathLike[str] | None) -> MuscleSet:
+    """A muscle set from a MuscleSet, the path of a muscle set file, or None / ``"default"`` (the shipped set)."""
+    if muscles is None or (isinstance(muscles, str) and muscles == DEFAULT_SET):
+        return default_muscles()
+    if isinstance(muscles, (str, os.PathLike)):
+        return read_muscles(muscles)
+    if not isinstance(muscles, MuscleSet):
+        kind = type(muscles).__name__
+        raise InvalidParameterError(f"muscles must be a MuscleSet or a muscle set file's path, got {kind}")
+    return muscles
 
 
 class MuscleProblem:
@@ -137,9 +151,10 @@ class MuscleDrivenRun(ForceAnalysisRun):
         settings: SOSettings | None = None,
     ):
         limb = limb.at_r1z(motion.r1z_m)
+        muscles = as_muscle_set(muscles)
         super().__init__(motion, Fd_N, Td7_Nm, load_scale, limb.model.nv, velocities, accelerations)
         self.settings = settings or SOSettings()
-        muscles = (muscles or default_muscles()).for_limb(limb.params)
+        muscles = muscles.for_limb(limb.params)
         self.problem = MuscleProblem(limb, muscles, self.settings)
         self.statics = Statics(limb)
         p = self.problem
@@ -236,7 +251,7 @@ def muscle_driven(
     motion: Motion,
     Fd_N: np.ndarray,
     Td7_Nm: np.ndarray,
-    muscles: MuscleSet | None = None,
+    muscles: MuscleSet | str | os.PathLike[str] | None = None,
     load_scale: float = 1.0,
     velocities: np.ndarray | None = None,
     accelerations: np.ndarray | None = None,
@@ -246,7 +261,7 @@ def muscle_driven(
     """Muscle-driven static optimization of a solved motion and the joint contact wrenches it implies.
 
     ``Fd_N`` (N, 3) frame 0 (N) and ``Td7_Nm`` (N, 3) frame 7 (N·m), times ``load_scale``; ``muscles`` a
-    :class:`~limbmodel.muscles.muscleset.MuscleSet` (default: :func:`default_muscles`), carried onto
+    :class:`~limbmodel.muscles.muscleset.MuscleSet` or a muscle set file's path (default: the shipped set), carried onto
     ``limb``'s bones; ``velocities``/``accelerations`` (N, nv) make it dynamic (None: static). ``limb`` is not
     changed. Frames the displacement analysis did not solve keep their status.
     """

@@ -36,6 +36,8 @@ from limbmodel.errors import MuscleFormatError
 from limbmodel.model.params import MM, PAPER, LimbParameters
 from limbmodel.muscles.registration import BONES, limb_to_limb
 
+DEFAULT_SET = "default"
+"""The name that stands for the shipped default set where a muscle set file's path is expected."""
 DEFAULT_FILE = "holzbaur2005.toml"
 """The shipped default muscle set, in ``limbmodel/data/muscles/``."""
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from limbmodel.io.writers import Column, _wrench_columns
+from limbmodel.io.writers import Column, _wrench_columns, _write_columns
 from limbmodel.names import MULTI_ACTUATOR_JOINTS, TRANSLATIONS
 from limbmodel.physics.results import FrameSeries, JointWrenches
 from limbmodel.status import status_counts
@@ -74,12 +74,12 @@ def muscle_columns(result: MuscleDrivenResult) -> list[Column]:
     cols: list[Column] = [("t_s", result.t_s, "%.9f")]
     for i, name in enumerate(result.muscle_names):
         cols += [
-            (f"{name}_force_N", result.forces_N[:, i], "%.9g"),
-            (f"{name}_activation", result.activations[:, i], "%.9g"),
-            (f"{name}_length_mm", result.lengths_m[:, i] * 1e3, "%.9g"),
+            (f"{name}_force_N", result.forces_N[:, i], "%.9f"),
+            (f"{name}_activation", result.activations[:, i], "%.12f"),
+            (f"{name}_length_mm", result.lengths_m[:, i] * 1e3, "%.9f"),
         ]
     for j, c in enumerate(result.reserve_coordinates):
-        cols.append((reserve_column(c), result.reserves[:, j], "%.9g"))
+        cols.append((reserve_column(c), result.reserves[:, j], "%.9f"))
     cols += [
         ("objective", result.objective, "%.9e"),
         ("status", result.status, "%s"),
@@ -97,3 +97,13 @@ def contact_columns(result: MuscleDrivenResult) -> list[Column]:
         *_wrench_columns(result.wrenches, MULTI_ACTUATOR_JOINTS),
         ("status", result.status, "%s"),
     ]
+
+
+def write_muscles(path, result: MuscleDrivenResult) -> None:
+    """Write muscles.csv (atomically)."""
+    _write_columns(path, muscle_columns(result))
+
+
+def write_contact_forces(path, result: MuscleDrivenResult) -> None:
+    """Write forces_muscle_driven.csv (atomically)."""
+    _write_columns(path, contact_columns(result))
