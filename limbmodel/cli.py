@@ -334,6 +334,8 @@ def get_argument_parser() -> argparse.ArgumentParser:
     po.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created if missing)")
     po.add_argument("--overwrite", action="store_true", help="replace model.osim / motion.mot already in DIR")
     po.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    po.add_argument("--muscles", nargs="?", const="default", default=None, metavar="FILE",
+                    help="add the muscles of a muscle set TOML (default: the shipped set) as path actuators")
     pv.add_argument("--debug", action="store_true", help="on an internal error, print the full traceback")
     _add_batch_parser(sub, pa)
     return parser
@@ -511,7 +513,12 @@ def _export_opensim_command(args: argparse.Namespace, interrupt: InterruptGuard)
     trial = read_trial(args.trial) if args.trial is not None else None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the omitted frames are reported below
-        result = export_opensim(args.out, trial, overwrite=args.overwrite)
+        muscles = None
+        if args.muscles is not None:
+            from limbmodel.muscles.analysis import as_muscle_set
+
+            muscles = as_muscle_set(args.muscles)
+        result = export_opensim(args.out, trial, overwrite=args.overwrite, muscles=muscles)
     interrupt.check()
     if not args.quiet:
         print(f"wrote {result.model_path}", file=sys.stderr)

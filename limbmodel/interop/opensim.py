@@ -261,8 +261,13 @@ def build_osim(
     params: LimbParameters = PAPER,
     limb: LimbModel | None = None,
     default_posture: dict[str, float] | None = None,
+    muscles=None,
 ) -> str:
     """The OpenSim 4.x model of the limb, as XML text.
+
+    ``muscles`` (a :class:`~limbmodel.muscles.muscleset.MuscleSet`, a muscle set file's path or ``"default"``;
+    None: none) adds each muscle as a ``PathActuator`` of the same name, with the same path points carried
+    onto the limb's bones, ``optimal_force`` = F_max and controls in [0, 1] (the activation).
 
     Geometry and masses come from ``limb`` (by default ``limbmodel.load(params)``); the limb's
     r1z (m) raises the ground side of loop 1. ``default_posture`` gives the coordinates' default
@@ -298,8 +303,28 @@ def build_osim(
     constraints = _sub(_sub(model, "ConstraintSet", name="constraintset"), "objects")
     _weld(constraints, "loop1", "loop1_ground", "ground", np.array([0.0, 0.0, limb.r1z_m]), "loop1_robot")
     _weld(constraints, "loop2", "loop2_radius", "radius", p.r7_BD, "loop2_ulna")
+    if muscles is not None:
+        _path_actuators(model, muscles, limb)
     ET.indent(doc, space="  ")
     return '<?xml version="1.0" encoding="UTF-8" ?>\n' + ET.tostring(doc, encoding="unicode") + "\n"
+
+
+def _path_actuators(model: ET.Element, muscles, limb: LimbModel) -> None:
+    """A ForceSet of one PathActuator per muscle (straight segments between its points, in the bone frames)."""
+    from limbmodel.muscles.analysis import as_muscle_set
+
+    forces = _sub(_sub(model, "ForceSet", name="forceset"), "objects")
+    for m in as_muscle_set(muscles).for_limb(limb.params):
+        actuator = _sub(forces, "PathActuator", name=m.name)
+        path = _sub(actuator, "GeometryPath", name="geometrypath")
+        points = _sub(_sub(path, "PathPointSet", name="pathpointset"), "objects")
+        for k, point in enumerate(m.points, start=1):
+            pp = _sub(points, "PathPoint", name=f"{m.name}-P{k}")
+            _sub(pp, "socket_parent_frame", _frame_path(point.bone))
+            _sub(pp, "location", _vec(point.position_m))
+        _sub(actuator, "optimal_force", _num(m.max_isometric_force_N))
+        _sub(actuator, "min_control", "0")
+        _sub(actuator, "max_control", "1")
 
 
 def motion_table(motion: Motion, name: str = "motion") -> tuple[str, int]:
@@ -325,12 +350,14 @@ def export_opensim(
     params: LimbParameters = PAPER,
     limb: LimbModel | None = None,
     overwrite: bool = False,
+    muscles=None,
 ) -> OpenSimExport:
     """Write ``out/model.osim`` and, with a trial, ``out/motion.mot`` (its solved displacement).
 
     ``limb`` defaults to ``limbmodel.load(params)``; with a trial, a copy of it at the trial's r1z is used.
     The model's default posture is the trial's first solved frame (else the natural posture).
     Frames that do not solve are left out of the motion, with a warning naming how many.
+    ``muscles`` adds the muscles as path actuators (:func:`build_osim`).
     The files replace an earlier export as a set (:class:`limbmodel.io.files.ResultSet`); existing ones
     raise :class:`~limbmodel.errors.ResultsExistError` unless ``overwrite``.
     """
@@ -356,7 +383,8 @@ def export_opensim(
                     f"{omitted} of {len(motion)} frames did not solve and are left out of {MOTION_FILE}",
                     stacklevel=2,
                 )
-        atomic_write_text(result_set.stage / MODEL_FILE, build_osim(limb=limb, default_posture=posture))
+        text = build_osim(limb=limb, default_posture=posture, muscles=muscles)
+        atomic_write_text(result_set.stage / MODEL_FILE, text)
         if motion_text is not None:
             atomic_write_text(result_set.stage / MOTION_FILE, motion_text)
         result_set.commit()
