@@ -100,8 +100,10 @@ def test_reader_round_trip(tmp_path):
         (_toml(GOOD) + _toml(GOOD), "appears twice"),
         (_toml(GOOD, extra="colour = 1\n"), "unknown key"),
         (_toml('{ bone = "humerus", position_mm = [0, 0] }, ' + GOOD), "3 finite numbers"),
-        (_toml('{ bone = "humerus", position_mm = [0, 0, 1] }, { bone = "humerus", position_mm = [0, 0, 2] }'),
-         "one bone"),
+        (
+            _toml('{ bone = "humerus", position_mm = [0, 0, 1] }, { bone = "humerus", position_mm = [0, 0, 2] }'),
+            "one bone",
+        ),
         (_toml(GOOD, name="1bad"), "letters, digits"),
         ("title = 'x'\n", "unknown key"),
         ("", "at least one [[muscles]]"),
@@ -196,9 +198,11 @@ def test_every_bone_is_in_equilibrium_with_the_muscle_forces(limb, muscles, shor
         x = np.r_[x, np.zeros(6)]
         M, b = equilibrium_system(limb, q, demo_trial.Fd_N[t], demo_trial.Td7_Nm[t])
         residual = (M @ x - b).reshape(6, 3)
-        about = {"humerus": limb.frame_placement(q, "humerus").translation,
-                 "ulna": limb.frame_placement(q, "ulna").translation,
-                 "radius": limb.frame_placement(q, "radius").translation}  # J_A, J_C, J_B
+        about = {
+            "humerus": limb.frame_placement(q, "humerus").translation,
+            "ulna": limb.frame_placement(q, "ulna").translation,
+            "radius": limb.frame_placement(q, "radius").translation,
+        }  # J_A, J_C, J_B
         pulls = _point_forces(limb, muscles, q, res.forces_N[t])
         for k, bone in enumerate(("humerus", "ulna", "radius")):
             residual[2 * k] += sum((f for f, _ in pulls[bone]), np.zeros(3))

@@ -65,9 +65,7 @@ class MuscleProblem:
                 spanned |= supports[i1] ^ supports[i2]
         cm = limb.closures[RADIOULNAR_LOOP].model
         loop = set(model.supports[cm.joint1_id].tolist()) ^ set(model.supports[cm.joint2_id].tolist())
-        massive = {
-            j for j in range(1, model.njoints) if any(model.inertias[k].mass > 0 for k in model.subtrees[j])
-        }
+        massive = {j for j in range(1, model.njoints) if any(model.inertias[k].mass > 0 for k in model.subtrees[j])}
         rows, reserves = [], []
         for c in COORDINATES:
             jid = model.getJointId(c)
