@@ -104,14 +104,15 @@ class MuscleGeometry:
         b = self.point_bones
         arm = np.einsum("npij,pj->npi", rot[:, b], self.local_points)  # p − o_b in frame 0
         points = origin[:, b] + arm
-        # J_p = J_lin − [arm]× J_ang, i.e. J_lin + J_ang × arm column by column
-        j_lin, j_ang = jac[:, b, :3], jac[:, b, 3:]
-        j_point = j_lin - np.cross(arm[..., None], j_ang, axis=2)
         d = points[:, self.segment_to] - points[:, self.segment_from]
         seg_len = np.linalg.norm(d, axis=2)
         u = d / seg_len[..., None]
-        dj = j_point[:, self.segment_to] - j_point[:, self.segment_from]  # (n, nseg, 3, nv)
-        dl = np.einsum("nsi,nsiv->nsv", u, dj)  # ∂(segment length)/∂q
+        # uᵀ J_p = uᵀ J_lin − (u × arm)ᵀ J_ang  (J_p = J_lin − [arm]× J_ang), at each segment's two ends
+        dl = np.zeros((len(q), len(u[0]), self.nv))
+        for ends, sign in ((self.segment_to, 1.0), (self.segment_from, -1.0)):
+            bone = b[ends]
+            dl += sign * np.einsum("nsi,nsiv->nsv", u, jac[:, bone, :3])
+            dl -= sign * np.einsum("nsi,nsiv->nsv", np.cross(u, arm[:, ends]), jac[:, bone, 3:])
         lengths = seg_len @ self._sum.T
         moment_arms = -np.einsum("ms,nsv->nmv", self._sum, dl)
         return PathGeometry(lengths, moment_arms, points, u)

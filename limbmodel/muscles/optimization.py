@@ -126,9 +126,11 @@ def _active_set_solve(H, A, b, nm, lower, upper):
     free = ~fixed_full
     z = np.zeros(n)
     z[:nm][upper] = 1.0
-    Hf, Af = H[np.ix_(free, free)], A[:, free]
-    m = A.shape[0]
-    kkt = np.block([[Hf, Af.T], [Af, np.zeros((m, m))]])
+    nf, m = int(free.sum()), A.shape[0]
+    kkt = np.zeros((nf + m, nf + m))
+    kkt[:nf, :nf] = H[np.ix_(free, free)]
+    kkt[:nf, nf:] = A[:, free].T
+    kkt[nf:, :nf] = A[:, free]
     rhs = np.concatenate([-(H[free] @ z), b - A @ z])
     try:
         sol = np.linalg.solve(kkt, rhs)
