@@ -451,7 +451,8 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard, comman
     if figures:
         from limbmodel.report.markdown import planned_report_files
 
-        names += planned_report_files(scales, with_report=with_report, dynamics=args.dynamics)
+        muscles = "muscles" in kwargs
+        names += planned_report_files(scales, with_report=with_report, dynamics=args.dynamics, muscles=muscles)
     names.append(run_record.RUN_RECORD)
     interrupt.check()
     with files.ResultSet(args.out, names, args.overwrite) as result_set:

@@ -299,7 +299,8 @@ def write_results(
         from limbmodel.report.plots import has_dynamics_comparison
 
         comparison = has_dynamics_comparison(result)
-        names += planned_report_files(list(result.three), with_report=report, dynamics=comparison)
+        muscles = bool(result.muscles)
+        names += planned_report_files(list(result.three), with_report=report, dynamics=comparison, muscles=muscles)
     with files.ResultSet(out_dir, names, overwrite) as result_set:
         files.write_results(result, result_set.stage)
         if figures or report:

@@ -60,6 +60,7 @@ _RESULT_NAME = re.compile(
     r"(displacement|velocities|accelerations|forces_(three|multi)_actuator(_k[0-9.e+-]+)?)\.csv|report\.md|run\.json"
     r"|model\.osim|motion\.mot|(muscles|forces_muscle_driven)(_k[0-9.e+-]+)?\.csv"
     r"|fig(1[3-9]|2[0-2])_[A-Za-z0-9_]+\.png|compare_three_vs_multi\.png|compare_static_vs_dynamic\.png"
+    r"|muscle_activations\.png"
 )
 _LEFTOVER = ("stage", "ready", "old")
 

@@ -22,6 +22,7 @@ from limbmodel.report.plots import (
     DYNAMICS_FIGURE_FILES,
     FIGURE_FILES,
     JOINT_WORDS,
+    MUSCLE_FIGURE_FILES,
     NEAR_SINGULAR_S,
     ZERO_TOLERANCE,
     analysis_figures,
@@ -41,7 +42,9 @@ CITATION = (
 )
 
 
-def planned_report_files(load_scales: Sequence[float], with_report: bool, dynamics: bool = False) -> list[str]:
+def planned_report_files(
+    load_scales: Sequence[float], with_report: bool, dynamics: bool = False, muscles: bool = False
+) -> list[str]:
     """Names (relative to the output directory) that :func:`write_figures_and_report` writes.
 
     The figure set does not depend on the load scales: the load-scale figures show however many
@@ -49,7 +52,8 @@ def planned_report_files(load_scales: Sequence[float], with_report: bool, dynami
     its static results: ``analyze(..., dynamics=True, compare_static=True)``).
     """
     dynamic = DYNAMICS_FIGURE_FILES if dynamics else ()
-    return [*FIGURE_FILES, *dynamic, *([REPORT_FILE] if with_report else [])]
+    muscle = MUSCLE_FIGURE_FILES if muscles else ()  # with the muscle-driven analysis (analyze --muscles)
+    return [*FIGURE_FILES, *dynamic, *muscle, *([REPORT_FILE] if with_report else [])]
 
 
 def write_figures_and_report(
@@ -186,6 +190,15 @@ def figure_captions(result: TrialAnalysis) -> dict[str, str]:
                 f"measured motion) |F| and |T| at J_A, J_B, J_C, both analyses, k = {_k(k3)}; max |Δ| per panel.",
             )
             if has_dynamics_comparison(result)
+            else {}
+        ),
+        **(
+            dict.fromkeys(
+                MUSCLE_FIGURE_FILES,
+                "Muscles — activations of the muscle-driven static optimization over time, "
+                f"k = {_k(reference_scale(result.muscles))}; the largest peaks labelled.",
+            )
+            if getattr(result, "muscles", None)
             else {}
         ),
     }
@@ -325,7 +338,48 @@ def render_report(result: TrialAnalysis) -> str:
     L += ["", "### Peak |joint torque|", "", *_peak_table(result, "T", runs_by_k)]
     L += ["", "### Peak |joint force|", "", *_peak_table(result, "F", runs_by_k), ""]
 
+    L += muscle_report_lines(result)
     L += ["## Figures", ""]
     for file, caption in figure_captions(result).items():
         L += [f"![{caption.split(' — ')[0]}]({file})", "", f"*{caption}* ([{file}]({file}))", ""]
     return "\n".join(L).rstrip() + "\n"
+
+
+def muscle_report_lines(result: TrialAnalysis) -> list[str]:
+    """The report's muscle-driven section (none without the analysis): statuses, peak activations and peak
+    joint contact forces beside the multi-actuator analysis's net joint loads."""
+    muscles = getattr(result, "muscles", None)
+    if not muscles:
+        return []
+    n = len(result.motion)
+    first = next(iter(muscles.values()))
+    reserves = ", ".join(_symbol(c) for c in first.reserve_coordinates) or "none"
+    L = ["## Muscle-driven analysis (static optimization)", ""]
+    L.append(f"- {len(first.muscle_names)} muscles; reserve actuators on: {reserves}; objective Σa² + w Σ(r/r_opt)², "
+             "KKT-verified to 1e-9 relative (docs/muscles.md)")  # fmt: skip
+    for k in sorted(muscles):
+        r = muscles[k]
+        ok = r.status == "ok"
+        bad = sorted(set(r.status[~ok].tolist()))
+        a = np.where(np.isfinite(r.activations), r.activations, -np.inf)
+        top = np.argsort(-a.max(axis=0))[:3] if len(a) else []
+        peaks = ", ".join(f"{r.muscle_names[i]} {a[:, i].max():.2f}" for i in top if np.isfinite(a[:, i].max()))
+        L.append(f"- k = {_k(k)}: {int(ok.sum())}/{n} frames ok{' (' + ', '.join(bad) + ')' if bad else ''}; "
+                 f"max primal residual {_nanmax(r.primal_residual):.2e}; "
+                 f"largest peak activations: {peaks or '—'}")  # fmt: skip
+    L += ["", "### Peak joint contact forces", ""]
+    L.append("The wrench each joint's structure carries with the muscles pulling (frame 0; torques about "
+             "J_A, J_B, J_C, J_Dr), beside the multi-actuator analysis's net joint load at the same k.")  # fmt: skip
+    L += ["", "| joint | k | peak \\|F\\| (N) | t (s) | peak \\|T\\| (N·m) | t (s) | multi-actuator peak \\|F\\| (N) |",
+          "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for joint in first.wrenches.joints:
+        for k in sorted(muscles):
+            w = muscles[k].wrenches
+            t = muscles[k].t_s
+            pf, pt = peak_magnitude(w.force_N[joint], t), peak_magnitude(w.torque_Nm[joint], t)
+            multi = result.multi.get(k)
+            pm = float("nan") if multi is None else peak_magnitude(multi.wrenches.force_N[joint], multi.t_s).value
+            L.append(f"| {_joint_label(joint, 'F')} | {_k(k)} | {pf.value:.4g} | {pf.t_s:.2f} | {pt.value:.4g} | "
+                     f"{pt.t_s:.2f} | {pm:.4g} |")  # fmt: skip
+    L.append("")
+    return L

@@ -598,7 +598,17 @@ def analysis_figures(result) -> dict[str, Callable[[], Figure]]:
         "fig22_multi_T12.png": lambda: plot_wrench(multi, "12", "T", "Fig. 22"),
         "compare_three_vs_multi.png": lambda: plot_comparison(three_ref, multi_ref),
         **(_dynamics_figures(result, k_ref) if has_dynamics_comparison(result) else {}),
+        **_muscle_figures(result, k_ref),
     }
+
+
+def _muscle_figures(result, k_ref: float) -> dict[str, Callable[[], Figure]]:
+    """The activation figure (:data:`MUSCLE_FIGURE_FILES`) at ``k_ref``, if the muscle-driven analysis ran."""
+    muscles = getattr(result, "muscles", None)
+    if not muscles:
+        return {}
+    km = k_ref if k_ref in muscles else reference_scale(muscles)
+    return dict.fromkeys(MUSCLE_FIGURE_FILES, lambda: plot_activations(muscles[km]))
 
 
 def has_dynamics_comparison(result) -> bool:
@@ -625,3 +635,36 @@ def figure_png(fig: Figure, dpi: int = DPI) -> bytes:
 def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = DPI) -> None:
     """Write the figure as a PNG, atomically (a temporary file in the same directory, then os.replace)."""
     atomic_write_bytes(path, figure_png(fig, dpi))
+
+
+MUSCLE_FIGURE_FILES: tuple[str, ...] = ("muscle_activations.png",)
+"""The muscle-driven analysis's figure, written when the analysis ran (``analyze --muscles``)."""
+MUSCLES_LABELLED = 8
+"""The muscle activation figure labels this many muscles, those of largest peak activation."""
+
+
+def plot_activations(result, title: str = "") -> Figure:
+    """Each muscle's activation over time (one line each; the :data:`MUSCLES_LABELLED` largest peaks labelled),
+    from a :class:`~limbmodel.muscles.results.MuscleDrivenResult`; frames without a result shaded."""
+    fig = _figure((8.0, 4.5))
+    ax = fig.add_subplot(1, 1, 1)
+    t, a = result.t_s, result.activations
+    with np.errstate(all="ignore"):
+        peaks = np.nan_to_num(np.nanmax(np.where(np.isfinite(a), a, -np.inf), axis=0, initial=-np.inf), neginf=-1.0)
+    order = np.argsort(-peaks)
+    labelled = set(order[:MUSCLES_LABELLED].tolist())
+    for i in order[::-1]:
+        if i in labelled:
+            ax.plot(t, a[:, i], lw=1.6, label=f"{result.muscle_names[i]} (peak {peaks[i]:.2f})")
+        else:
+            ax.plot(t, a[:, i], lw=0.8, color="0.7")
+    invalid = ~np.isfinite(a).all(axis=1)
+    if invalid.any():
+        shade_frames(ax, t, invalid, FAILED_COLOR, "no result")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("activation a = F / F_max")
+    ax.set_ylim(bottom=0.0)
+    ax.set_title(title or f"Muscle activations, static optimization (k = {result.load_scale:g}); grey: the others")
+    ax.legend(fontsize=SMALL_FONT_SIZE, ncol=2, loc="upper right")
+    _style(ax)
+    return fig
