@@ -307,3 +307,37 @@ def test_non_ok_motion_frames_keep_their_status(limb, demo_trial, short):
     res = muscle_driven(limb, motion, demo_trial.Fd_N[:4], demo_trial.Td7_Nm[:4])
     assert list(res.status) == ["ok", "no_convergence", "ok", "ok"]
     assert np.isnan(res.forces_N[1]).all()
+
+
+def test_power_balances_along_the_trial(limb, short, demo_trial):
+    """Along the closed-loop motion the frictionless joints and the loop do no work, so the muscles' power
+    −Σ Fᵢ L̇ᵢ equals the rate of the potential (gravity and the robot force at fixed F_d) minus the robot
+    torque's power T_d·ω; checked by central differences between frames (error O(Δt²))."""
+    from physics import potential_terms
+    from scipy.spatial.transform import Rotation
+
+    motion, run, res = short
+    worst = 0.0
+    for t in range(5, len(motion) - 1, 11):
+        v_next, r_next = potential_terms(limb, motion.q[t + 1], demo_trial.Fd_N[t])
+        v_prev, r_prev = potential_terms(limb, motion.q[t - 1], demo_trial.Fd_N[t])
+        _, r_now = potential_terms(limb, motion.q[t], demo_trial.Fd_N[t])
+        turn = Rotation.from_matrix(r_next @ r_prev.T).as_rotvec()  # ω · 2Δt, frame 0
+        robot_torque = r_now @ demo_trial.Td7_Nm[t]
+        muscles = -res.forces_N[t] @ (res.lengths_m[t + 1] - res.lengths_m[t - 1])
+        external = (v_next - v_prev) - robot_torque @ turn
+        scale = np.abs(res.forces_N[t] @ np.abs(res.lengths_m[t + 1] - res.lengths_m[t - 1])) + abs(v_next - v_prev)
+        worst = max(worst, abs(muscles - external) / scale)
+    assert worst < 1e-3  # central differences at Δt = 10 ms; a sign or lever error is O(1)
+
+
+def test_dynamic_analysis_is_ok_and_differs_from_static(limb, demo_trial, short):
+    from limbmodel.physics.rates import solve_rates
+
+    motion = short[0]
+    rates = solve_rates(limb, motion)
+    dyn = muscle_driven(limb, motion, demo_trial.Fd_N[:120], demo_trial.Td7_Nm[:120],
+                        velocities=rates.velocity, accelerations=rates.acceleration)  # fmt: skip
+    ok = dyn.status == "ok"
+    assert ok.sum() >= 110
+    assert np.nanmax(np.abs(dyn.forces_N[ok] - short[2].forces_N[ok])) > 1e-6  # inertia changes the forces
