@@ -312,6 +312,8 @@ def get_argument_parser() -> argparse.ArgumentParser:
     pv.add_argument("--fps", type=float, default=None,
                     help="playback rate of the shown frames in frames per second, Hz (default: real time)")  # fmt: skip
     pv.add_argument("--forces", action="store_true", help="draw the multi-actuator joint-force arrows")
+    pv.add_argument("--muscles", nargs="?", const="default", default=None, metavar="FILE",
+                    help="draw the muscle paths coloured by activation (default set, or a set TOML)")  # fmt: skip
     pv.add_argument("--max-frames", type=int, default=None, metavar="N",
                     help="show at most N frames, decimating longer trials to every k-th sample (default: 2000, "
                     "which keeps the HTML under about 6 MB)")  # fmt: skip
@@ -580,7 +582,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             progress = StderrProgress(quiet=args.quiet)
             failed = view_trial(
                 args.trial, args.html, args.fps, args.forces, args.overwrite, args.quiet, progress,
-                params=_subject_params(args.subject), max_frames=args.max_frames,
+                params=_subject_params(args.subject), max_frames=args.max_frames, muscles=args.muscles,
             )  # fmt: skip
             return EXIT_FRAMES_FAILED if failed and args.html is not None else EXIT_OK
         if args.command == "export-opensim":

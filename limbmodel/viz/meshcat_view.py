@@ -26,7 +26,7 @@ import sys
 import tempfile
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -225,7 +225,7 @@ def legend_entries(info: SceneInfo) -> list[tuple[int, str]]:
         entries += [(color, FORCE_LABELS[joint]) for joint, (_, color) in FORCE_POINTS.items()]
         per_mm = 1e-3 / FORCE_SCALE_M_PER_N
         entries.append((_SCALE_BAR_COLOR, f"scale arrow: {SCALE_BAR_N:g} N (arrows {per_mm:g} N per mm)"))
-    return entries
+    return entries + list(info.muscles)
 
 
 def overlay_html(info: SceneInfo) -> str:
@@ -502,6 +502,8 @@ class SceneInfo:
     fps: float
     meshes: bool
     forces: bool
+    muscles: list = field(default_factory=list)
+    """Legend entries (colour, label) of the muscle paths' activation bands; empty without ``--muscles``."""
 
 
 def build_scene(
@@ -514,6 +516,7 @@ def build_scene(
     progress: Callable[[str, int, int], None] | None = None,
     max_frames: int | None = None,
     mesh_dir: Path | None = None,
+    muscle_paths=None,
 ) -> SceneInfo:
     """Load the bones, the torso, the robot plane and the wrist path into ``vis`` and animate the motion.
 
@@ -521,8 +524,9 @@ def build_scene(
     None, the URDF's primitive cylinders. One animation frame per sample, or per step-th sample when
     the trial has more than ``max_frames`` (:func:`decimation_step`), played at ``fps`` (frames/s).
     With ``forces`` the joint forces F12, F32, F42, F43 (N) are drawn as arrows at J_A, J_B, J_C,
-    J_Dr, with a grey SCALE_BAR_N arrow for scale. MeshCat's floor grid is moved under the lowest
-    point of the scene.
+    J_Dr, with a grey SCALE_BAR_N arrow for scale. With ``muscle_paths``
+    (:class:`limbmodel.viz.muscle_paths.MusclePaths`) the muscles are drawn, coloured by activation.
+    MeshCat's floor grid is moved under the lowest point of the scene.
     """
     meshcat = import_meshcat()
     from pinocchio.visualize import MeshcatVisualizer
@@ -549,6 +553,10 @@ def build_scene(
         for joint, (_, color) in FORCE_POINTS.items():
             _add_arrow(meshcat, vis[f"{ROOT}/forces/F{joint}"], color)
         _add_scale_bar(meshcat, vis, trial)
+    if muscle_paths is not None:
+        from limbmodel.viz import muscle_paths as mp
+
+        mp.add_muscle_nodes(meshcat, vis, ROOT, muscle_paths)
     model, data, gdata = viz.model, viz.data, viz.visual_data
     nodes = [viz.getViewerNodeName(g, pin.GeometryType.VISUAL) for g in visual_model.geometryObjects]
     frame_ids = {joint: model.getFrameId(frame) for joint, (frame, _) in FORCE_POINTS.items()}
@@ -570,6 +578,8 @@ def build_scene(
                 pose, scale = _arrow_pose(data.oMf[fid].translation, forces.wrenches.force_N[joint][k])
                 frame[f"{ROOT}/forces/F{joint}"].set_transform(pose)
                 frame[f"{ROOT}/forces/F{joint}"].set_property("scale", "vector3", scale)
+        if muscle_paths is not None:
+            mp.animate_muscles(frame, ROOT, muscle_paths, k)
         if progress is not None:
             progress("animation", i + 1, len(shown))
     pin.framesForwardKinematics(model, data, poses[0])
@@ -578,7 +588,8 @@ def build_scene(
     _centre_view(meshcat, vis, centre)
     _add_floor(meshcat, vis, centre[:2], lowest_z - _FLOOR_GAP_M)
     vis.set_animation(anim, play=True, repetitions=1)
-    return SceneInfo(trial.t_s[shown], fps, bool(bodies), forces is not None)
+    legend = [] if muscle_paths is None else mp.legend(muscle_paths)
+    return SceneInfo(trial.t_s[shown], fps, bool(bodies), forces is not None, legend)
 
 
 def solve_trial(
@@ -656,13 +667,16 @@ def view_trial(
     progress: Callable[[str, int, int], None] | None = None,
     params: LimbParameters = PAPER,
     max_frames: int | None = None,
+    muscles=None,
 ) -> int:
     """Animate a trial's solved motion, live in MeshCat or exported to a self-contained ``html`` file.
 
     ``trial_path`` defaults to the demo trial; ``params`` is the subject's limb (default the paper's,
     see :func:`limbmodel.model.subject.read_subject`). A trial of more than ``max_frames`` samples is
     decimated to every step-th sample (:func:`decimation_step`; None: :data:`DEFAULT_MAX_FRAMES`);
-    ``fps`` (frames/s) defaults to real time. ``forces`` adds the multi-actuator joint-force arrows.
+    ``fps`` (frames/s) defaults to real time. ``forces`` adds the multi-actuator joint-force arrows;
+    ``muscles`` (a muscle set, a file's path or ``"default"``) the muscle paths coloured by the activations
+    of the muscle-driven analysis (k = 1).
     The bones are example-robot-data's human meshes, or primitives with a notice when those are not
     installed. The HTML export carries a time readout and a colour legend. Returns the number of
     frames shown without a result (held pose or no arrows), counted over all samples. The live
@@ -678,6 +692,14 @@ def view_trial(
     mesh_dir = human_mesh_dir()
     limb, motion, force_result = solve_trial(trial, forces, progress, params)
     failed = _frames_without_result(motion, force_result)
+    paths = None
+    if muscles is not None:
+        from limbmodel.muscles.analysis import as_muscle_set, muscle_driven
+        from limbmodel.viz.muscle_paths import muscle_paths
+
+        muscle_set = as_muscle_set(muscles).for_limb(limb.params)
+        result = muscle_driven(limb, motion, trial.Fd_N, trial.Td7_Nm, muscle_set)
+        paths = muscle_paths(limb, held_poses(motion), result, muscle_set)
     if not quiet:
         if mesh_dir is None:
             print(MESHES_MISSING, file=sys.stderr)
@@ -692,13 +714,15 @@ def view_trial(
     if html is not None:
         recorder = SceneRecorder()
         vis = meshcat.Visualizer(window=recorder)
-        info = build_scene(vis, limb, trial, motion, force_result, fps, progress, max_frames, mesh_dir)
+        info = build_scene(vis, limb, trial, motion, force_result, fps, progress, max_frames, mesh_dir, paths)
         atomic_write_text(html, recorder.get_scene(overlay_html(info)))
         if not quiet:
             print(f"wrote {html}", file=sys.stderr)
         return failed
     with MeshcatServer() as server:
-        info = build_scene(server.visualizer, limb, trial, motion, force_result, fps, progress, max_frames, mesh_dir)
+        info = build_scene(
+            server.visualizer, limb, trial, motion, force_result, fps, progress, max_frames, mesh_dir, paths
+        )
         print(server.web_url, flush=True)
         if not quiet:  # the live page is MeshCat's own: the legend goes to stderr
             legend = "; ".join(f"#{color:06x} {label}" for color, label in legend_entries(info))
