@@ -429,6 +429,10 @@ def get_argument_parser() -> argparse.ArgumentParser:
                     "analyse each: forces_*_actuator_k{K}.csv, no suffix for k = 1")  # fmt: skip
     pa.add_argument("--plots", action="store_true", help="also write the PNG figures (off by default)")
     pa.add_argument("--report", action="store_true", help="also write report.md, with the figures (as demo does)")
+    pa.add_argument("--muscles", nargs="?", const="default", default=None, metavar="FILE",
+                    help="also run the muscle-driven analysis (static optimization, joint contact forces): "
+                    "muscles.csv and forces_muscle_driven.csv; FILE is a muscle set TOML (default: the shipped "
+                    "Holzbaur et al. 2005 set; docs/muscles.md). Put it after the trial")  # fmt: skip
     common(pa)
     pd = sub.add_parser(
         "demo", help=f"analyze the bundled paper-like trial at k = {', '.join(map(str, DEMO_LOAD_SCALES))}, "
@@ -442,6 +446,8 @@ def get_argument_parser() -> argparse.ArgumentParser:
     pv.add_argument("--fps", type=float, default=None,
                     help="playback rate of the shown frames in frames per second, Hz (default: real time)")  # fmt: skip
     pv.add_argument("--forces", action="store_true", help="draw the multi-actuator joint-force arrows")
+    pv.add_argument("--muscles", nargs="?", const="default", default=None, metavar="FILE",
+                    help="draw the muscle paths coloured by activation (default set, or a set TOML)")  # fmt: skip
     pv.add_argument("--max-frames", type=int, default=None, metavar="N",
                     help="show at most N frames, decimating longer trials to every k-th sample (default: 2000, "
                     "which keeps the HTML under about 6 MB)")  # fmt: skip
@@ -466,6 +472,8 @@ def get_argument_parser() -> argparse.ArgumentParser:
     po.add_argument("--overwrite", action="store_true", help="replace model.osim / motion.mot already in DIR")
     po.add_argument("--quiet", action="store_true", help="print nothing but errors")
     po.add_argument("--subject", type=Path, default=None, help=SUBJECT_HELP)
+    po.add_argument("--muscles", nargs="?", const="default", default=None, metavar="FILE",
+                    help="add a muscle set TOML (default: the shipped set) as PathActuators")  # fmt: skip
     pv.add_argument("--debug", action="store_true", help="on an internal error, print the full traceback")
     _add_batch_parser(sub, pa)
     return parser
@@ -570,6 +578,10 @@ def _analysis_kwargs(args: argparse.Namespace, load_scales: Sequence[float]) -> 
     )  # fmt: skip
     check_options(kwargs["actuators"], kwargs["load_scales"], kwargs["bounds"], kwargs["singular_cond"], **dynamics)
     ConditioningOptions(args.lowpass_hz, **conditioning)  # every conditioning option checked before any work
+    if getattr(args, "muscles", None) is not None:  # read now: a bad file is bad input before any analysis
+        from limbmodel.muscles.analysis import as_muscle_set
+
+        kwargs["muscles"] = as_muscle_set(args.muscles)
     figures = args.command == "demo" or getattr(args, "plots", False) or getattr(args, "report", False)
     kwargs["compare_static"] = bool(figures and args.dynamics)  # the static vs dynamic figure needs both
     return kwargs
@@ -593,11 +605,12 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard, comman
     trial = read_trial(trial_path, digest=digest, r1z_tolerance_m=kwargs["r1z_tolerance_m"])
     with_report = args.command == "demo" or args.report
     figures = with_report or args.plots
-    names = files.planned_files(scales, dynamics=args.dynamics)
+    names = files.planned_files(scales, dynamics=args.dynamics, muscles="muscles" in kwargs)
     if figures:
         from limbmodel.report.markdown import planned_report_files
 
-        names += planned_report_files(scales, with_report=with_report, dynamics=args.dynamics)
+        muscles = "muscles" in kwargs
+        names += planned_report_files(scales, with_report=with_report, dynamics=args.dynamics, muscles=muscles)
     names.append(run_record.RUN_RECORD)
     interrupt.check()
     with files.ResultSet(args.out, names, args.overwrite) as result_set:
@@ -671,7 +684,12 @@ def _export_opensim_command(args: argparse.Namespace, interrupt: InterruptGuard)
     trial = read_trial(args.trial) if args.trial is not None else None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the omitted frames are reported below
-        result = export_opensim(args.out, trial, params=params, overwrite=args.overwrite)
+        muscles = None
+        if args.muscles is not None:
+            from limbmodel.muscles.analysis import as_muscle_set
+
+            muscles = as_muscle_set(args.muscles)
+        result = export_opensim(args.out, trial, params=params, overwrite=args.overwrite, muscles=muscles)
     interrupt.check()
     if not args.quiet:
         print(f"wrote {result.model_path}", file=sys.stderr)
@@ -734,7 +752,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             progress = StderrProgress(quiet=args.quiet)
             failed = view_trial(
                 args.trial, args.html, args.fps, args.forces, args.overwrite, args.quiet, progress,
-                params=_subject_params(args.subject), max_frames=args.max_frames,
+                params=_subject_params(args.subject), max_frames=args.max_frames, muscles=args.muscles,
             )  # fmt: skip
             return EXIT_FRAMES_FAILED if failed and args.html is not None else EXIT_OK
         if args.command == "export-opensim":

@@ -65,3 +65,16 @@ class KernelMismatchError(LimbModelError, ImportError):
 
 class ShapeError(InvalidParameterError):
     """An array argument of the wrong shape, size or element type: names the argument and the shape it must have."""
+
+
+class MuscleFormatError(LimbModelError, ValueError):
+    """A muscle set file that cannot be read: names the file and, where there are, the muscle and the key."""
+
+    def __init__(self, path: str, message: str, muscle: str | None = None, key: str | None = None):
+        self.path, self.muscle, self.key = str(path), muscle, key
+        where = self.path
+        if muscle is not None:
+            where += f", muscle '{muscle}'"
+        if key is not None:
+            where += f", key '{key}'"
+        super().__init__(f"{where}: {message}")

@@ -65,6 +65,8 @@ class TrialAnalysis:
     static_three: dict[float, ThreeActuatorResult] = field(default_factory=dict)
     static_multi: dict[float, MultiActuatorResult] = field(default_factory=dict)
     conditioning: ConditioningRecord | None = None
+    muscles: dict = field(default_factory=dict)
+    """The muscle-driven analyses (:class:`~limbmodel.muscles.results.MuscleDrivenResult`) by load scale, if asked."""
 
     @property
     def dynamic(self) -> bool:
@@ -84,6 +86,8 @@ class TrialAnalysis:
             bad |= s
         for r in self.multi.values():
             bad |= ~np.isin(r.status, valid)
+        for r in self.muscles.values():  # a reserve-dominated frame has valid numbers, flagged
+            bad |= ~np.isin(r.status, [*valid, str(Status.RESERVE_DOMINATED)])
         return int(bad.sum())
 
     def __repr__(self) -> str:
@@ -185,6 +189,7 @@ def analyze(
     spike_threshold: float = DEFAULT_SPIKE_THRESHOLD,
     fill_gaps: int = 0,
     r1z_tolerance_m: float = DEFAULT_R1Z_TOLERANCE_M,
+    muscles=None,
 ) -> TrialAnalysis:
     """Condition the trial, run the displacement analysis, then the three- and multi-actuator analyses at each
     load scale.
@@ -206,7 +211,9 @@ def analyze(
     hD, r1x, r1y; needs ``dynamics``) makes the three-actuator frictionless conditions read
     "generalized force along the axis = −b q̇"; the multi-actuator analysis solves for the
     joints' total wrenches, damper included, so damping does not enter it. ``compare_static``
-    also runs the quasi-static analyses into ``static_three``/``static_multi``.
+    also runs the quasi-static analyses into ``static_three``/``static_multi``. ``muscles`` (a
+    :class:`~limbmodel.muscles.muscleset.MuscleSet`, the path of a muscle set file, or ``"default"``) also runs
+    the muscle-driven analysis at each load scale into ``muscles`` (dynamic with ``dynamics``).
     """
     actuators = check_options(actuators, load_scales, bounds, singular_cond)
     coefficients = check_dynamics_options(dynamics, lowpass_hz, damping)
@@ -228,7 +235,9 @@ def analyze(
         out.three, out.multi = static
         if dynamics:
             out.static_three, out.static_multi = static
-    if dynamics:
+    if not dynamics:
+        out.muscles = _muscle_analyses(limb, trial, loads, muscles, load_scales, stage)
+    else:
         rates = solve_rates(limb, motion)  # the inputs are filtered already (if asked): not a second time
         cutoff = record.cutoff_hz["r1x"]
         rates = dataclasses.replace(rates, lowpass_hz=cutoff)
@@ -239,6 +248,7 @@ def analyze(
             limb, trial, moving, actuators, load_scales, weights, bounds, singular_cond, stage,
             rates=rates, generalized_forces=friction, label="dynamic ",
         )  # fmt: skip
+        out.muscles = _muscle_analyses(limb, trial, moving, muscles, load_scales, stage, rates)
     _mark_interpolated(out, record)
     return out
 
@@ -304,6 +314,20 @@ def _mark_interpolated(out: TrialAnalysis, record: ConditioningRecord) -> None:
             results[k] = mark(r, either)
 
 
+def _muscle_analyses(limb, trial, motion, muscles, load_scales, stage, rates=None) -> dict:
+    """The muscle-driven analysis at each load scale (none without ``muscles``), with ``rates`` dynamic."""
+    if muscles is None:
+        return {}
+    from limbmodel.muscles.analysis import muscle_driven
+
+    v = None if rates is None else rates.velocity
+    a = None if rates is None else rates.acceleration
+    return {
+        k: muscle_driven(limb, motion, trial.Fd_N, trial.Td7_Nm, muscles, k, v, a, progress=stage(f"muscles k={k:g}"))
+        for k in load_scales
+    }
+
+
 def _force_analyses(
     limb: LimbModel,
     trial: Trial,
@@ -363,7 +387,8 @@ def write_results(
         from limbmodel.report.plots import has_dynamics_comparison
 
         comparison = has_dynamics_comparison(result)
-        names += planned_report_files(list(result.three), with_report=report, dynamics=comparison)
+        muscles = bool(result.muscles)
+        names += planned_report_files(list(result.three), with_report=report, dynamics=comparison, muscles=muscles)
     with files.ResultSet(out_dir, names, overwrite) as result_set:
         files.write_results(result, result_set.stage)
         if figures or report:

@@ -25,6 +25,7 @@ class Status(str, Enum):
     INPUT_SPIKE = "input_spike"
     MISSING_INPUT = "missing_input"
     INTERPOLATED = "interpolated"
+    RESERVE_DOMINATED = "reserve_dominated"
 
     def __str__(self) -> str:
         return self.value
@@ -49,6 +50,7 @@ STATUS_MEANINGS: dict[Status, str] = {
     Status.MISSING_INPUT: "an input or load value of this frame is missing (an empty or NaN cell); NaN",
     Status.INTERPOLATED: "an input or load value was missing or a spike and is bridged by a cubic spline "
     "(--fill-gaps); the numbers are those of the bridged input",
+    Status.RESERVE_DOMINATED: "muscle-driven: a reserve actuator carries more than half its coordinate's load",
 }
 
 VALID_STATUSES: frozenset[Status] = frozenset({Status.OK, Status.INTERPOLATED})

@@ -281,7 +281,9 @@ class _TrialWriter:
             from limbmodel.report.plots import has_dynamics_comparison
 
             comparison = has_dynamics_comparison(result)
-            names += planned_report_files(list(result.three), with_report=self.report, dynamics=comparison)
+            names += planned_report_files(
+                list(result.three), with_report=self.report, dynamics=comparison, muscles=bool(result.muscles)
+            )
         before_each = lambda name: self.check()  # noqa: E731
         rs_args = (self.out / planned.folder, [*names, run_record.RUN_RECORD], self.overwrite)
         with files.ResultSet(*rs_args, parent_locked=True) as rs:  # run_batch holds the root's lock
