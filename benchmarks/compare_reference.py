@@ -2,7 +2,7 @@
 
 Run: ``python benchmarks/compare_reference.py``. Prints the max abs difference of every
 analysis against ``limbmodel/data/paper_like_reference/`` (an independent SciPy
-implementation of MODEL_SPEC §1-5), the closure residual, and, for the three-actuator
+implementation of docs/conventions.md), the closure residual, and, for the three-actuator
 frames flagged singular (reported as NaN by limbmodel), the relative difference of the
 raw solve there.
 """

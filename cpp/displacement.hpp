@@ -1,6 +1,6 @@
 // The displacement analysis: the 12 closure equations solved for the 12 free coordinates with 3
 // locked, frame by frame along one assembly branch. The algorithm is described, and its settings
-// defined, in limbmodel/physics/kinematics.py and docs/conventions.md ("Continuation"); this is
+// defined, in limbmodel/physics/kinematics.py and docs/conventions.md ("The assembly branch and the natural posture"); this is
 // its only implementation.
 #pragma once
 

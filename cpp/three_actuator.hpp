@@ -1,6 +1,6 @@
 // The three-actuator analysis's loop wrenches, frame by frame, from the cut tree's Pinocchio pass:
 // J_fᵀ λ = τ_f on the 12 frictionless coordinates, then the actuators' efforts τ_a − J_aᵀ λ, and the
-// conditioning of J_f (docs/conventions.md, "Singularity"). How λ enters the joint wrenches is in
+// conditioning of J_f (docs/conventions.md, "Three-actuator analysis"). How λ enters the joint wrenches is in
 // limbmodel/physics/statics.py.
 #pragma once
 

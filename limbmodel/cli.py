@@ -287,7 +287,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
 
     epilog = f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}"
     pa = sub.add_parser(
-        "analyze", help="analyze a trial CSV (columns as in the README, units in the names)", epilog=epilog
+        "analyze", help="analyze a trial CSV (columns in docs/guide/trials.md, units in the names)", epilog=epilog
     )
     pa.add_argument("trial", type=Path, help="trial CSV file")
     pa.add_argument("--load-scale", type=_load_scales, default=(1.0,), metavar="K[,K...]",

@@ -54,7 +54,7 @@ PRISMATIC = ("hD", "r1x", "r1y")
 
 # ---------------------------------------------------------------- the subject
 
-PAPER_POINTS_MM = {  # spec §3, in the frame named by the prefix
+PAPER_POINTS_MM = {  # docs/conventions.md, "Geometry and masses", in the frame named by the prefix
     "r3_AB": (23.85, 25.19, -297.21),
     "r3_AC": (0.81, 25.18, -303.29),
     "r3_2m": (-5.47, 8.88, -125.73),
@@ -90,7 +90,7 @@ class Subject:
 
 
 def subject_from_toml(text: str) -> Subject:
-    """A subject from a subject file's text (spec §8); an empty text is the paper's subject."""
+    """A subject from a subject file's text (docs/guide/subjects.md); an empty text is the paper's subject."""
     d = tomllib.loads(text)
     mass = d.get("mass_kg", 75.0)
     forearm = d.get("forearm_mass_fraction", 0.016) * mass
@@ -171,7 +171,7 @@ class Pose:
 
 
 def bone_points(p: Subject, A: np.ndarray, R03: np.ndarray, R07: np.ndarray, R015: np.ndarray) -> dict:
-    """J_A ... J_E and the mass centres (m, frame 0) from the bones' rotations and the subject's vectors (spec §3)."""
+    """J_A ... J_E and the mass centres (m, frame 0) from the bones' rotations and the subject's vectors."""
     B = A + R03 @ p.r3_AB
     C = A + R03 @ p.r3_AC
     return {
@@ -182,7 +182,7 @@ def bone_points(p: Subject, A: np.ndarray, R03: np.ndarray, R07: np.ndarray, R01
 
 
 def frames(p: Subject, q: dict[str, float]) -> dict[str, np.ndarray]:
-    """R_0_i of the frames of both open chains (spec §2) at coordinates q (rad), keyed by i."""
+    """R_0_i of the frames of both open chains (docs/conventions.md, "Frames") at coordinates q (rad), keyed by i."""
     R = {"1": Rz(q["theta1"])}
     R["2"] = R["1"] @ Rx(q["theta2"])
     R["3"] = R["2"] @ Rz(q["theta3"])
@@ -206,7 +206,7 @@ def slider_origin(Du: np.ndarray, R017: np.ndarray, hD_m: float) -> np.ndarray:
 
 
 def pose(p: Subject, q: dict[str, float]) -> Pose:
-    """Forward kinematics of both open chains (spec §2) at coordinates q (rad, m)."""
+    """Forward kinematics of both open chains (docs/conventions.md, "Frames") at coordinates q (rad, m)."""
     R = frames(p, q)
     x = bone_points(p, np.zeros(3), R["3"], R["7"], R["15"])
     A, B, C, Du, E = x["A"], x["B"], x["C"], x["Du"], x["E"]
@@ -289,7 +289,7 @@ EQUATIONS = ("humerus_F", "humerus_T", "ulna_F", "ulna_T", "radius_F", "radius_T
 
 
 def wrench_columns(joints=JOINTS) -> list[str]:
-    """CSV column names F12x_N ... T13z_Nm (spec §7), in order."""
+    """CSV column names F12x_N ... T13z_Nm (docs/guide/results.md), in order."""
     return [f"{k}{j}{a}_{'N' if k == 'F' else 'Nm'}" for j in joints for k in "FT" for a in "xyz"]
 
 
@@ -369,7 +369,7 @@ def three_actuator(p: Subject, q: dict, Fd_N, Td7_Nm, actuators, k: float = 1.0)
 
 
 def multi_actuator(p: Subject, q: dict, Fd_N, Td7_Nm, k: float = 1.0, s1=0.01, w=(1.0,) * 5):
-    """(x (24,), J) of the load-sharing QP (spec §5) with F13 = T13 = 0: a dense KKT solve."""
+    """(x (24,), J) of the load-sharing QP (docs/conventions.md) with F13 = T13 = 0: a dense KKT solve."""
     P = pose(p, q)
     M, b = equilibrium(p, P, Fd_N, Td7_Nm, k)
     A = M[:, :24]

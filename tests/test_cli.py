@@ -1,6 +1,6 @@
 """The command line, end to end: bad inputs, exit codes, output-directory safety, Ctrl-C.
 
-Contract under test (cli.py docstring, spec §6-7): exit 0 every frame solved; 1 some frames
+Contract under test (cli.py docstring, docs/guide/cli.md): exit 0 every frame solved; 1 some frames
 failed (all result files written, per-frame ``status``); 2 bad input (a one-line message on
 stderr naming the problem, nothing written: ``--out`` not even created, files already there
 untouched byte for byte); 3 an output could not be written; 4 internal error; 130/143/129
@@ -9,7 +9,7 @@ Result sets as a unit (staging, swap, lock, leftovers) are tested in tests/test_
 
 Most runs call :func:`limbmodel.cli.main` in-process on small slices of the demo trial; a few
 run the installed ``limbmodel`` script or ``python -m limbmodel`` in a subprocess to check the
-exit status the shell sees. Known bugs are ``xfail(strict=True)`` with the reason spelled out.
+exit status the shell sees.
 """
 
 from __future__ import annotations
@@ -533,7 +533,7 @@ def test_analyze_slice_exit_0_with_spec_headers(tmp_path: Path, capsys) -> None:
 
 
 def test_si_unit_spellings_are_accepted(tmp_path: Path, capsys) -> None:
-    """r1*_m and theta11_rad (spec §6) give the same results as the mm/deg file."""
+    """r1*_m and theta11_rad (docs/guide/trials.md) give the same results as the mm/deg file."""
     data = rows(8)
     si = [list(r) for r in data]
     for r in si:

@@ -1,4 +1,4 @@
-"""Branch tracking in the displacement analysis (spec §4, §8): one assembly branch, continuous angles, isolated frames.
+"""Branch tracking in the displacement analysis (conventions): one assembly branch, continuous angles, isolated frames.
 
 A corrupted input sample must not move the other frames to another assembly branch nor make the angles wind
 by 360°: every other frame comes out as in the clean trial, and the corrupted frame is either flagged (NaN

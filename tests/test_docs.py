@@ -1,7 +1,14 @@
-"""The README's commands and code are the ones that CI runs and that work."""
+"""The documentation: README's commands and code are what CI runs and they work; the generated tables are the code's.
+
+The tables of the MkDocs site (statuses, command-line reference, result columns) are made at build time by
+``docs/_hooks/tables.py`` from the installed package; these tests check them against what the package does.
+"""
 
 from __future__ import annotations
 
+import csv
+import importlib.util
+import os
 import re
 import shutil
 import subprocess
@@ -14,48 +21,150 @@ from limbmodel.io.demo import demo_trial_path
 
 ROOT = Path(__file__).resolve().parent.parent
 README = (ROOT / "README.md").read_text()
+DOCS = ROOT / "docs"
 
 
-def _blocks(lang: str) -> list[str]:
-    return re.findall(rf"```{lang}\n(.*?)```", README, flags=re.S)
+def _load_hook():
+    spec = importlib.util.spec_from_file_location("limbmodel_docs_tables", DOCS / "_hooks" / "tables.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+tables = _load_hook()
+
+
+def _blocks(text: str, lang: str) -> list[str]:
+    return re.findall(rf"```{lang}\n(.*?)```", text, flags=re.S)
+
+
+def _limbmodel(*args: str, **kwargs) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "limbmodel", *args], capture_output=True, text=True, **kwargs)
+
+
+# --- README -------------------------------------------------------------------------------------------------
 
 
 def test_quick_start_is_what_ci_runs():
     quick = README.split("## Quick start", 1)[1].split("\n## ", 1)[0]
-    commands = [line for line in _blocks("bash")[0].splitlines() if line.strip()] if quick else []
+    commands = [line for line in _blocks(quick, "bash")[0].splitlines() if line.strip()]
     assert len(commands) == 2, "the Quick start has exactly two commands"
-    assert all(c in quick for c in commands)
     ci = (ROOT / ".ci" / "run").read_text().splitlines()
     for command in commands:
         assert command in ci, f"CI does not run the README command: {command}"
 
 
-def test_python_api_snippet_runs(tmp_path, monkeypatch):
-    (code,) = _blocks("python")
+def test_ci_lints_and_builds_the_documentation():
+    ci = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
+    assert "ruff check ." in ci
+    assert any(line.endswith("mkdocs build --strict") for line in ci)
+
+
+@pytest.mark.parametrize("page", ["README.md", "docs/guide/python.md"])
+def test_python_example_runs(page, tmp_path, monkeypatch):
+    (code,) = _blocks((ROOT / page).read_text(), "python")
     monkeypatch.chdir(tmp_path)
     shutil.copy(demo_trial_path(), tmp_path / "trial.csv")
     namespace: dict = {}
-    exec(compile(code, "README.md", "exec"), namespace)
+    exec(compile(code, page, "exec"), namespace)
     assert namespace["motion"].ok.all()
     assert sorted(namespace["result"].multi) == [1.0, 1.5, 2.0]
+    assert (tmp_path / "results" / "displacement.csv").is_file()
 
 
-@pytest.mark.parametrize("column", ["theta11_deg", "hD_mm", "closure_residual", "cond", "singular", "objective"])
-def test_readme_names_output_columns(column):
-    assert f"{column}" in README
+def test_readme_links_point_to_files_that_exist():
+    targets = re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", README)
+    local = [t for t in targets if not re.match(r"[a-z]+://", t)]
+    assert local, "the README links into the docs"
+    for target in local:
+        assert (ROOT / target).exists(), target
 
 
-def test_ruff_lint_and_format_are_clean():
-    ruff = shutil.which("ruff")
-    if ruff is None:
-        pytest.skip("ruff is not installed (it is in the [test] extra)")
-    for args in (["check", "."], ["format", "--check", "."]):
-        run = subprocess.run([ruff, *args], cwd=ROOT, capture_output=True, text=True)
-        assert run.returncode == 0, f"ruff {' '.join(args)}:\n{run.stdout}{run.stderr}"
+def test_readme_fits_on_a_page():
+    assert len(README.splitlines()) <= 120
+
+
+# --- the generated tables -----------------------------------------------------------------------------------
+
+
+def test_every_marker_in_the_docs_is_one_the_hook_replaces():
+    for page in DOCS.rglob("*.md"):
+        for marker in re.findall(r"^<!--.*-->$", page.read_text(), flags=re.M):
+            assert tables.MARKER.fullmatch(marker), f"{page}: {marker}"
+            rendered = tables.on_page_markdown(marker, None, None, None)
+            assert rendered != marker and "<!--" not in rendered
+
+
+def test_status_table_is_exactly_the_status_members():
+    from limbmodel.status import STATUS_MEANINGS, Status
+
+    rows = re.findall(r"^\| `([a-z_]+)` \| (.*) \|$", tables.status_table(), flags=re.M)
+    assert [value for value, _ in rows] == [s.value for s in Status]
+    assert [meaning for _, meaning in rows] == [STATUS_MEANINGS[s] for s in Status]
+
+
+def test_cli_reference_is_the_help_each_command_prints():
+    env = {**os.environ, "COLUMNS": str(tables.HELP_WIDTH)}
+    commands = tables.cli_commands()
+    bad = _limbmodel("no-such-command", env=env)
+    assert bad.returncode == 2
+    accepted = re.findall(r"'([a-z-]+)'", bad.stderr.split("choose from", 1)[1])
+    assert commands == accepted, "the reference documents exactly the commands the CLI accepts"
+    reference = tables.cli_reference()
+    for command in ["", *commands]:
+        printed = _limbmodel(*([command] if command else []), "--help", env=env)
+        assert printed.returncode == 0
+        assert printed.stdout == tables.cli_help(*([command] if command else []))
+        assert printed.stdout.rstrip() in reference
+
+
+def test_help_exit_codes_are_exactly_the_clis():
+    from limbmodel import cli
+
+    listed = re.findall(r"(?:^ |; |, | or )(\d+) ", cli.EXIT_CODES_HELP.split("Exit codes:", 1)[1])
+    codes = {cli.EXIT_OK, cli.EXIT_FRAMES_FAILED, cli.EXIT_BAD_INPUT, cli.EXIT_OUTPUT_FAILED, cli.EXIT_INTERNAL_ERROR}
+    assert {int(c) for c in listed} == codes | {128 + int(s) for s in cli.HANDLED_SIGNALS}
+
+
+@pytest.fixture(scope="module")
+def written_headers(tmp_path_factory) -> dict[str, list[str]]:
+    """Header of every result file `limbmodel analyze --dynamics` writes for a short trial."""
+    tmp = tmp_path_factory.mktemp("columns")
+    lines = Path(demo_trial_path()).read_text().splitlines()[:30]
+    (tmp / "trial.csv").write_text("\n".join(lines) + "\n")
+    run = _limbmodel("analyze", str(tmp / "trial.csv"), "--out", str(tmp / "out"), "--dynamics", "--quiet")
+    assert run.returncode == 0, run.stderr
+    return {p.stem: next(csv.reader(p.open())) for p in (tmp / "out").glob("*.csv")}
+
+
+def test_column_tables_are_the_written_files_columns(written_headers):
+    schema = tables.result_columns()
+    assert sorted(schema) == sorted(written_headers)
+    for stem, columns in schema.items():
+        assert [name for name, _ in columns] == written_headers[stem], stem
+
+
+def test_column_tables_describe_every_column_in_order(written_headers):
+    for stem, header in written_headers.items():
+        table = tables.column_table(stem)
+        assert f"{len(header)} columns" in table
+        cells = re.findall(r"^\| (.*?) \|", table, flags=re.M)[2:]
+        shown = [re.findall(r"`([^`]+)`", cell) for cell in cells]
+        # Each row names its columns, or the first and last of a run of consecutive ones.
+        position = 0
+        for names in shown:
+            assert header[position] == names[0], (stem, names)
+            position = header.index(names[-1], position) + 1
+        assert position == len(header), stem
+    with pytest.raises(KeyError, match="not described"):
+        tables.describe_column("no_such_column")
+
+
+# --- the package as documented ------------------------------------------------------------------------------
 
 
 def test_package_entry_point_runs():
-    run = subprocess.run([sys.executable, "-m", "limbmodel", "--help"], capture_output=True, text=True)
+    run = _limbmodel("--help")
     assert run.returncode == 0 and "analyze" in run.stdout and "demo" in run.stdout
 
 
@@ -86,48 +195,6 @@ def test_reading_and_writing_files_does_not_import_pinocchio_or_scipy():
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert res.returncode == 0, f"imported: {res.stderr.strip()}"
-
-
-def _section(title: str) -> str:
-    return README.split(f"## {title}", 1)[1].split("\n## ", 1)[0]
-
-
-def test_readme_status_table_lists_exactly_the_status_members():
-    from limbmodel.status import Status
-
-    rows = re.findall(r"^\| `([a-z_]+)` \|", _section("Inputs and outputs"), flags=re.M)
-    table = [r for r in rows if not r.endswith(("_s", "_mm", "_N", "_Nm", "_deg"))]  # the trial table's columns
-    assert sorted(table) == sorted(s.value for s in Status)
-    assert len(table) == len(set(table))
-
-
-def _cli_exit_codes() -> set[int]:
-    from limbmodel import cli
-
-    codes = {cli.EXIT_OK, cli.EXIT_FRAMES_FAILED, cli.EXIT_BAD_INPUT, cli.EXIT_OUTPUT_FAILED, cli.EXIT_INTERNAL_ERROR}
-    return codes | {128 + int(s) for s in cli.HANDLED_SIGNALS}
-
-
-def test_readme_exit_codes_are_exactly_the_clis():
-    paragraph = _section("Command line").split("Exit codes:", 1)[1].split("\n\n", 1)[0]
-    assert {int(c) for c in re.findall(r"\*\*(\d+)\*\*", paragraph)} == _cli_exit_codes()
-
-
-def test_help_exit_codes_are_exactly_the_clis():
-    from limbmodel.cli import EXIT_CODES_HELP
-
-    listed = re.findall(r"(?:^ |; |, | or )(\d+) ", EXIT_CODES_HELP.split("Exit codes:", 1)[1])
-    assert {int(c) for c in listed} == _cli_exit_codes()
-
-
-def test_readme_documents_the_options_a_new_user_needs():
-    for text in ("--load-scale 1,1.5,2", "--report", "--forces", "--fps", "--version", "--quiet", "_k{K}",
-                 "demo_trial_path()", "limbmodel/data/paper_like_trial.csv", "synthetic", "jupyter lab notebooks/",
-                 "pip install jupyterlab", "python -m venv .venv && . .venv/bin/activate", "PEP 668",
-                 "docs/conventions.md", "to_dataframe()", "write_results", "pip install\npandas"):  # fmt: skip
-        assert text in README, text
-    assert "MODEL_SPEC" not in README  # the contract users read is docs/conventions.md
-    assert (ROOT / "docs" / "conventions.md").is_file()
 
 
 def test_citation_cff_names_the_package_version():

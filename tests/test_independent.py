@@ -3,7 +3,7 @@
 For subjects with another mass and other bone scales, on trials made here that the package has
 never seen, the three result files agree with the independent numpy/scipy implementation within
 1e-6 deg, mm, N and N·m (three-actuator frames the package flags singular are skipped). The
-trials follow the demo trial's recipe (spec §6): the demo's θ11 and load, and a wrist path that
+trials follow the demo trial's recipe (docs/guide/trials.md): the demo's θ11 and load, and a wrist path that
 the subject can reach, made by the forward kinematics of a smooth joint path (θ7 and θ12 held to
 a smooth curve, the closure solved for the rest). The paper's subject is checked against the
 shipped reference first, as a check of the checker.
@@ -30,7 +30,7 @@ LOAD = ("Fdx_N", "Fdy_N", "Fdz_N", "Tdx_Nm", "Tdy_Nm", "Tdz_Nm")
 DATA = Path(__file__).resolve().parents[1] / "limbmodel" / "data"
 
 SUBJECTS = {
-    # the example of the README: a lighter subject, shorter humerus but an explicit r3_AB, longer forearm
+    # the example of docs/guide/subjects.md: a lighter subject, shorter humerus but an explicit r3_AB, longer forearm
     "light": """\
 mass_kg = 62.0
 upper_arm_mass_fraction = 0.028

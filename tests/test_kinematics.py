@@ -1,4 +1,4 @@
-"""Displacement analysis (spec §1, §2, §4): closure residual, its Jacobians, the Newton solver.
+"""Displacement analysis (docs/conventions.md, bodies to branch): closure residual, its Jacobians, the Newton solver.
 
 Numbers are SI inside (m, rad); the reference file is in the paper's units (mm, deg).
 """
@@ -549,7 +549,7 @@ def test_r1z_round_trip(limb, raised_limb, demo_motion, k, seed):
 def test_demo_stays_on_the_anatomical_branch(limb, demo_motion):
     hd_mm = demo_motion["hD"] * 1e3
     assert np.max(np.abs(hd_mm)) < 5.0
-    assert abs(hd_mm[0] - 0.64) < 0.01  # the natural posture's h_D (spec §4)
+    assert abs(hd_mm[0] - 0.64) < 0.01  # the natural posture's h_D (docs/conventions.md)
     first = np.rad2deg(demo_motion.q[0])
     natural = dict(zip(ANGLES, (6.0, 91.1, -85.7, -95.8, 5.8, -9.6, -95.0, 10.3, -9.7, -4.6, -93.5, 91.0), strict=True))
     for name, value in natural.items():

@@ -135,7 +135,7 @@ def test_rates_with_other_locked_coordinates_agree(limb, demo_motion, rates):
     other = solve_rates(limb, shoulder)
     assert other.ok.all() and other.velocity_residual.max() <= TOL and other.acceleration_residual.max() <= TOL
     # Both are splines of the same smooth motion, of different coordinates. Near θ11 ≈ −69.2° the
-    # shoulder-locked mechanism is singular (spec §5) and amplifies the splines' differences.
+    # shoulder-locked mechanism is singular (docs/conventions.md) and amplifies the splines' differences.
     inner = np.zeros(len(demo_motion), bool)
     inner[5:-5] = True
     regular = inner & (np.abs(np.rad2deg(demo_motion["theta11"]) + 69.2) > 1.0)

@@ -1,4 +1,4 @@
-"""Multi-actuator load-sharing QP (spec §5, eqs. 24-26): golden values, KKT, equilibrium, robustness, dynamics.
+"""Multi-actuator load-sharing QP (conventions; eqs. 24-26): golden values, KKT, equilibrium, robustness, dynamics.
 
 The QP is built from Pinocchio (x = x0 + N y); every check here takes the equilibrium
 independently, from ``independent.py`` at Pinocchio's configuration (``physics.py``): the 18
@@ -55,7 +55,7 @@ def x_matrix(result) -> np.ndarray:
 
 
 def spec_objective(x: np.ndarray, w: SharingWeights) -> float:
-    """J of spec §5: s1² w1 |F43|² + w2 |T12|² + w3 |T32|² + w4 |T43|² + w5 |T42|²."""
+    """J of docs/conventions.md: s1² w1 |F43|² + w2 |T12|² + w3 |T32|² + w4 |T43|² + w5 |T42|²."""
     b = {j: (x[6 * i : 6 * i + 3], x[6 * i + 3 : 6 * i + 6]) for i, j in enumerate(MULTI_ACTUATOR_JOINTS)}
     return float(
         w.s1**2 * w.w1 * b["43"][0] @ b["43"][0]

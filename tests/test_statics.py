@@ -1,4 +1,4 @@
-"""Three-actuator force analysis (spec §5): golden values, equilibrium, frictionless joints, virtual work.
+"""Three-actuator force analysis (docs/conventions.md): golden values, equilibrium, frictionless joints, virtual work.
 
 The physics is checked against equations written out independently in ``independent.py``, evaluated
 at Pinocchio's configurations by ``physics.py``.
@@ -417,7 +417,7 @@ MM = 1e3  # millimetres per metre
 
 
 def test_default_threshold_flags_the_demo_singularity_and_nothing_else(default_result, reference):
-    """At DEFAULT_SINGULAR_COND exactly the 14 frames t = 4.91-4.97 s, 8.35-8.41 s are flagged (spec §5)."""
+    """At DEFAULT_SINGULAR_COND exactly the 14 frames t = 4.91-4.97 s, 8.35-8.41 s are flagged (conventions)."""
     r = default_result
     np.testing.assert_array_equal(np.round(r.t_s[r.singular], 2), DEMO_SINGULAR_TIMES_S)
     ref = np.column_stack([reference["forces_three_actuator"][c] for c in COLUMNS])
@@ -636,7 +636,7 @@ def test_inertia_sits_on_the_three_bones(limb):
 @settings(deadline=None, max_examples=15)
 @given(k=frames, d=offsets, load=loads, seed=st.integers(0, 2**32 - 1))
 def test_newton_euler_random_closed_configurations(limb, demo_motion, k, d, load, seed):
-    """With v and a, each bone's wrenches sum to its rate of momentum (spec §8), to 1e-9."""
+    """With v and a, each bone's wrenches sum to its rate of momentum (conventions, "Rates"), to 1e-9."""
     q = ph.perturbed_configuration(limb, demo_motion.q[k], d)
     assume(q is not None)
     Fd, Td7 = load

@@ -1,4 +1,4 @@
-"""Trial reader (spec §6), atomic writing, and the result writers (spec §7)."""
+"""Trial reader (docs/guide/trials.md), atomic writing, and the result writers (docs/guide/results.md)."""
 
 from __future__ import annotations
 

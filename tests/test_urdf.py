@@ -1,4 +1,4 @@
-"""The shipped URDF: up to date, read alike by Pinocchio, yourdfpy and MuJoCo, and true to MODEL_SPEC §1-3.
+"""The shipped URDF: up to date, read alike by Pinocchio, yourdfpy and MuJoCo, and true to docs/conventions.md.
 
 The spec's numbers are typed in here again (mm, converted to m) so that these tests do not
 trust :mod:`limbmodel.model.params`. Every placement is compared to 1e-9 m and 1e-9 rad.
@@ -207,7 +207,7 @@ def test_forward_kinematics_comparison_is_sensitive(pin_model, mj_model):
             assert_placements_close(moved, reference, name)
 
 
-# ---------------------------------------------------------------- 4. the file encodes spec §2
+# ---------------------------------------------------------------- 4. the file encodes the conventions' frames
 
 
 def elbow_rotation() -> np.ndarray:
@@ -216,7 +216,7 @@ def elbow_rotation() -> np.ndarray:
 
 
 def spec_placements(c: dict[str, float]) -> dict:
-    """World placements of the link frames straight from MODEL_SPEC §2 (J_A at the origin), by tests/independent.py."""
+    """World placements of the link frames from docs/conventions.md (J_A at the origin), by tests/independent.py."""
     R = ind.frames(PAPER_SUBJECT, c)
     x = ind.bone_points(PAPER_SUBJECT, np.zeros(3), R["3"], R["7"], R["15"])
     J_E, R0_10 = x["E"], R["10"]

@@ -10,7 +10,7 @@ def demo_trial_path() -> Path:
     """The bundled demo trial, ``limbmodel/data/paper_like_trial.csv``: synthetic (889 frames at 100 Hz).
 
     The paper's measured path was never published: this wrist path was produced by the model itself and the
-    robot loads are analytic (the README says how).
+    robot loads are analytic (docs/guide/trials.md says how).
     """
     return Path(str(resources.files("limbmodel").joinpath("data", "paper_like_trial.csv")))
 

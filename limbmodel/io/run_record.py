@@ -5,7 +5,7 @@ result set's staging directory, so it is swapped in with the CSVs). It records w
 the files: the package and library versions, the command line, every option after defaults
 (taken generically from the parsed options: paths as strings, tuples as lists), the subject,
 the trial's path and the SHA-256 of the exact bytes read, the per-file counts of ok and
-flagged frames (read back from the written CSVs' ``status`` columns), the start time (UTC,
+flagged frames (from the ``status`` array of each result written, :func:`status_counts`), the start time (UTC,
 ISO 8601) and the wall time in seconds. Keys carry units where the value has one.
 
 This module imports only the standard library.

@@ -1,4 +1,4 @@
-"""Read a trial input file (docs/conventions.md, "Trial files") into SI arrays.
+"""Read a trial input file (docs/guide/trials.md) into SI arrays.
 
 This module imports NumPy but not Pinocchio, so checking a trial is quick.
 
@@ -278,7 +278,7 @@ def _parse_value(path: Path, text: str, line: int, column: str) -> float:
 
 
 def read_trial(path: str | os.PathLike[str], digest: _Hash | None = None) -> Trial:
-    """Read a trial CSV (the README's "Inputs and outputs") and convert it to SI.
+    """Read a trial CSV (docs/guide/trials.md) and convert it to SI.
 
     Column order is free, extra columns are ignored, whitespace around names and values
     is tolerated. Any bad input raises :class:`~limbmodel.errors.TrialFormatError` naming

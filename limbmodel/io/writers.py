@@ -1,4 +1,4 @@
-"""Result files (docs/conventions.md, "Result files"): SI arrays converted to the files' units here."""
+"""Result files (docs/guide/results.md, "Columns"): SI arrays converted to the files' units here."""
 
 from __future__ import annotations
 

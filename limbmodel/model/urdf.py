@@ -103,7 +103,7 @@ def _link(name: str, body: str = "") -> str:
 
 
 def build_urdf(params: LimbParameters = PAPER) -> str:
-    """Return the URDF text of the open S-SUCr-U chain plus the F_R wrist chain.
+    """Return the URDF text of the F_R-SUCr-S mechanism as an open tree (docs/conventions.md, "The model's name").
 
     Lengths in m, angles in rad, masses in kg. The two loops are cut; the frame
     pairs that must coincide are named in the file's comments.

@@ -29,7 +29,7 @@ the ends (~1e-2 rad/s² there) comes from the flipped curvature. A run must be l
 than the padding. The filter needs uniform sampling and refuses otherwise.
 
 **Closed-loop rates.** With the relative-twist Jacobian J (12, nv) of both loops
-(:meth:`~limbmodel.physics.closure.ClosureEvaluator.twist_jacobian_at`), the velocity
+(Pinocchio's, computed in the compiled kernel, ``cpp/rates.hpp``), the velocity
 constraint is J q̇ = 0: J_free q̇_free = −J_locked q̇_locked. Its time derivative is
 J q̈ + J̇ q̇ = 0. The drift J̇ q̇ comes from Pinocchio: after
 ``pin.forwardKinematics(model, data, q, q̇, q̈)``, ``FrameAnchorConstraintModel.calc``

@@ -186,7 +186,7 @@ class OpenTree:
     """The cut tree (both loops carrying nothing) of n frames, from :meth:`Statics.open_tree`.
 
     ``torque`` (n, nv): ``rnea(q, v, a, f_load)``, N·m or N; ``wrenches`` (n, 5, 6): the reported
-    joints' (F, T) in frame 0 (N, N·m), rows as :meth:`Statics.joint_wrenches`; ``placements``
+    joints' (F, T) in frame 0 (N, N·m), rows as :data:`~limbmodel.names.THREE_ACTUATOR_JOINTS`; ``placements``
     (n, m, 4, 4): the homogeneous placements (frame 0, m) of ``Statics._placement_ids``;
     ``evaluated`` (n,) marks the frames evaluated (the others are NaN); ``jacobian`` (n, 12, nq):
     the closures' relative-twist Jacobian, or None.
