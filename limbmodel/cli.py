@@ -454,7 +454,8 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard, comman
         if figures:
             from limbmodel.report.markdown import write_figures_and_report
 
-            write_figures_and_report(result, result_set.stage, with_report=with_report, before_each=before_each)
+            write_figures_and_report(result, result_set.stage, with_report=with_report, before_each=before_each,
+                                     subject_path=args.subject)  # fmt: skip
         interrupt.check()
         trial_record = (trial_path, digest.hexdigest(), len(trial))
         _write_run_json(result_set, result, args, command_line, kwargs["params"], trial_record, started_utc, t0)

@@ -59,6 +59,12 @@ class TrialAnalysis:
     damping: DampingCoefficients | None = None
     static_three: dict[float, ThreeActuatorResult] = field(default_factory=dict)
     static_multi: dict[float, MultiActuatorResult] = field(default_factory=dict)
+    params: LimbParameters = PAPER
+    """The subject analysed (report.md names it)."""
+    weights: SharingWeights = field(default_factory=SharingWeights)
+    """The load-sharing QP's weights (s1 in m, w1…w5)."""
+    bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
+    """The QP's bounds, variable name -> (low, high) in SI; empty: unbounded."""
 
     @property
     def dynamic(self) -> bool:
@@ -198,7 +204,8 @@ def analyze(
         return None if progress is None else (lambda k, n: progress(name, k, n))
 
     motion = solve_displacement(limb, trial.inputs, trial.t_s, settings=settings, progress=stage("displacement"))
-    out = TrialAnalysis(trial, motion)
+    out = TrialAnalysis(trial, motion, params=limb.params, weights=weights or SharingWeights(),
+                        bounds=dict(bounds or {}))  # fmt: skip
     if not dynamics or compare_static:
         static = _force_analyses(limb, trial, motion, actuators, load_scales, weights, bounds, singular_cond, stage)
         out.three, out.multi = static

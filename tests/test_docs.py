@@ -148,7 +148,7 @@ def test_column_tables_describe_every_column_in_order(written_headers):
     for stem, header in written_headers.items():
         table = tables.column_table(stem)
         assert f"{len(header)} columns" in table
-        cells = re.findall(r"^\| (.*?) \|", table, flags=re.M)[2:]
+        cells = re.findall(r"^\| (.*?) \|", table, flags=re.M)[1:]  # after the header
         shown = [re.findall(r"`([^`]+)`", cell) for cell in cells]
         # Each row names its columns, or the first and last of a run of consecutive ones.
         position = 0

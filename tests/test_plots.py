@@ -35,10 +35,25 @@ from limbmodel.report.plots import (
 
 pytestmark = pytest.mark.slow  # figures: matplotlib renders every page
 
-ROWS = slice(480, 521)  # t = 4.80..5.20 s: holds the first singular run (frames 491..497, t = 4.91..4.97 s)
+ROWS = slice(440, 561)  # t = 4.40..5.60 s: holds the first singular run (frames 491..497, t = 4.91..4.97 s)
+# and the frames near it (cond > 0.1 x the threshold, t = 4.60..5.34 s), with frames away from it on both sides
 SINGULAR_FRAMES = np.arange(491, 498) - ROWS.start
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 UNITS = ("(s)", "(mm)", "(deg)", "(N)", "(N·m)")
+
+
+def _far_by_hand(three: ThreeActuatorResult) -> np.ndarray:
+    """Frames away from the slice's singular run: outside the run grown while cond > 0.1 x the threshold."""
+    cond, level = three.cond, 0.1 * three.singular_cond
+    lo, hi = SINGULAR_FRAMES[0], SINGULAR_FRAMES[-1]
+    while lo > 0 and cond[lo - 1] > level:
+        lo -= 1
+    while hi < len(cond) - 1 and cond[hi + 1] > level:
+        hi += 1
+    far = np.ones(len(cond), bool)
+    far[lo : hi + 1] = False
+    assert far[:lo].any() and far[hi + 1 :].any(), "the slice has frames away from the run on both sides"
+    return far
 
 
 def _slice_trial(rows: slice) -> Trial:
@@ -144,6 +159,40 @@ def test_report_names_the_singular_frames(result, written):
     assert "Chiou" in text and "J. CSME" in text
 
 
+def test_report_names_the_subject_and_the_qp_options(result, written):
+    from limbmodel.model.params import PAPER
+
+    out, _ = written
+    text = (out / REPORT_FILE).read_text(encoding="utf-8")
+    humerus_mm = PAPER.segment_lengths_m["humerus"] * 1e3
+    assert f"- subject: the paper's subject; body mass 75 kg, segment masses humerus {PAPER.m2_kg:.4g} kg" in text
+    assert f"bone lengths humerus {humerus_mm:.1f} mm" in text
+    assert "- QP options: s1 = 0.01 m, weights w1…w5 = 1,1,1,1,1 (the paper's); bounds (SI): none" in text
+    near = _far_by_hand(result.three[1.0])
+    count = (~near).sum()
+    assert f"- near-singular frames (joined to a singular run by cond > 0.1 × 4600 = 460): **{count}**" in text
+
+
+def test_report_of_a_subject_file_other_actuators_and_qp_options(tmp_path):
+    import hashlib
+
+    lines = demo_trial_path().read_text().splitlines()
+    trial = tmp_path / "trial.csv"
+    trial.write_text("\n".join([lines[0], *lines[1 + 480 : 1 + 500]]) + "\n")
+    subject = tmp_path / "subject.toml"
+    subject.write_text("mass_kg = 62.0\n")
+    out = tmp_path / "out"
+    code = main(["analyze", str(trial), "--out", str(out), "--report", "--quiet", "--subject", str(subject),
+                 "--actuators", "theta4,theta7,r1x", "--s1", "0.02", "--weights", "1,2,1,1,1",
+                 "--bound", "T32x_Nm=-2:2"])  # fmt: skip
+    assert code in (0, 1)
+    text = (out / REPORT_FILE).read_text(encoding="utf-8")
+    sha = hashlib.sha256(subject.read_bytes()).hexdigest()
+    assert f"- subject: file `subject.toml` (SHA-256 {sha[:12]}…); body mass 62 kg" in text
+    assert "- QP options: s1 = 0.02 m, weights w1…w5 = 1,2,1,1,1; bounds (SI): T32x_Nm ∈ [-2, 2]" in text
+    assert "T32 ≡ 0" not in text and "- max |T32| = " in text  # the paper's check is of its own actuators only
+
+
 @pytest.mark.parametrize("kind", ["T", "F"])
 def test_report_peak_tables_match_the_results(result, written, kind):
     out, _ = written
@@ -163,13 +212,13 @@ def test_report_peak_tables_match_the_results(result, written, kind):
                 assert cells[1].split()[0] == f"{three.t_s[i]:.2f}"
             else:  # three-actuator T32 with the shoulder actuated: identically zero
                 assert (kind, joint) == ("T", "32") and "≡ 0" in cells[1]
-            # away from singular runs: outside [first singular t - 0.1 s, last + 0.1 s], recomputed by hand
+            # away from singular runs: outside the run grown while cond > 0.1 x the threshold, recomputed by hand
             t = three.t_s
-            far = (t < t[SINGULAR_FRAMES[0]] - 0.1 - 1e-6) | (t > t[SINGULAR_FRAMES[-1]] + 0.1 + 1e-6)
+            far = _far_by_hand(three)
             j = int(np.flatnonzero(far)[np.argmax(mag[far])])
             assert cells[2] == f"{mag[j]:.4g}" and mag[j] <= mag[i]
             if mag[i] > 1e-9:
-                assert cells[3] == f"{t[j]:.2f}" and abs(t[j] - t[SINGULAR_FRAMES]).min() > 0.1
+                assert cells[3] == f"{t[j]:.2f}" and three.cond[j] <= 0.1 * three.singular_cond
             if joint == "13":
                 assert cells[4:] == ["—", "—"]
             else:
@@ -265,17 +314,35 @@ def test_comparison_marks_peaks_left_off_the_scale(result):
     fig = plot_comparison(result.three[1.0], result.multi[1.0])
     ax = fig.axes[0]  # |F12|: the three-actuator shoulder force grows without bound near the singularity
     three_mag = np.linalg.norm(result.three[1.0].wrenches.force_N["12"], axis=1)
-    assert ax.get_ylim()[1] < np.nanmax(three_mag)
-    assert any("off scale" in t.get_text() and f"{np.nanmax(three_mag):.3g}" in t.get_text() for t in ax.texts)
+    _check_clipped_away_from_the_run(ax, three_mag, _far_by_hand(result.three[1.0]))
     multi_mag = np.linalg.norm(result.multi[1.0].wrenches.force_N["12"], axis=1)
     assert ax.get_ylim()[1] >= multi_mag.max()  # the whole multi-actuator curve stays on the scale
+
+
+def _check_clipped_away_from_the_run(ax, magnitude: np.ndarray, far: np.ndarray) -> None:
+    """The axis runs from 0 to just above every frame away from the singular run; beyond it, marked and written."""
+    bottom, top = ax.get_ylim()
+    assert bottom == 0.0
+    assert np.nanmax(magnitude[far]) <= top <= 1.2 * np.nanmax(magnitude[far])
+    assert top < np.nanmax(magnitude)
+    assert any("off scale" in t.get_text() and f"{np.nanmax(magnitude):.3g}" in t.get_text() for t in ax.texts)
+
+
+def test_static_vs_dynamic_is_clipped_by_the_same_rule():
+    dynamic = analyze(_slice_trial(ROWS), dynamics=True, compare_static=True)
+    fig = analysis_figures(dynamic)["compare_static_vs_dynamic.png"]()
+    three = dynamic.three[1.0]
+    far = _far_by_hand(three)
+    assert np.array_equal(far, _far_by_hand(dynamic.static_three[1.0]))  # cond depends on the posture alone
+    ax = fig.axes[0]  # |F12|
+    magnitude = np.fmax(*(np.linalg.norm(r.wrenches.force_N["12"], axis=1) for r in (three, dynamic.static_three[1.0])))
+    _check_clipped_away_from_the_run(ax, magnitude, far)
 
 
 @pytest.mark.parametrize(("joint", "kind"), [("12", "T"), ("12", "F"), ("32", "F")])
 def test_wrench_axes_are_set_away_from_singular_runs(result, joint, kind):
     fig = plot_wrench(result.three, joint, kind)
-    t = result.three[1.0].t_s
-    far = (t < t[SINGULAR_FRAMES[0]] - 0.1 - 1e-6) | (t > t[SINGULAR_FRAMES[-1]] + 0.1 + 1e-6)
+    far = _far_by_hand(result.three[1.0])
     clipped = 0
     for a, ax in enumerate(fig.axes):
         values = np.stack([(r.wrenches.torque_Nm if kind == "T" else r.wrenches.force_N)[joint][:, a]

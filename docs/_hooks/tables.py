@@ -37,8 +37,8 @@ COLUMN_MEANINGS: tuple[tuple[str, str, str, int | None], ...] = (
     (r"hD_mm", "mm", "radioulnar slide hD along −Y17", None),
     (r"closure_residual", "m, rad", "max-abs residual of the 12 closure equations at the solution", None),
     (r"closure_cond", "1", "unit-free 1-norm condition number of the closure's free Jacobian", None),
-    (r"(F\d\d)([xyz])_N", "N", "{1} component (frame 0) of the force {0}", 1),
-    (r"(T\d\d)([xyz])_Nm", "N·m", "{1} component (frame 0) of the torque {0}, about its joint's point", 1),
+    (r"(F\d\d)([xyz])_N", "N", "{1} (frame 0) of the force {0}", 1),
+    (r"(T\d\d)([xyz])_Nm", "N·m", "{1} (frame 0) of the torque {0}, about its joint's point", 1),
     (r"tau_(\w+)_Nm", "N·m", "generalized force of the actuator along coordinate {0}", None),
     (r"tau_(\w+)_N", "N", "generalized force of the actuator along coordinate {0}", None),
     (r"cond", "1", "three-actuator singularity measure: condition number, lengths in humerus lengths", None),
@@ -178,8 +178,8 @@ def column_table(stem: str) -> str:
     for group in groups:
         names = [g[0] for g in group]
         _, unit, meaning, _ = COLUMN_MEANINGS[group[0][1]]
-        first, last = group[0][2], group[-1][2]
-        values = [a if a == b else f"{a} … {b}" for a, b in zip(first, last, strict=True)]
+        captured = list(zip(*(g[2] for g in group), strict=True))  # per capture group, its value in each column
+        values = [v[0] if len(set(v)) == 1 else ", ".join(v) if len(v) <= 3 else f"{v[0]} … {v[-1]}" for v in captured]
         shown = ", ".join(f"`{n}`" for n in names) if len(names) <= 3 else f"`{names[0]}` … `{names[-1]}`"
         rows.append(f"| {shown} | {unit} | {meaning.format(*values)} | {_precision(formats[names[0]])} |")
     return "\n".join([*rows, "", f"{len(columns)} columns, in this order."])

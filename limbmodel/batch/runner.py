@@ -175,7 +175,8 @@ class _TrialWriter:
             if self.plots:
                 from limbmodel.report.markdown import write_figures_and_report
 
-                write_figures_and_report(result, rs.stage, with_report=self.report, before_each=before_each)
+                write_figures_and_report(result, rs.stage, with_report=self.report, before_each=before_each,
+                                         subject_path=self.subject_json["path"])  # fmt: skip
             record = run_record.build_run_record(
                 files=names, statuses=files.output_statuses(result), command_line=self.command_line,
                 options=self.options,

@@ -7,6 +7,7 @@ without a valid result (NaN): singular three-actuator frames and failed frames.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -15,14 +16,16 @@ from pathlib import Path
 import numpy as np
 
 from limbmodel.io.atomic import atomic_write_text
-from limbmodel.names import THREE_ACTUATOR_JOINTS
+from limbmodel.model.params import PAPER, LimbParameters
+from limbmodel.names import DEFAULT_ACTUATORS, THREE_ACTUATOR_JOINTS
 from limbmodel.physics.results import MOMENT_POINTS, ThreeActuatorResult
+from limbmodel.physics.sharing import SharingWeights
 from limbmodel.pipeline import TrialAnalysis
 from limbmodel.report.plots import (
     DYNAMICS_FIGURE_FILES,
     FIGURE_FILES,
     JOINT_WORDS,
-    NEAR_SINGULAR_S,
+    NEAR_SINGULAR_FRACTION,
     ZERO_TOLERANCE,
     analysis_figures,
     contiguous_runs,
@@ -34,6 +37,8 @@ from limbmodel.report.plots import (
 )
 
 REPORT_FILE = "report.md"
+JB_COORDINATES = frozenset({"theta4", "theta5", "theta6"})
+"""The coordinates of the humeroradial joint J_B: T32 ≡ 0 when none is actuated or damped."""
 CITATION = (
     "S.-T. Chiou, H.-C. Liou, M.-S. Ju and C.-C. K. Lin, “Displacement and Force Analyses of an Upper Limb "
     "Driving a Rehabilitation Robot Using F_R-SUCr-U Model”, *Journal of the Chinese Society of Mechanical "
@@ -57,13 +62,14 @@ def write_figures_and_report(
     out: str | os.PathLike[str],
     with_report: bool,
     before_each: Callable[[str], None] | None = None,
+    subject_path: str | os.PathLike[str] | None = None,
 ) -> list[Path]:
     """Write every figure as a PNG (and report.md if ``with_report``) into ``out``; return the paths.
 
     Each file is written atomically (temporary file in ``out``, then os.replace); the CLI passes
     a staging directory that it swaps in whole (:class:`limbmodel.io.files.ResultSet`).
     ``before_each`` is called with each file's name before it is written (the CLI checks for
-    signals there).
+    signals there). ``subject_path`` is the subject file the analysis used, named in the report.
     """
     out = Path(out)
     paths = []
@@ -77,7 +83,7 @@ def write_figures_and_report(
     if with_report:
         if before_each is not None:
             before_each(REPORT_FILE)
-        atomic_write_text(out / REPORT_FILE, render_report(result))
+        atomic_write_text(out / REPORT_FILE, render_report(result, subject_path))
         paths.append(out / REPORT_FILE)
     return paths
 
@@ -136,10 +142,6 @@ def singular_runs(three: ThreeActuatorResult, theta11_rad: np.ndarray) -> list[S
     return runs
 
 
-def _near_singular(t: float, runs: Sequence[SingularRun]) -> bool:
-    return any(r.t_first_s - NEAR_SINGULAR_S <= t <= r.t_last_s + NEAR_SINGULAR_S for r in runs)
-
-
 def _nanmax(a: np.ndarray) -> float:
     a = np.asarray(a, float)
     return float(np.nanmax(a)) if np.isfinite(a).any() else float("nan")
@@ -196,7 +198,7 @@ def _joint_label(joint: str, kind: str) -> str:
     return f"{kind}{joint} ({where}, {who})"
 
 
-def _peak_table(result: TrialAnalysis, kind: str, runs_by_k: dict[float, list[SingularRun]]) -> list[str]:
+def _peak_table(result: TrialAnalysis, kind: str) -> list[str]:
     unit = "N" if kind == "F" else "N·m"
     lines = [
         f"| joint | k | three-actuator peak \\|{kind}\\| ({unit}) | t (s) | "
@@ -209,12 +211,12 @@ def _peak_table(result: TrialAnalysis, kind: str, runs_by_k: dict[float, list[Si
             three = result.three[k]
             w3 = three.wrenches.force_N[joint] if kind == "F" else three.wrenches.torque_Nm[joint]
             p3 = peak_magnitude(w3, three.t_s)
-            away = ~near_singular(three.t_s, frame_masks(three)[0])
-            pa = peak_magnitude(np.where(away[:, None], w3, np.nan), three.t_s)
+            near = near_singular(three)
+            pa = peak_magnitude(np.where(near[:, None], np.nan, w3), three.t_s)
             if p3.value < ZERO_TOLERANCE:  # identically zero: the time of a rounding-noise peak means nothing
                 cells3 = [f"{p3.value:.4g}", "— (≡ 0)", f"{pa.value:.4g}", "— (≡ 0)"]
             else:
-                mark = " *" if _near_singular(p3.t_s, runs_by_k[k]) else ""
+                mark = " *" if near[p3.index] else ""
                 away_cells = [f"{pa.value:.4g}", f"{pa.t_s:.2f}"] if pa.index >= 0 else ["—", "—"]
                 cells3 = [f"{p3.value:.4g}", f"{p3.t_s:.2f}{mark}", *away_cells]
             multi = result.multi.get(k)
@@ -241,8 +243,71 @@ def _analysis_kind(result: TrialAnalysis) -> str:
     )
 
 
-def render_report(result: TrialAnalysis) -> str:
-    """The markdown text of report.md."""
+def _subject_lines(result: TrialAnalysis, subject_path: str | os.PathLike[str] | None) -> list[str]:
+    """The subject: its file (or the paper's, or parameters given in Python), masses and bone lengths."""
+    from limbmodel.io.run_record import subject_record
+
+    s = subject_record(subject_path, result.params)
+    if subject_path is not None:
+        source = f"file `{Path(subject_path).name}` (SHA-256 {s['sha256'][:12]}…)"
+    else:
+        source = "the paper's subject" if _same_parameters(result.params, PAPER) else "parameters given in Python"
+    masses = ", ".join(f"{name} {m:.4g} kg" for name, m in s["segment_masses_kg"].items())
+    lengths = ", ".join(f"{name} {v * 1e3:.1f} mm" for name, v in s["segment_lengths_m"].items())
+    return [
+        f"- subject: {source}; body mass {s['body_mass_kg']:g} kg, segment masses {masses}; bone lengths {lengths}; "
+        f"gravity {s['gravity_m_s2']:g} m/s²"
+    ]
+
+
+def _same_parameters(a: LimbParameters, b: LimbParameters) -> bool:
+    """Whether two subjects have equal numbers (field by field; the vectors are arrays, so not ``==``)."""
+    return all(np.array_equal(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(LimbParameters))
+
+
+def _qp_options(result: TrialAnalysis) -> str:
+    """The load-sharing QP's options as the command line spells them (--s1, --weights, --bound)."""
+    w = result.weights
+    default = SharingWeights()
+    weights = ",".join(f"{getattr(w, f'w{i}'):g}" for i in range(1, 6))
+    paper = " (the paper's)" if w == default else ""
+    bounds = ", ".join(f"{name} ∈ [{lo:g}, {hi:g}]" for name, (lo, hi) in result.bounds.items()) or "none"
+    return f"QP options: s1 = {w.s1:g} m, weights w1…w5 = {weights}{paper}; bounds (SI): {bounds}"
+
+
+def _t32_line(result: TrialAnalysis) -> str:
+    """max |T32| at each k; with the paper's actuators (J_B undamped), whether T32 ≡ 0 as the paper finds."""
+    scales = sorted(result.three)
+    t32 = {k: _nanmax(np.abs(result.three[k].wrenches.torque_Nm["32"])) for k in scales}
+    values = ", ".join(f"{v:.2e} N·m (k = {_k(k)})" for k, v in t32.items())
+    damped = set(result.damping.coefficients) if result.damping is not None else set()
+    paper = tuple(result.three[scales[0]].actuators) == tuple(DEFAULT_ACTUATORS) and not damped & JB_COORDINATES
+    if not paper:
+        return f"- max |T32| = {values}"
+    zero = all(v < ZERO_TOLERANCE for v in t32.values())
+    return (
+        f"- T32 ≡ 0 ({'yes' if zero else 'no'}): the paper's finding for its actuators "
+        f"{', '.join(map(_symbol, DEFAULT_ACTUATORS))} — the humeroradial joint J_B, spherical, frictionless and "
+        f"not actuated, carries no torque; max |T32| = {values}"
+    )
+
+
+def render_report(result: TrialAnalysis, subject_path: str | os.PathLike[str] | None = None) -> str:
+    """The markdown text of report.md.
+
+    Parameters
+    ----------
+    result
+        The analysis of one trial.
+    subject_path
+        The subject file the analysis used (its name and SHA-256 go into the report); None: the subject is the
+        paper's, or parameters given in Python (``result.params``).
+
+    Returns
+    -------
+    str
+        The report, markdown.
+    """
     trial, motion = result.trial, result.motion
     n = len(motion)
     t = motion.t_s
@@ -258,6 +323,7 @@ def render_report(result: TrialAnalysis) -> str:
     L.append(f"- load scales analysed: k = {', '.join(map(_k, scales))} (k multiplies the robot load F_d, T_d; "
              "not gravity)")  # fmt: skip
     L.append(f"- {_analysis_kind(result)}")
+    L += _subject_lines(result, subject_path)
     L.append("")
 
     L += ["## Displacement analysis", ""]
@@ -291,19 +357,25 @@ def render_report(result: TrialAnalysis) -> str:
                 L.append(f"| {i} | {x.frames} | {x.t_first_s:.2f}–{x.t_last_s:.2f} | "
                          f"{x.theta11_first_deg:.2f} to {x.theta11_last_deg:.2f} | {x.max_cond:.3g} |")  # fmt: skip
             L.append("")
+    near = {k: near_singular(result.three[k]) for k in scales}
+    near_same = all(np.array_equal(near[k], near[scales[0]]) for k in scales)
+    for k in scales[:1] if near_same else scales:
+        r = result.three[k]
+        spans = ", ".join(f"{r.t_s[a]:.2f}–{r.t_s[b - 1]:.2f}" for a, b in contiguous_runs(near[k]))
+        where = "" if near_same else f" at k = {_k(k)}"
+        L.append(f"- near-singular frames{where} (joined to a singular run by cond > {NEAR_SINGULAR_FRACTION:g} × "
+                 f"{r.singular_cond:g} = {NEAR_SINGULAR_FRACTION * r.singular_cond:.3g}): "
+                 f"**{int(near[k].sum())}**{', t = ' + spans + ' s' if spans else ''}")  # fmt: skip
     for k in scales:
         r = result.three[k]
         _, other = frame_masks(r)
         if other.any():
             L.append(f"- other frames without a result at k = {_k(k)}: {int(other.sum())} "
                      f"({', '.join(sorted(set(r.status[other].tolist())))})")  # fmt: skip
-    t32 = {k: _nanmax(np.abs(result.three[k].wrenches.torque_Nm["32"])) for k in scales}
-    zero = all(v < ZERO_TOLERANCE for v in t32.values())
-    L.append(f"- T32 ≡ 0 ({'yes' if zero else 'no'}): max |T32| = "
-             + ", ".join(f"{v:.2e} N·m (k = {_k(k)})" for k, v in t32.items()))  # fmt: skip
+    L.append(_t32_line(result))
     L.append("")
 
-    L += ["## Multi-actuator analysis (load-sharing QP)", ""]
+    L += ["## Multi-actuator analysis (load-sharing QP)", "", f"- {_qp_options(result)}"]
     for k in sorted(result.multi):
         m = result.multi[k]
         mok = m.status == "ok"
@@ -317,13 +389,13 @@ def render_report(result: TrialAnalysis) -> str:
     L.append("Peak magnitude (Euclidean norm of the frame-0 vector) over the frames with a valid result, and the "
              "time it occurs. Each torque is taken about its joint's point "
              f"({', '.join(f'{j}: {p}' for j, p in MOMENT_POINTS.items())}). The multi-actuator analysis has no "
-             f"F13, T13 (the robot acts through F_d, T_d). * marks a three-actuator peak within {NEAR_SINGULAR_S:g} s "
-             "of a singular run, where the three-actuator loads grow without bound; the peak *away from singular "
-             f"runs* leaves out every frame within {NEAR_SINGULAR_S:g} s of one (t from the run's first singular "
-             f"frame − {NEAR_SINGULAR_S:g} s to its last + {NEAR_SINGULAR_S:g} s), the frames just below the "
-             "singularity threshold that also set no figure's axis range.")  # fmt: skip
-    L += ["", "### Peak |joint torque|", "", *_peak_table(result, "T", runs_by_k)]
-    L += ["", "### Peak |joint force|", "", *_peak_table(result, "F", runs_by_k), ""]
+             "F13, T13 (the robot acts through F_d, T_d). * marks a three-actuator peak near a singular run, where "
+             "the three-actuator loads grow with cond without bound; the peak *away from singular runs* leaves out "
+             f"those frames: each singular run grown on both sides while cond exceeds {NEAR_SINGULAR_FRACTION:g} × "
+             "the singularity threshold (the near-singular frames listed above). The same frames set no figure's "
+             "axis range.")  # fmt: skip
+    L += ["", "### Peak |joint torque|", "", *_peak_table(result, "T")]
+    L += ["", "### Peak |joint force|", "", *_peak_table(result, "F"), ""]
 
     L += ["## Figures", ""]
     for file, caption in figure_captions(result).items():

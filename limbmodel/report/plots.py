@@ -40,9 +40,12 @@ SPAN_ALPHA = 0.3
 SINGULAR_LABEL = "singular actuator set"
 ZERO_TOLERANCE = 1e-9
 """A wrench component whose max |value| is below this (N, N·m) is identically zero: shown as such."""
-NEAR_SINGULAR_S = 0.1
-"""Frames within this time (s) of a singular run are *near* it: the three-actuator loads grow without bound there
-(cond just below the threshold), so they set no axis range and the report gives the peak away from them too."""
+NEAR_SINGULAR_FRACTION = 0.1
+"""A frame is *near* a singular run when it is joined to one by frames whose ``cond`` all exceed this fraction of
+the singularity threshold ``singular_cond`` (:func:`near_singular`). There the three-actuator loads, which grow
+with ``cond``, are still far above their level elsewhere; such frames set no axis range, and the report gives the
+peaks *away from singular runs* without them. On the demo trial 0.1 × 4.6e3 = 460 is 1.24 times the median
+``cond``."""
 AWAY_MARGIN = 0.15
 """Margin added on each side of the range of the frames away from singular runs, as a fraction of that range."""
 
@@ -144,16 +147,42 @@ def frame_masks(obj: Motion | Result) -> tuple[np.ndarray, np.ndarray]:
     return singular, failed
 
 
-def near_singular(t_s: np.ndarray, singular: np.ndarray) -> np.ndarray:
-    """Mask of the frames within NEAR_SINGULAR_S of a run of ``singular`` frames (the runs included).
+def near_singular(three: ThreeActuatorResult) -> np.ndarray:
+    """Mask (n,) of the frames near a singular run of a three-actuator result, the singular frames included.
 
-    The bounds are inclusive, with 1 ns of slack so that a frame exactly NEAR_SINGULAR_S away counts as near
-    whatever the rounding of its time stamp.
+    Each run of singular frames is grown on both sides for as long as ``cond`` stays above
+    :data:`NEAR_SINGULAR_FRACTION` × ``three.singular_cond``; a frame whose ``cond`` is at most that, or not
+    finite (its displacement failed), ends the growth. Frames of high ``cond`` that no singular run reaches
+    are not near one. The rule depends on ``cond`` alone, so every load scale and the static and dynamic
+    analyses of one trial have the same mask.
+
+    Parameters
+    ----------
+    three
+        A three-actuator result (its ``cond``, ``singular`` and ``status``).
+
+    Returns
+    -------
+    numpy.ndarray
+        Boolean mask, True on the singular frames and on the frames near them.
     """
-    t = np.asarray(t_s, float)
-    near = np.zeros(len(t), bool)
-    for start, stop in contiguous_runs(singular):
-        near |= (t >= t[start] - NEAR_SINGULAR_S - 1e-9) & (t <= t[stop - 1] + NEAR_SINGULAR_S + 1e-9)
+    singular, _ = frame_masks(three)
+    cond = np.asarray(three.cond, float)
+    with np.errstate(invalid="ignore"):
+        high = singular | (np.isfinite(cond) & (cond > NEAR_SINGULAR_FRACTION * three.singular_cond))
+    near = np.zeros(len(cond), bool)
+    for start, stop in contiguous_runs(high):
+        if singular[start:stop].any():
+            near[start:stop] = True
+    return near
+
+
+def _near_any(results: Sequence[Motion | Result]) -> np.ndarray:
+    """Union of :func:`near_singular` over the three-actuator results among ``results`` (others add nothing)."""
+    near = np.zeros(len(results[0].t_s), bool)
+    for r in results:
+        if isinstance(r, ThreeActuatorResult):
+            near |= near_singular(r)
     return near
 
 
@@ -345,19 +374,17 @@ def plot_wrench(results: ResultsByScale, joint: str, kind: str, figure_label: st
     axes = fig.subplots(3, 1, sharex=True)
     t = first.t_s
     peak = 0.0
-    singular = np.zeros(len(t), bool)
     curves: list[np.ndarray] = []
     for k in scales:
         r = by_k[k]
         values = r.wrenches.force_N[joint] if kind == "F" else r.wrenches.torque_Nm[joint]
         curves.append(values)
-        singular |= frame_masks(r)[0]
         if np.isfinite(values).any():
             peak = max(peak, float(np.nanmax(np.abs(values))))
         for a, ax in enumerate(axes):
             ax.plot(r.t_s, values[:, a], lw=1.6, label=f"k = {k:g}", **styles[k])
     handles = _shade_invalid(axes, t, [by_k[k] for k in scales])
-    away = ~near_singular(t, singular)
+    away = ~_near_any([by_k[k] for k in scales])
     colors = [styles[k]["color"] for k in scales]
     for a, ax in enumerate(axes):
         ax.set_ylabel(f"{kind}{joint}{'xyz'[a]} ({unit})", fontsize=FONT_SIZE)
@@ -387,18 +414,20 @@ def plot_comparison(
     three: ThreeActuatorResult,
     multi: MultiActuatorResult,
     joints: Sequence[str] = ("12", "32", "42"),
-    clip_quantile: float | None = 0.95,
+    clip: bool = True,
 ) -> Figure:
     """Three- vs multi-actuator |F_ij| (N) and |T_ij| (N·m) vs time, one row per joint.
 
-    Near a three-actuator singularity the three-actuator loads grow without bound. With
-    ``clip_quantile``, each axis is scaled to that quantile of the values shown (at least the
-    whole multi-actuator curve), and every peak left off the scale is marked at the top edge
-    and written out, so nothing is hidden; ``None`` scales to the full data.
+    Near a three-actuator singularity the three-actuator loads grow without bound. With ``clip``,
+    each axis is scaled, from 0, to the values of the frames away from singular runs
+    (:func:`near_singular`) as the wrench figures are; every run of values left off the scale is
+    marked ▲ at the top edge and the largest is written out, so nothing is hidden. Without it the
+    axes show all the data.
     """
     fig = _figure((12.0, 3.0 * len(joints) + 1.2))
     axes = fig.subplots(len(joints), 2, sharex=True, squeeze=False)
     t = three.t_s
+    away = ~_near_any([three]) if clip else np.ones(len(t), bool)
     for r, joint in enumerate(joints):
         for c, kind in enumerate("FT"):
             ax = axes[r, c]
@@ -412,7 +441,7 @@ def plot_comparison(
                 mag = np.linalg.norm(w, axis=1)
                 curves.append(mag)
                 ax.plot(res.t_s, mag, style, color=color, lw=1.6, label=name)
-            _limit_with_marks(ax, t, curves, [THREE_COLOR, "tab:blue"], unit, clip_quantile)
+            _limit_away_from_singular(ax, t, curves, [THREE_COLOR, "tab:blue"], unit, away, floor=0.0)
             zero = [name for name, cv in zip(("three-actuator", "multi-actuator"), curves, strict=True)
                     if np.isfinite(cv).any() and np.nanmax(cv) < ZERO_TOLERANCE]  # fmt: skip
             for name in zero:
@@ -442,17 +471,19 @@ def plot_static_vs_dynamic(
     static_multi: MultiActuatorResult,
     dynamic_multi: MultiActuatorResult,
     joints: Sequence[str] = ("12", "32", "42"),
-    clip_quantile: float | None = 0.95,
+    clip: bool = True,
 ) -> Figure:
     """Static vs dynamic |F_ij| (N) and |T_ij| (N·m) vs time, both analyses, one row per joint.
 
     Static curves are wide and pale, dynamic ones dashed, in each analysis' colour; each panel
-    states the largest |dynamic − static| difference of the magnitude per analysis. Axes are
-    scaled and off-scale peaks marked as in :func:`plot_comparison`.
+    states the largest |dynamic − static| difference of the magnitude per analysis (over every
+    valid frame). With ``clip`` the axes are scaled to the frames away from the singular runs of
+    either three-actuator analysis and off-scale values marked, as in :func:`plot_comparison`.
     """
     fig = _figure((12.0, 3.0 * len(joints) + 1.4))
     axes = fig.subplots(len(joints), 2, sharex=True, squeeze=False)
     t = dynamic_three.t_s
+    away = ~_near_any([static_three, dynamic_three]) if clip else np.ones(len(t), bool)
     pairs = (
         ("three-actuator", THREE_COLOR, static_three, dynamic_three),
         ("multi-actuator", "tab:blue", static_multi, dynamic_multi),
@@ -473,7 +504,7 @@ def plot_static_vs_dynamic(
                 diff = np.abs(mags[1] - mags[0])
                 worst = f"{np.nanmax(diff):.3g} {unit}" if np.isfinite(diff).any() else "—"
                 notes.append(f"{name[:5]}: max |Δ| {worst}")
-            _limit_with_marks(ax, t, curves, colors, unit, clip_quantile)
+            _limit_away_from_singular(ax, t, curves, colors, unit, away, floor=0.0)
             ax.text(0.98, 0.96, "\n".join(notes), transform=ax.transAxes, ha="right", va="top",
                     fontsize=SMALL_FONT_SIZE, bbox={"facecolor": "white", "edgecolor": "0.8", "alpha": 0.85}
                     ).set_in_layout(False)  # fmt: skip
@@ -506,51 +537,32 @@ def _label_magnitude_panel(ax: Axes, kind: str, joint: str, unit: str) -> None:
     _style(ax)
 
 
-def _limit_with_marks(
-    ax: Axes, t: np.ndarray, curves: Sequence[np.ndarray], colors: Sequence[str], unit: str, q: float | None
-) -> None:
-    """Y-range 0..top; mark and label the runs of each curve that exceed it (see plot_comparison)."""
-    finite = [c[np.isfinite(c)] for c in curves]
-    full = max((float(c.max()) for c in finite if c.size), default=1.0)
-    top = full
-    if q is not None:
-        shown = np.concatenate([c for c in finite if c.size] or [np.zeros(1)])
-        top = max(float(np.quantile(shown, q)) * 1.3, max((float(c.max()) for c in finite[1:] if c.size), default=0))
-        top = min(top * 1.05, full * 1.05)
-    top = top if top > ZERO_TOLERANCE else 1.0
-    ax.set_ylim(0.0, top * 1.02 if top >= full else top)
-    worst: tuple[float, float] | None = None
-    for curve, color in zip(curves, colors, strict=True):
-        over = np.isfinite(curve) & (curve > top)
-        for start, stop in contiguous_runs(over):
-            i = start + int(np.nanargmax(curve[start:stop]))
-            ax.plot(t[i], top, marker="^", ms=8, color=color, clip_on=False, zorder=5)
-            if worst is None or curve[i] > worst[0]:
-                worst = (float(curve[i]), float(t[i]))
-    if worst is not None:
-        note = ax.text(
-            0.02, 0.96, f"▲ off scale; max {worst[0]:.3g} {unit}\nat t = {worst[1]:.2f} s", transform=ax.transAxes,
-            va="top", ha="left", fontsize=SMALL_FONT_SIZE,
-            bbox={"facecolor": "white", "edgecolor": "0.8", "alpha": 0.85},
-        )  # fmt: skip
-        note.set_in_layout(False)
-
-
 def _limit_away_from_singular(
-    ax: Axes, t: np.ndarray, curves: Sequence[np.ndarray], colors: Sequence[str], unit: str, away: np.ndarray
+    ax: Axes,
+    t: np.ndarray,
+    curves: Sequence[np.ndarray],
+    colors: Sequence[str],
+    unit: str,
+    away: np.ndarray,
+    floor: float | None = None,
 ) -> None:
     """Y-range from the frames away from singular runs (:func:`near_singular`), plus AWAY_MARGIN on each side.
 
-    Values beyond it (the frames next to a singular run, where cond is just below the threshold and the loads
-    diverge) are clipped: each run of them is marked ▲ at the top edge or ▼ at the bottom edge in its curve's
-    colour, and the largest |value| is written out. Without such values the range is matplotlib's.
+    Values beyond it (the frames next to a singular run, where cond is high and the loads diverge) are
+    clipped: each run of them is marked ▲ at the top edge or ▼ at the bottom edge in its curve's colour, and
+    the largest |value| is written out. Without such values the range is matplotlib's. ``floor`` (for
+    magnitudes: 0) fixes the bottom of the range instead.
     """
+    if floor is not None:
+        ax.set_ylim(bottom=floor)
     shown = np.concatenate([c[away & np.isfinite(c)] for c in curves])
     if not shown.size or away.all():
         return
     lo, hi = float(shown.min()), float(shown.max())
+    if floor is not None:
+        lo = floor
     pad = AWAY_MARGIN * max(hi - lo, 0.05 * max(abs(lo), abs(hi)), ZERO_TOLERANCE)
-    bottom, top = lo - pad, hi + pad
+    bottom, top = (lo if floor is not None else lo - pad), hi + pad
     worst: tuple[float, float] | None = None
     for curve, color in zip(curves, colors, strict=True):
         finite = np.isfinite(curve)
