@@ -187,14 +187,53 @@ def analyze(
 
     A given ``limb`` is not changed: the analyses run on a copy at the trial's r1z.
 
-    ``dynamics`` makes both force analyses Newton–Euler's with the rates of
-    :func:`~limbmodel.physics.rates.solve_rates` (``lowpass_hz``: optional zero-lag low-pass of
-    the inputs, Hz); frames whose rates are not 'ok' (e.g. 'short_run') keep that status in the
-    force results, with NaN numbers. ``damping`` (coordinate -> b ≥ 0, N·m·s/rad or N·s/m for
-    hD, r1x, r1y; needs ``dynamics``) makes the three-actuator frictionless conditions read
-    "generalized force along the axis = −b q̇"; the multi-actuator analysis solves for the
-    joints' total wrenches, damper included, so damping does not enter it. ``compare_static``
-    also runs the quasi-static analyses into ``static_three``/``static_multi``.
+    Parameters
+    ----------
+    trial
+        The trial (SI arrays), e.g. from [`read_trial`][limbmodel.io.trial.read_trial].
+    actuators
+        The 3 actuated coordinates of the three-actuator analysis, a tuple or one comma-separated string
+        (default θ1, θ2, θ3).
+    load_scales
+        Factors k ≥ 0 on the robot load F_d, T_d (not on gravity); each is analysed.
+    weights
+        The load-sharing QP's weights (default: the paper's, s1 = 0.01 m, w1…w5 = 1).
+    bounds
+        QP variable name -> (low, high), SI (N, N·m), e.g. ``{"T32x_Nm": (-5.0, 5.0)}``; None: unbounded.
+    singular_cond
+        Threshold on the three-actuator singularity measure ``cond`` (dimensionless).
+    params
+        The subject's geometry (m) and masses (kg); default the paper's.
+    settings
+        The displacement solver's settings (default [`SolverSettings()`][limbmodel.physics.kinematics.SolverSettings]).
+    limb
+        A model to analyse instead of ``load(params)``.
+    progress
+        ``progress(stage, done, total)``, called as each stage advances.
+    dynamics
+        Make both force analyses Newton–Euler's along the measured motion, with the rates of
+        [`solve_rates`][limbmodel.physics.rates.solve_rates]; frames whose rates are not ``ok`` (e.g.
+        ``short_run``) keep that status in the force results, with NaN numbers.
+    lowpass_hz
+        Cut-off (Hz) of the optional zero-lag low-pass of the inputs before they are differentiated; needs
+        ``dynamics``.
+    damping
+        Coordinate -> viscous coefficient b ≥ 0 (N·m·s/rad, or N·s/m for hD, r1x, r1y); needs ``dynamics``. It makes
+        the three-actuator frictionless conditions read "generalized force along the axis = −b q̇"; the
+        multi-actuator analysis solves for the joints' total wrenches, damper included, so damping does not
+        enter it.
+    compare_static
+        With ``dynamics``, also run the quasi-static analyses into ``static_three``/``static_multi``.
+
+    Returns
+    -------
+    TrialAnalysis
+        The motion and, per load scale, both force analyses (and the rates of a dynamic analysis).
+
+    Raises
+    ------
+    LimbModelError
+        A subclass naming the bad option (unknown coordinate, bad load scale, bound or weight, ...).
     """
     actuators = check_options(actuators, load_scales, bounds, singular_cond)
     coefficients = check_dynamics_options(dynamics, lowpass_hz, damping)
@@ -268,11 +307,27 @@ def write_results(
 ) -> list[Path]:
     """Write an analysis's result files into ``out_dir``, all or nothing, as ``limbmodel analyze`` does.
 
-    The CSVs (``displacement.csv``, ``forces_three_actuator{_kK}.csv``, ``forces_multi_actuator{_kK}.csv``), with
-    ``figures`` the PNG figures, with ``report`` report.md and the figures. The set is staged beside ``out_dir`` and
-    swapped in whole (:class:`limbmodel.io.files.ResultSet`): on any error ``out_dir`` is left as it was. Existing
-    result files are replaced only with ``overwrite`` (else :class:`~limbmodel.errors.ResultsExistError`); other
-    files in ``out_dir`` are kept. Returns the paths written.
+    The set is staged beside ``out_dir`` and swapped in whole ([`ResultSet`][limbmodel.io.files.ResultSet]): on any
+    error ``out_dir`` is left as it was. Other files in ``out_dir`` are kept.
+
+    Parameters
+    ----------
+    result
+        The analysis, from [`analyze`][limbmodel.pipeline.analyze].
+    out_dir
+        The output directory (created if missing).
+    overwrite
+        Replace result files already there (else [`ResultsExistError`][limbmodel.errors.ResultsExistError]).
+    figures
+        Also write the PNG figures.
+    report
+        Also write report.md, with the figures.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written: the CSVs (``displacement.csv``, ``forces_three_actuator{_kK}.csv``,
+        ``forces_multi_actuator{_kK}.csv``, the rates' files of a dynamic analysis) and any figures and report.
     """
     from limbmodel.io import files
 

@@ -63,15 +63,42 @@ def run_batch(
 ) -> BatchReport:
     """Analyse every trial into ``out/<trial stem>/`` (the files of ``analyze``, run.json included); write summary.csv.
 
-    ``analysis``: keyword arguments of :func:`limbmodel.analyze` (actuators, load_scales, weights,
-    bounds, singular_cond, params...); ``subject`` (a TOML file) sets ``params`` (default the paper's).
-    Every trial is read and checked first; a bad one is reported in the summary, the others run.
-    ``jobs`` trials run at once in a local process pool (default: the CPU cores), or on the
-    dask.distributed cluster at ``scheduler``. ``resume`` skips a trial whose folder's run.json
-    shows the same trial bytes, options and subject. ``options`` (default: ``analysis``, ``subject``
-    and ``plots``) and ``command_line`` go into each run.json. ``interrupt`` is called between
-    steps and may raise (KeyboardInterrupt) to stop: committed trial folders stay, nothing is
-    half-written, and summary.csv is left as it was. Only this process writes files.
+    Every trial is read and checked first; a bad one is reported in the summary, the others run. Only this
+    process writes files.
+
+    Parameters
+    ----------
+    trials
+        The trial CSV files.
+    out
+        The output directory: one folder per trial, and summary.csv.
+    analysis
+        Keyword arguments of [`analyze`][limbmodel.pipeline.analyze] (actuators, load_scales, weights, bounds,
+        singular_cond, params...).
+    subject
+        A subject TOML file; sets ``params`` (default the paper's subject).
+    plots, report
+        Also write the figures; also report.md with the figures.
+    overwrite
+        Replace result files already there.
+    resume
+        Skip a trial whose folder's run.json shows the same trial bytes, options and subject.
+    jobs
+        Trials analysed at once in a local process pool (default: the CPU cores).
+    scheduler
+        Address of a dask.distributed scheduler to run the trials on instead.
+    options, command_line
+        What goes into each run.json (default options: ``analysis``, ``subject`` and ``plots``).
+    quiet
+        No progress bar.
+    interrupt
+        Called between steps; may raise (KeyboardInterrupt) to stop: committed trial folders stay, nothing is
+        half-written, and summary.csv is left as it was.
+
+    Returns
+    -------
+    BatchReport
+        Each trial's summary row (``.trials``) and the worst of their exit codes (``.exit_code``).
     """
     from limbmodel.model.params import PAPER
     from limbmodel.model.subject import read_subject

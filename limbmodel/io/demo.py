@@ -11,6 +11,11 @@ def demo_trial_path() -> Path:
 
     The paper's measured path was never published: this wrist path was produced by the model itself and the
     robot loads are analytic (docs/guide/trials.md says how).
+
+    Returns
+    -------
+    pathlib.Path
+        The file's path inside the installed package.
     """
     return Path(str(resources.files("limbmodel").joinpath("data", "paper_like_trial.csv")))
 

@@ -280,14 +280,28 @@ def _parse_value(path: Path, text: str, line: int, column: str) -> float:
 def read_trial(path: str | os.PathLike[str], digest: _Hash | None = None) -> Trial:
     """Read a trial CSV (docs/guide/trials.md) and convert it to SI.
 
-    Column order is free, extra columns are ignored, whitespace around names and values
-    is tolerated. Any bad input raises :class:`~limbmodel.errors.TrialFormatError` naming
-    the file, the row (file line number, header = 1) and the column: among them a file that is
-    not a regular file (FIFO, device), larger than MAX_TRIAL_BYTES, and |theta11| beyond
-    THETA11_LIMIT_RAD. The file is streamed: memory grows by 88 bytes per row, not with its text.
+    Column order is free, extra columns are ignored, whitespace around names and values is tolerated. The file
+    is streamed: memory grows by 88 bytes per row, not with its text.
 
-    ``digest`` (a ``hashlib`` object, optional) is updated with the exact bytes read: after a
-    successful read, the whole file as it was read (run.json records its SHA-256).
+    Parameters
+    ----------
+    path
+        The trial CSV file.
+    digest
+        A ``hashlib`` object, optional, updated with the exact bytes read: after a successful read, the whole
+        file as it was read (run.json records its SHA-256).
+
+    Returns
+    -------
+    Trial
+        Time (s), wrist position r1 (m), θ11 (rad), the robot force (N, frame 0) and torque (N·m, frame 7).
+
+    Raises
+    ------
+    TrialFormatError
+        For any bad input, naming the file, the row (file line number, header = 1) and the column: among
+        them a file that is not a regular file (FIFO, device), larger than MAX_TRIAL_BYTES, and |theta11|
+        beyond THETA11_LIMIT_RAD.
     """
     path = Path(path)
     with _open_regular(path) as f:

@@ -173,10 +173,21 @@ def shipped_urdf_text() -> str:
 def load(params: LimbParameters | str | os.PathLike[str] = PAPER, r1z_m: float = 0.0) -> LimbModel:
     """A ready model of the limb: Pinocchio tree plus the two loop closures.
 
-    ``params`` holds the geometry (m) and masses (kg), or is the path of a subject TOML file
-    (read by :func:`limbmodel.model.subject.read_subject`). The paper's limb is read from the
-    shipped URDF, other parameters are turned into URDF by :func:`limbmodel.model.urdf.build_urdf`.
-    ``r1z_m`` is the height of the robot plane (m).
+    The paper's limb is read from the shipped URDF, other parameters are turned into URDF by
+    [`build_urdf`][limbmodel.model.urdf.build_urdf].
+
+    Parameters
+    ----------
+    params
+        The geometry (m) and masses (kg), or the path of a subject TOML file (read by
+        [`read_subject`][limbmodel.model.subject.read_subject]); default the paper's subject.
+    r1z_m
+        Height of the robot plane, m.
+
+    Returns
+    -------
+    LimbModel
+        The model, its data and the loop closures.
     """
     if isinstance(params, (str, os.PathLike)):
         params = read_subject(params)

@@ -59,10 +59,23 @@ def valid_keys() -> str:
 
 
 def read_subject(path: str | Path) -> LimbParameters:
-    """The limb parameters of the subject described by the TOML file ``path`` (see the module docstring).
+    """The limb parameters of the subject described by a TOML file (see the module docstring).
 
-    Raises :class:`~limbmodel.errors.SubjectFormatError` naming the file and the key for a missing
-    or unreadable file, a TOML syntax error (with its line), an unknown key, or a bad value.
+    Parameters
+    ----------
+    path
+        The subject TOML file; every key is optional and keeps the paper's value.
+
+    Returns
+    -------
+    LimbParameters
+        The subject's geometry (m) and masses (kg).
+
+    Raises
+    ------
+    SubjectFormatError
+        Naming the file and the key, for a missing or unreadable file, a TOML syntax error (with its line), an
+        unknown key, or a bad value.
     """
     path = Path(path)
     try:

@@ -46,10 +46,36 @@ class ClosureEvaluator:
 
 
 def closure_residual(limb: LimbModel, q: np.ndarray) -> np.ndarray:
-    """The 12 loop-closure residuals at q: loop 1 then loop 2, each (linear m, angular rad)."""
+    """The 12 loop-closure residuals at q: loop 1 then loop 2, each (linear, angular).
+
+    Parameters
+    ----------
+    limb
+        The model, with the robot plane at the trial's r1z.
+    q
+        (nq,) configuration, rad and m.
+
+    Returns
+    -------
+    numpy.ndarray
+        (12,) residuals: ``log6`` of each cut's relative placement, m and rad.
+    """
     return limb.kernel.closure_residual(np.asarray(q, dtype=float))
 
 
 def closure_jacobian(limb: LimbModel, q: np.ndarray) -> np.ndarray:
-    """Exact Jacobian (12, nq) of :func:`closure_residual` at q, m/rad per unit of each coordinate."""
+    """Exact Jacobian of [`closure_residual`][limbmodel.physics.closure.closure_residual] at q.
+
+    Parameters
+    ----------
+    limb
+        The model, with the robot plane at the trial's r1z.
+    q
+        (nq,) configuration, rad and m.
+
+    Returns
+    -------
+    numpy.ndarray
+        (12, nq): m or rad of residual per unit (rad, m) of each coordinate.
+    """
     return limb.kernel.closure_jacobian(np.asarray(q, dtype=float))

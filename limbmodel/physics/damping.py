@@ -86,9 +86,21 @@ class DampingCoefficients:
 
 
 def damping_torque(limb: LimbModel, damping: DampingCoefficients, velocity: np.ndarray) -> np.ndarray:
-    """Viscous generalized forces τ = −b q̇ (N·m, or N for hD, r1x, r1y), Pinocchio order.
+    """Viscous generalized forces τ = −b q̇, Pinocchio order.
 
-    ``velocity`` is q̇, (nv,) or (N, nv) in Pinocchio order (rad/s, m/s); the result has its shape.
+    Parameters
+    ----------
+    limb
+        The model (its coordinates' order).
+    damping
+        The coefficients b (N·m·s/rad, or N·s/m for hD, r1x, r1y).
+    velocity
+        q̇, (nv,) or (N, nv) in Pinocchio order (rad/s, m/s).
+
+    Returns
+    -------
+    numpy.ndarray
+        τ with the shape of ``velocity``: N·m, or N for hD, r1x, r1y.
     """
     v = np.asarray(velocity, dtype=float)
     if v.shape[-1:] != (limb.model.nv,) or v.ndim > 2:

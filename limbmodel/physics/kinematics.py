@@ -292,13 +292,35 @@ def solve_displacement(
     settings: SolverSettings | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> Motion:
-    """Solve the closure frame by frame, following one assembly branch (see :class:`BranchTracker`).
+    """Solve the closure frame by frame, following one assembly branch (see `BranchTracker`).
 
-    ``locked_values`` is (N, 3): the values of the ``locked`` coordinates per frame
-    (m or rad; by default r1x, r1y, theta11). By default (no ``q0``, the inputs locked) every frame is
-    continued from the closed natural posture (:func:`natural_home`) or the last good frame. With ``q0``,
-    or other locked coordinates, the first good frame is solved from ``q0`` (by default the natural
-    posture) by Newton alone, and each later frame is continued from the last good one.
+    By default (no ``q0``, the inputs locked) every frame is continued from the closed natural posture
+    ([`natural_home`][limbmodel.physics.kinematics.natural_home]) or the last good frame. With ``q0``, or other
+    locked coordinates, the first good frame is solved from ``q0`` (by default the natural posture) by Newton
+    alone, and each later frame is continued from the last good one.
+
+    Parameters
+    ----------
+    limb
+        The model, with the robot plane at the trial's r1z.
+    locked_values
+        (N, 3): the values of the ``locked`` coordinates per frame, m or rad (by default r1x, r1y, θ11).
+    t_s
+        (N,) time of each frame, s.
+    locked
+        The 3 locked coordinates (default the inputs r1x, r1y, theta11).
+    q0
+        (nq,) start configuration (rad, m) of the first frame; None: the natural posture.
+    settings
+        The solver's tolerances and limits (default [`SolverSettings()`][limbmodel.physics.kinematics.SolverSettings]).
+    progress
+        ``progress(done, total)``, called every 256 frames and at the end.
+
+    Returns
+    -------
+    Motion
+        Every coordinate per frame (rad, m), with each frame's status, residual (max-abs, m and rad),
+        iterations and ``closure_cond``; frames that are not ``ok`` are NaN.
     """
     solver = DisplacementSolver(limb, locked, settings)
     values = np.asarray(locked_values, dtype=float)

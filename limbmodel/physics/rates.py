@@ -284,9 +284,22 @@ def ok_runs(ok: np.ndarray) -> list[tuple[int, int]]:
 def solve_rates(limb: LimbModel, motion: Motion, lowpass_hz: float | None = None) -> Rates:
     """Velocities and accelerations of every coordinate along a solved motion (see the module docstring).
 
-    ``lowpass_hz`` (Hz, optional) low-passes the locked inputs before they are
-    differentiated: 4th-order zero-lag Butterworth, -3 dB at ``lowpass_hz``; it needs
-    uniform sampling and 0 < lowpass_hz < the Nyquist frequency.
+    Parameters
+    ----------
+    limb
+        The model the motion was solved on.
+    motion
+        The solved motion; its three locked inputs are fitted with a not-a-knot cubic spline.
+    lowpass_hz
+        Optional cut-off (Hz) of a 4th-order zero-lag Butterworth applied to the locked inputs before they are
+        differentiated (−3 dB at ``lowpass_hz``); it needs uniform sampling and 0 < lowpass_hz < the Nyquist
+        frequency.
+
+    Returns
+    -------
+    Rates
+        q̇ (rad/s, m/s) and q̈ (rad/s², m/s²) per frame, the constraints' residuals and each frame's status
+        (``short_run`` where too few consecutive frames were solved).
     """
     n = len(motion)
     if motion.q.shape != (n, limb.nq):

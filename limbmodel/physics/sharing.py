@@ -516,12 +516,37 @@ def multi_actuator(
 ) -> MultiActuatorResult:
     """Multi-actuator (load-sharing) analysis of a solved motion.
 
-    ``Fd_N`` (N, 3) in frame 0 (N) and ``Td7_Nm`` (N, 3) in frame 7 (N·m) are scaled
-    by ``load_scale``. ``bounds`` optionally bounds QP variables by name, in SI,
-    e.g. ``{'T32x_Nm': (-5.0, 5.0)}`` for a physiological torque limit. ``velocities`` and
-    ``accelerations`` (N, nv; Pinocchio order) add the bones' inertial wrenches (None: static).
-    ``solver`` sets ProxSuite's tolerance and caps (default :class:`LoadSharingSolver`).
     Frames the displacement analysis did not solve keep their status.
+
+    Parameters
+    ----------
+    limb
+        The model the motion was solved on.
+    motion
+        The solved motion.
+    Fd_N
+        (N, 3) robot force on the wrist, frame 0, N; multiplied by ``load_scale``.
+    Td7_Nm
+        (N, 3) robot torque on the wrist in frame-7 components, N·m; multiplied by ``load_scale``.
+    weights
+        The objective's weights (default the paper's: s1 = 0.01 m, w1…w5 = 1).
+    load_scale
+        Factor k ≥ 0 on the robot load (gravity is not scaled).
+    bounds
+        QP variable name -> (low, high) in SI, e.g. ``{'T32x_Nm': (-5.0, 5.0)}`` for a physiological torque limit;
+        None: unbounded (solved exactly as a least-squares problem).
+    progress
+        ``progress(done, total)``, called after each chunk of frames.
+    velocities, accelerations
+        (N, nv) q̇ and q̈ in Pinocchio's order: add the bones' inertial wrenches (None: static).
+    solver
+        ProxSuite's tolerance and caps (default [`LoadSharingSolver`][limbmodel.physics.sharing.LoadSharingSolver]).
+
+    Returns
+    -------
+    MultiActuatorResult
+        Joint wrenches F12 … T43 (frame 0, N and N·m), the objective, the QP's residuals and iterations, and each
+        frame's status.
     """
     run = MultiActuatorRun(limb, motion, Fd_N, Td7_Nm, weights, load_scale, bounds, velocities, accelerations, solver)
     for rows, chunk_progress in frame_chunks(len(motion), progress):  # in chunks: memory bounded on long trials

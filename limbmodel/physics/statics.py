@@ -455,15 +455,40 @@ def three_actuator(
 ) -> ThreeActuatorResult:
     """Three-actuator analysis of a solved motion; ``limb`` itself is not changed.
 
-    ``Fd_N`` (N, 3) is the robot force on the wrist in frame 0 (N), ``Td7_Nm`` (N, 3)
-    its torque in frame-7 components (N·m); both are multiplied by ``load_scale``
-    (gravity is not). ``velocities`` and ``accelerations`` (N, nv; Pinocchio's order,
-    rad/s or m/s and rad/s² or m/s²) make the analysis dynamic (Newton–Euler); None is
-    statics. ``generalized_forces`` (N, nv; N·m or N; None = 0) replaces the frictionless
-    conditions' zero, e.g. viscous damping −b q̇ (:func:`limbmodel.physics.damping.damping_torque`);
-    on the actuated coordinates it is ignored, so ``efforts`` are the joints' total generalized
-    forces there (a damped actuator's own share is effort + b q̇). Singular frames get status
-    'singular' and NaN wrenches; frames whose numbers are not finite, 'non_finite'.
+    Singular frames get status ``singular`` and NaN wrenches; frames whose numbers are not finite,
+    ``non_finite``; frames the displacement did not solve keep its status.
+
+    Parameters
+    ----------
+    limb
+        The model the motion was solved on.
+    motion
+        The solved motion.
+    Fd_N
+        (N, 3) robot force on the wrist, frame 0, N; multiplied by ``load_scale``.
+    Td7_Nm
+        (N, 3) robot torque on the wrist in frame-7 components, N·m; multiplied by ``load_scale``.
+    actuators
+        The 3 actuated coordinates (default θ1, θ2, θ3).
+    load_scale
+        Factor k ≥ 0 on the robot load (gravity is not scaled).
+    singular_cond
+        Threshold on ``cond``, the dimensionless condition number, lengths in humerus lengths.
+    progress
+        ``progress(done, total)``, called after each chunk of frames.
+    velocities, accelerations
+        (N, nv) q̇ and q̈ in Pinocchio's order (rad/s or m/s, rad/s² or m/s²): the analysis becomes dynamic
+        (Newton–Euler); None is statics.
+    generalized_forces
+        (N, nv) generalized forces (N·m or N; None = 0) replacing the frictionless conditions' zero, e.g. viscous
+        damping −b q̇ ([`damping_torque`][limbmodel.physics.damping.damping_torque]). On the actuated coordinates it is
+        ignored, so ``efforts`` are the joints' total generalized forces there (a damped actuator's own share is
+        effort + b q̇).
+
+    Returns
+    -------
+    ThreeActuatorResult
+        Joint wrenches (frame 0, N and N·m), the actuators' efforts, ``cond``, ``singular`` and each frame's status.
     """
     run = ThreeActuatorRun(
         limb, motion, Fd_N, Td7_Nm, actuators, load_scale, singular_cond, velocities, accelerations, generalized_forces
