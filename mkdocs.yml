@@ -8,6 +8,7 @@ exclude_docs: |
   _hooks/
 hooks:
   - docs/_hooks/tables.py
+  - docs/_hooks/roles.py
 theme:
   name: material
   features:

@@ -43,12 +43,30 @@ chunk of 2048 frames of the force analyses, and at the end of each."""
 
 @dataclass(repr=False)
 class TrialAnalysis:
-    """Displacement and force analyses of one trial; ``three``/``multi`` are keyed by load scale k.
+    """Displacement and force analyses of one trial, from `analyze`.
 
-    ``rates`` holds the closed-loop velocities and accelerations of a dynamic analysis (None:
-    static, and ``three``/``multi`` are quasi-static); ``damping`` its viscous coefficients
-    (None: frictionless). ``static_three``/``static_multi`` are the quasi-static analyses of
-    the same trial, kept beside dynamic ones when asked for (``compare_static``), else empty.
+    Attributes
+    ----------
+    trial
+        The trial analysed.
+    motion
+        The displacement analysis.
+    three, multi
+        Load scale k -> the three-actuator and the multi-actuator analysis.
+    rates
+        The closed-loop velocities and accelerations of a dynamic analysis (None: static, and ``three``/``multi``
+        are quasi-static).
+    damping
+        The dynamic analysis's viscous coefficients (None: frictionless).
+    static_three, static_multi
+        The quasi-static analyses of the same trial, kept beside dynamic ones when asked for (``compare_static``),
+        else empty.
+    params
+        The subject analysed (report.md names it).
+    weights
+        The load-sharing QP's weights (s1 in m, w1…w5).
+    bounds
+        The QP's bounds, variable name -> (low, high) in SI; empty: unbounded.
     """
 
     trial: Trial
@@ -60,11 +78,8 @@ class TrialAnalysis:
     static_three: dict[float, ThreeActuatorResult] = field(default_factory=dict)
     static_multi: dict[float, MultiActuatorResult] = field(default_factory=dict)
     params: LimbParameters = PAPER
-    """The subject analysed (report.md names it)."""
     weights: SharingWeights = field(default_factory=SharingWeights)
-    """The load-sharing QP's weights (s1 in m, w1…w5)."""
     bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
-    """The QP's bounds, variable name -> (low, high) in SI; empty: unbounded."""
 
     @property
     def dynamic(self) -> bool:

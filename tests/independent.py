@@ -1,4 +1,4 @@
-"""A second, independent implementation of the limb, straight from the spec's formulas (numpy + scipy).
+"""A second, independent implementation of the limb, straight from the formulas of docs/conventions.md (numpy + scipy).
 
 No Pinocchio and no limbmodel physics: only the coordinate names come from the package. The subject
 (:class:`Subject`) is built here from a subject file's text (:func:`subject_from_toml`), with the
@@ -8,7 +8,7 @@ Forward kinematics is written from the frame chain of docs/conventions.md §2, t
 solve of the 18 equilibrium equations and 12 frictionless conditions, and the multi-actuator QP a
 dense KKT solve. SI inside.
 
-This is the tests' one written-out copy of the spec's statics (equilibrium, frictionless conditions,
+This is the tests' one written-out copy of the statics (equilibrium, frictionless conditions,
 potential): ``physics.py`` feeds the same functions a :class:`Pose` placed by Pinocchio, so that the
 statics tests check the package at its own configurations against these equations.
 
@@ -254,7 +254,7 @@ def solve_closure(
 
 
 def natural_posture(theta11_rad: float) -> np.ndarray:
-    """The spec's natural initial posture (§4) for the 12 unknowns, rad and m."""
+    """The natural initial posture (conventions) for the 12 unknowns, rad and m."""
     deg = dict(zip((f"theta{i}" for i in range(1, 13)), NATURAL_POSTURE_DEG, strict=True))
     return np.array([NATURAL_HD_M if n == "hD" else np.deg2rad(deg[n]) for n in UNKNOWNS])
 
@@ -294,7 +294,7 @@ def wrench_columns(joints=JOINTS) -> list[str]:
 
 
 def equilibrium(p: Subject, P: Pose, Fd_N, Td7_Nm, k: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """The 18 equilibrium equations (spec eqs. 3-8) as M x = b, x = (F12, T12, F32, T32, ..., F13, T13).
+    """The 18 equilibrium equations (the paper's eqs. 3-8) as M x = b, x = (F12, T12, F32, T32, ..., F13, T13).
 
     Rows in :data:`EQUATIONS` order; F_ij is what link i exerts on link j (N, N·m), the load F_d, T_d
     (T_d given in frame 7) scaled by k.
@@ -337,7 +337,7 @@ def potential(p: Subject, P: Pose, Fd_N) -> float:
 
 
 def generalized_force_rows(P: Pose) -> dict[str, np.ndarray]:
-    """Per coordinate, the row g (30,) with g·x = its generalized force (spec eqs. 9-23)."""
+    """Per coordinate, the row g (30,) with g·x = its generalized force (the paper's eqs. 9-23)."""
     points = {"A": P.A, "B": P.B, "C": P.C, "Dr": P.Dr, "E": P.E}
     rows = {}
     for name in COORDINATES:

@@ -114,7 +114,7 @@ def equilibrium_system(limb: LimbModel, q: np.ndarray, Fd_N, Td7_Nm) -> tuple[np
 def equilibrium_residuals(
     limb: LimbModel, q: np.ndarray, w: dict, Fd_N: np.ndarray, Td7_Nm: np.ndarray
 ) -> dict[str, np.ndarray]:
-    """Residuals M x - b (N, N·m) of spec eqs. (3)-(8) at q; F13 = T13 = 0 when '13' is absent (eqs. 25-26).
+    """Residuals M x - b (N, N·m) of the paper's eqs. (3)-(8) at q; F13 = T13 = 0 when '13' is absent (eqs. 25-26).
 
     Keys: humerus_F, humerus_T (about J_A), ulna_F, ulna_T (about J_C), radius_F, radius_T (about J_B).
     """
@@ -128,7 +128,7 @@ def max_equilibrium_residual(limb, q, w, Fd_N, Td7_Nm) -> float:
 
 
 def generalized_forces(limb: LimbModel, q: np.ndarray, w: dict) -> dict[str, float]:
-    """Generalized force of the joint wrenches along every coordinate (spec eqs. 9-23), at Pinocchio's axes.
+    """Generalized force of the joint wrenches along every coordinate (the paper's eqs. 9-23), at Pinocchio's axes.
 
     The parent->child wrench of the coordinate's joint, with its torque carried from the
     joint's moment point to the coordinate's own axis point, projected on its direction

@@ -66,7 +66,7 @@ def _wrench(joints: tuple[str, ...]) -> list[str]:
     return [f"{k}{j}{a}_{'N' if k == 'F' else 'Nm'}" for j in joints for k in "FT" for a in "xyz"]
 
 
-# Spec §7 headers (extra columns are allowed after these).
+# The result files' headers (docs/guide/results.md; extra columns are allowed after these).
 DISPLACEMENT_HEAD = ["t_s", *[f"theta{i}_deg" for i in range(1, 13)], "hD_mm", "closure_residual", "status"]
 THREE_HEAD = [
     "t_s",

@@ -24,14 +24,14 @@ README = (ROOT / "README.md").read_text()
 DOCS = ROOT / "docs"
 
 
-def _load_hook():
-    spec = importlib.util.spec_from_file_location("limbmodel_docs_tables", DOCS / "_hooks" / "tables.py")
+def _load_hook(name: str):
+    spec = importlib.util.spec_from_file_location(f"limbmodel_docs_{name}", DOCS / "_hooks" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
-tables = _load_hook()
+tables = _load_hook("tables")
 
 
 def _blocks(text: str, lang: str) -> list[str]:
@@ -158,6 +158,19 @@ def test_column_tables_describe_every_column_in_order(written_headers):
         assert position == len(header), stem
     with pytest.raises(KeyError, match="not described"):
         tables.describe_column("no_such_column")
+
+
+def test_docstring_roles_render_as_code():
+    roles = _load_hook("roles")
+    html = "see :func:<code>~limbmodel.physics.rates.solve_rates</code> and :class:<code>limbmodel.Trial</code>"
+    expected = "see <code>solve_rates</code> and <code>limbmodel.Trial</code>"
+    assert roles.on_page_content(html, None, None, None) == expected
+
+
+def test_mkdocs_hooks_are_the_ones_tested_here():
+    config = (ROOT / "mkdocs.yml").read_text()
+    hooks = re.findall(r"^  - (docs/_hooks/\S+)$", config, flags=re.M)
+    assert sorted(hooks) == ["docs/_hooks/roles.py", "docs/_hooks/tables.py"]
 
 
 # --- the package as documented ------------------------------------------------------------------------------

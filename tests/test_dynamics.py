@@ -216,7 +216,7 @@ def test_slowing_the_time_axis_gives_the_static_wrenches(trial):
 
 
 def test_damping_replaces_zero_in_the_frictionless_conditions(limb, brisk_damped):
-    """With coefficients, the joint wrenches' generalized force on each free coordinate is −b q̇ (spec eqs. 9-23)."""
+    """With coefficients, the joint wrenches' generalized force on each free coordinate is −b q̇ (paper eqs. 9-23)."""
     three = brisk_damped.three[1.0]
     b = brisk_damped.damping.vector(limb)
     largest = 0.0

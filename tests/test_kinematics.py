@@ -132,7 +132,7 @@ def test_demo_frames_all_ok_and_closed(limb, demo_trial, demo_motion):
 
 @pytest.mark.parametrize("k", [0, 137, 494, 666, N_DEMO - 1])
 def test_closed_demo_frame_satisfies_the_spec_loop_equations(limb, demo_motion, k):
-    """Residual zero means the spec's loops (§2) close, checked on frames, not on FrameAnchor."""
+    """Residual zero means the loops of docs/conventions.md close, checked on frames, not on FrameAnchor."""
     q = demo_motion.q[k]
     th11, th12 = coord(limb, q, "theta11"), coord(limb, q, "theta12")
     radius = limb.frame_placement(q, "radius")  # frame 7 at J_B

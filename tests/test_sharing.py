@@ -123,7 +123,7 @@ def test_objective_is_spec_objective(multi_default, x_default):
     np.testing.assert_allclose(multi_default.objective, expected, rtol=1e-12, atol=1e-15)
 
 
-# --- the QP is the spec's problem --------------------------------------------------------------
+# --- the QP is the paper's problem -------------------------------------------------------------
 
 
 @settings(deadline=None, max_examples=20)

@@ -79,7 +79,7 @@ def solve_frame(limb, q, Fd, Td7, actuators=DEFAULT_ACTUATORS):
 
 
 def check_frictionless(limb, q, w, actuators, efforts, closure=0.0):
-    """Spec eqs. (9)-(23): zero generalized force on the 12 free coordinates, the efforts on the actuated."""
+    """The paper's eqs. (9)-(23): zero generalized force on the 12 free coordinates, the efforts on the actuated."""
     assert all(np.all(np.isfinite(np.concatenate(v))) for v in w.values()), w
     gf = ph.generalized_forces(limb, q, w)
     mag = max(float(np.max(np.abs(np.concatenate(v)))) for v in w.values())
@@ -118,14 +118,14 @@ def test_golden_ill_conditioned_frames_solved_directly(limb, demo_motion, demo_t
     out = np.zeros((5, 6))
     for k in near:
         solver.solve(demo_motion.q[k], demo_trial.Fd_N[k], demo_trial.Td7_Nm[k], out)
-        mine = out.reshape(-1)  # joint-major, F then T: the spec column order
+        mine = out.reshape(-1)  # joint-major, F then T: the files' column order
         theirs = np.array([ref[c][k] for c in COLUMNS])
         scale = np.abs(theirs).max()
         assert np.abs(mine - theirs).max() <= 1e-6 * scale, (k, np.abs(mine - theirs).max(), scale)
 
 
 def test_singularity_is_flagged_at_theta11_minus_69(default_result, demo_motion):
-    """Spec §5: the demo trial's singularity (theta11 ≈ -69.2°, t ≈ 4.94 s, 8.38 s) is detected and flagged."""
+    """The conventions: the demo trial's singularity (theta11 ≈ -69.2°, t ≈ 4.94 s, 8.38 s) is detected and flagged."""
     r = default_result
     for t0 in SINGULAR_TIMES_S:
         window = np.abs(r.t_s - t0) <= 0.015
@@ -167,7 +167,7 @@ def test_singular_flagging_mechanics(limb, demo_motion, demo_trial, default_resu
     np.testing.assert_array_equal(stacked(r)[both], stacked(default_result)[both])
 
 
-# --- equilibrium (spec eqs. 3-8) ---------------------------------------------------------------
+# --- equilibrium (the paper's eqs. 3-8) ---------------------------------------------------------------
 
 
 def test_masses_are_the_papers(limb):
@@ -207,7 +207,7 @@ def test_equilibrium_random_closed_configurations(limb, demo_motion, k, d, load)
     assert np.max(np.abs(w["32"][1])) <= ph.tolerance(mag)  # T32 = 0 for the shoulder actuators
 
 
-# --- frictionless joints (spec eqs. 9-23) -----------------------------------------------------
+# --- frictionless joints (the paper's eqs. 9-23) -----------------------------------------------------
 
 
 def test_frictionless_default_actuators_demo(limb, demo_motion, demo_trial, default_result):
@@ -221,7 +221,7 @@ def test_frictionless_default_actuators_demo(limb, demo_motion, demo_trial, defa
 
 
 def test_frictionless_axes_pass_through_joint_centres(limb, demo_motion):
-    """The axes of spec eqs. (9)-(23): every axis through its joint centre, theta9's through J_Du."""
+    """The axes of the paper's eqs. (9)-(23): every axis through its joint centre, theta9's through J_Du."""
     q = demo_motion.q[300]
     G = ph.pose(limb, q)
     axes = ph.coordinate_axes(limb, q)

@@ -1,6 +1,6 @@
 """The shipped URDF: up to date, read alike by Pinocchio, yourdfpy and MuJoCo, and true to docs/conventions.md.
 
-The spec's numbers are typed in here again (mm, converted to m) so that these tests do not
+The conventions' numbers are typed in here again (mm, converted to m) so that these tests do not
 trust :mod:`limbmodel.model.params`. Every placement is compared to 1e-9 m and 1e-9 rad.
 """
 
@@ -31,7 +31,7 @@ BODIES = ("humerus", "radius", "ulna", "loop1_robot", "loop2_ulna", "loop2_radiu
 MASSIVE = {"humerus": "theta3", "radius": "theta6", "ulna": "theta8"}  # link -> the joint that carries it
 
 
-PAPER_SUBJECT = ind.subject_from_toml("")  # the spec's numbers (§3), typed in once, in tests/independent.py
+PAPER_SUBJECT = ind.subject_from_toml("")  # the conventions' numbers, typed in once, in tests/independent.py
 R3_AB, R3_AC, R3_2M = PAPER_SUBJECT.r3_AB, PAPER_SUBJECT.r3_AC, PAPER_SUBJECT.r3_2m
 R7_BE, R7_3M, R15_4M = PAPER_SUBJECT.r7_BE, PAPER_SUBJECT.r7_3m, PAPER_SUBJECT.r15_4m
 SEGMENTS = {  # link -> (mass in kg, mass centre in the link frame)
@@ -173,7 +173,7 @@ def test_mujoco_loads_the_file(path: Path):
     # fusestatic="false": the fixed-joint links survive as bodies of their own.
     for body in (*BODIES, "loop1_ground"):
         assert model.body(body).name == body
-    # boundmass: the massless links got the bound, the bones keep the spec's masses.
+    # boundmass: the massless links got the bound, the bones keep the subject's masses.
     masses = {model.body(i).name: float(model.body_mass[i]) for i in range(1, model.nbody)}
     for body, mass in masses.items():
         expected = SEGMENTS[body][0] if body in SEGMENTS else 1e-6
@@ -252,7 +252,7 @@ def test_pinocchio_frames_follow_the_spec(coords, pin_model):
 
 
 def test_spec_frames_at_zero_configuration(pin_model):
-    """At q = 0 the joint centres sit at the spec's ³r_AB, ³r_AC and the wrist at ³r_AB + R_3_4 ⁷r_BE."""
+    """At q = 0 the joint centres sit at the conventions' ³r_AB, ³r_AC and the wrist at ³r_AB + R_3_4 ⁷r_BE."""
     placements = pinocchio_placements(pin_model, dict.fromkeys(JOINTS, 0.0), ("radius", "ulna", "loop1_robot"))
     np.testing.assert_allclose(placements["radius"][0], R3_AB, atol=TOL)
     np.testing.assert_allclose(placements["ulna"][0], R3_AC, atol=TOL)

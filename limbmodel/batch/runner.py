@@ -26,7 +26,17 @@ EXIT_OK, EXIT_FLAGGED, EXIT_BAD_INPUT, EXIT_OUTPUT_FAILED, EXIT_INTERNAL_ERROR =
 
 @dataclass
 class BatchReport:
-    """What a batch did: one :class:`TrialSummary` per trial (command-line order) and summary.csv's path."""
+    """What a batch did.
+
+    Attributes
+    ----------
+    trials
+        One `TrialSummary` per trial, in command-line order.
+    summary_path
+        The path of summary.csv.
+    notes
+        Notes for the user (e.g. two trials with the same stem).
+    """
 
     trials: list[TrialSummary]
     summary_path: Path

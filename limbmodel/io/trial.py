@@ -56,12 +56,25 @@ _EXPECTED = ", ".join(_spelled(q) for q in TRIAL_QUANTITIES)
 
 @dataclass(frozen=True, eq=False)
 class Trial:
-    """One trial in SI, one row per sample (read-only arrays when made by :func:`read_trial`).
+    """One trial in SI, one row per sample (read-only arrays when made by `read_trial`).
 
-    ``t_s`` (N,) s; ``r1_m`` (N, 3) wrist position J_E in frame 0, m; ``theta11_rad`` (N,);
-    ``Fd_N`` (N, 3) robot force on the wrist, frame 0; ``Td7_Nm`` (N, 3) robot torque in
-    frame-7 components. ``units`` maps each quantity to the unit its column had in the file
-    (``{'r1x': 'mm', 'theta11': 'deg', ...}``; empty for a trial built in memory).
+    Attributes
+    ----------
+    path
+        The file it was read from (None for a trial built in memory).
+    t_s
+        (N,) time, s.
+    r1_m
+        (N, 3) wrist position J_E in frame 0, m.
+    theta11_rad
+        (N,) forearm angle θ11, rad.
+    Fd_N
+        (N, 3) robot force on the wrist, frame 0, N.
+    Td7_Nm
+        (N, 3) robot torque on the wrist in frame-7 components, N·m.
+    units
+        Each quantity -> the unit its column had in the file (``{'r1x': 'mm', 'theta11': 'deg', ...}``; empty for a
+        trial built in memory).
     """
 
     path: Path | None

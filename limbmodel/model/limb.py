@@ -27,7 +27,7 @@ NATURAL_POSTURE: dict[str, float] = {
     },
     "hD": 0.64e-3,
 }
-"""The spec's natural initial posture (§4), rad and m; theta11, r1x, r1y come from the trial."""
+"""The natural initial posture (docs/conventions.md), rad and m; theta11, r1x, r1y come from the trial."""
 
 # Each loop cut: (name, frame on body 1, frame on body 2). FrameAnchor's residual is log6(c1Mc2).
 LOOP_CUTS: tuple[tuple[str, str, str], ...] = (
@@ -156,7 +156,7 @@ class LimbModel:
         return q
 
     def natural_posture(self, r1x_m: float, r1y_m: float, theta11_rad: float) -> np.ndarray:
-        """The spec's natural initial posture (§4) as q, with the given inputs."""
+        """The natural initial posture (docs/conventions.md) as q, with the given inputs."""
         return self.configuration(**{**NATURAL_POSTURE, "r1x": r1x_m, "r1y": r1y_m, "theta11": theta11_rad})
 
     def frame_placement(self, q: np.ndarray, frame: str) -> pin.SE3:

@@ -33,7 +33,7 @@ from limbmodel.model.params import MM, PAPER, LimbParameters
 UPPER_ARM_POINTS = ("r3_AB", "r3_AC", "r3_2m")
 FOREARM_POINTS = ("r7_BD", "r7_BE", "r7_3m", "r15_CD", "r15_4m")
 POINTS = UPPER_ARM_POINTS + FOREARM_POINTS
-"""The names of the ``[points_mm]`` table: the bone vectors of the spec, in their bone frame."""
+"""The names of the ``[points_mm]`` table: the bone vectors of docs/conventions.md, in their bone frame."""
 
 POINTS_TABLE = "points_mm"
 

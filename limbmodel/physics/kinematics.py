@@ -25,16 +25,32 @@ TWO_PI = 2.0 * np.pi
 
 @dataclass(frozen=True)
 class SolverSettings:
-    """Newton and continuation settings.
+    """Newton and continuation settings of the displacement analysis.
 
-    ``tolerance`` is on the max-abs closure residual (m / rad). The continuation ones are unit-free
-    (angles in rad, lengths in units of the limb's length L, see the module docstring):
-    ``max_input_step`` is the largest input change solved in one Newton solve (larger changes are walked
-    in sub-steps), ``min_input_step`` the smallest sub-step tried before giving up, ``max_input_path``
-    the largest input change followed from one good frame to the next, ``max_deviation_ratio`` the
-    largest allowed ratio of the posture's deviation from its first-order prediction to the input
-    change (above it the solve landed on another branch), ``deviation_floor`` an absolute allowance
-    for that deviation (solver precision), and ``max_substeps`` the sub-step budget of one frame.
+    The continuation settings are unit-free (angles in rad, lengths in units of the limb's length L, see the
+    module docstring).
+
+    Attributes
+    ----------
+    tolerance
+        Convergence threshold on the max-abs closure residual, m / rad.
+    max_iterations
+        Newton iterations allowed per solve.
+    max_backtracks
+        Halvings of a Newton step allowed by the line search.
+    max_input_step
+        Largest input change solved in one Newton solve; larger changes are walked in sub-steps.
+    min_input_step
+        Smallest sub-step tried before giving up.
+    max_input_path
+        Largest input change followed from one good frame to the next.
+    max_deviation_ratio
+        Largest allowed ratio of the posture's deviation from its first-order prediction to the input change
+        (above it the solve landed on another branch).
+    deviation_floor
+        Absolute allowance for that deviation (solver precision).
+    max_substeps
+        Sub-step budget of one frame.
     """
 
     tolerance: float = 1e-10
@@ -226,13 +242,27 @@ def validate_coordinate_set(names: Sequence[str], what: str) -> tuple[str, str, 
 class Motion(FrameSeries):
     """The displacement analysis of a trial: per-frame coordinates in SI.
 
-    ``q`` is (N, nq) in Pinocchio's order (see :meth:`LimbModel.index`); rows of
-    frames whose status is not ``'ok'`` are NaN. ``motion['theta4']`` gives one
-    coordinate (rad, or m for hD, r1x, r1y). ``closure_residual`` is the max-abs
-    residual (m / rad) reached on each frame (NaN for 'branch_jump'); ``iterations`` the
-    Newton iterations, summed over a frame's sub-steps; ``closure_cond`` the unit-free
-    condition number of the closure's free Jacobian at the solution
-    (:meth:`DisplacementSolver.conditioning`; NaN where not ok).
+    ``motion['theta4']`` gives one coordinate (N,): rad, or m for hD, r1x, r1y. Rows of frames whose status is
+    not ``ok`` are NaN.
+
+    Attributes
+    ----------
+    t_s
+        (N,) time, s.
+    q
+        (N, nq) configuration in Pinocchio's order (see `LimbModel.index`), rad and m.
+    closure_residual
+        (N,) max-abs closure residual reached on each frame, m / rad (NaN for ``branch_jump``).
+    status
+        (N,) per-frame status.
+    iterations
+        (N,) Newton iterations, summed over a frame's sub-steps.
+    locked
+        The 3 locked coordinates.
+    r1z_m
+        Height of the robot plane, m.
+    closure_cond
+        (N,) unit-free 1-norm condition number of the closure's free Jacobian at the solution (NaN where not ok).
     """
 
     t_s: np.ndarray

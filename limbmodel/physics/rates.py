@@ -234,12 +234,26 @@ class RatesSolver:
 class Rates(FrameSeries):
     """Closed-loop velocities and accelerations along a motion, SI, Pinocchio order.
 
-    ``velocity`` and ``acceleration`` are (N, nv): rad/s and rad/s² (m/s, m/s² for hD,
-    r1x, r1y). ``rates['theta4']`` gives that coordinate's (velocity, acceleration).
-    ``velocity_residual`` is the max-abs J q̇ and ``acceleration_residual`` the max-abs
-    J q̈ + J̇ q̇ of both loops per frame (m/s, rad/s; m/s², rad/s²). ``status`` is 'ok',
-    'short_run', or the motion's status; frames that are not 'ok' are NaN.
-    ``lowpass_hz`` is the cut-off the inputs were filtered with (None: unfiltered).
+    ``rates['theta4']`` gives that coordinate's (velocity, acceleration). Frames that are not ``ok`` are NaN.
+
+    Attributes
+    ----------
+    t_s
+        (N,) time, s.
+    velocity
+        (N, nv) q̇: rad/s (m/s for hD, r1x, r1y).
+    acceleration
+        (N, nv) q̈: rad/s² (m/s² for hD, r1x, r1y).
+    velocity_residual
+        (N,) max-abs J q̇ of both loops (m/s, rad/s).
+    acceleration_residual
+        (N,) max-abs J q̈ + J̇ q̇ of both loops (m/s², rad/s²).
+    status
+        (N,) ``ok``, ``short_run``, or the motion's status.
+    locked
+        The 3 locked coordinates whose rates come from the spline.
+    lowpass_hz
+        The cut-off the inputs were filtered with, Hz (None: unfiltered).
     """
 
     t_s: np.ndarray

@@ -20,7 +20,15 @@ MOMENT_POINTS: dict[str, str] = {"12": "J_A", "32": "J_B", "42": "J_C", "43": "J
 
 @dataclass(repr=False)
 class JointWrenches:
-    """Per-frame joint wrenches: ``force_N['32']`` and ``torque_Nm['32']`` are (N, 3), frame 0."""
+    """Per-frame joint wrenches, frame 0.
+
+    Attributes
+    ----------
+    force_N
+        Joint ``ij`` -> (N, 3) force F_ij that link i exerts on link j, N; e.g. ``force_N['32']``.
+    torque_Nm
+        Joint ``ij`` -> (N, 3) torque T_ij about the joint's point, N·m.
+    """
 
     force_N: dict[str, np.ndarray]
     torque_Nm: dict[str, np.ndarray]
@@ -66,16 +74,31 @@ class FrameSeries:
 class ThreeActuatorResult(FrameSeries):
     """Three-actuator force analysis of a trial.
 
-    ``efforts`` is (N, 3): the generalized force each actuator applies along its
-    coordinate's positive direction, on the distal body (N·m for angles, N for hD,
-    r1x, r1y); e.g. for θ1 it is T12·Z0. ``cond`` is the dimensionless singularity
-    measure: the 1-norm condition number of the transposed 12×12 frictionless-closure
-    matrix with lengths in units of the humerus length (the same in any unit system;
-    see :class:`limbmodel.physics.statics.ThreeActuatorSolver`); ``cond_si`` is the same
-    condition number in SI (metres and radians), a diagnostic. ``singular`` flags frames
-    where the actuator set cannot hold the mechanism (cond above ``singular_cond``, or the
-    matrix singular to working precision). ``status`` is 'ok', 'singular', 'non_finite',
-    or the displacement status of a frame that did not converge.
+    Attributes
+    ----------
+    t_s
+        (N,) time, s.
+    wrenches
+        Joint wrenches of 12, 32, 42, 43 and 13, frame 0 (N, N·m).
+    actuators
+        The 3 actuated coordinates.
+    efforts
+        (N, 3) the generalized force each actuator applies along its coordinate's positive direction, on the
+        distal body (N·m for angles, N for hD, r1x, r1y); e.g. for θ1 it is T12·Z0.
+    cond
+        (N,) the dimensionless singularity measure: the 1-norm condition number of the transposed 12×12
+        frictionless-closure matrix with lengths in units of the humerus length (the same in any unit system).
+    cond_si
+        (N,) the same condition number in SI (metres and radians), a diagnostic.
+    singular
+        (N,) frames where the actuator set cannot hold the mechanism: ``cond`` above ``singular_cond``, or the
+        matrix singular to working precision.
+    status
+        (N,) ``ok``, ``singular``, ``non_finite``, or the displacement status of a frame that did not converge.
+    load_scale
+        The factor k on the robot load.
+    singular_cond
+        The threshold on ``cond``.
     """
 
     t_s: np.ndarray
@@ -107,13 +130,26 @@ class ThreeActuatorResult(FrameSeries):
 class MultiActuatorResult(FrameSeries):
     """Multi-actuator (load-sharing QP) force analysis of a trial.
 
-    ``objective`` is J of spec eq. (24) (SI units); ``primal_residual`` the largest
-    bound violation (N, N·m; 0 without bounds: equilibrium holds by construction) and
-    ``dual_residual`` the max-abs stationarity residual on the feasible set;
-    ``iterations`` ProxSuite's iteration counts (0 for the exact solve without bounds).
-    ``status`` is 'ok'; 'infeasible' where equilibrium and bounds cannot be met
-    together; 'max_iterations' where ProxSuite stopped short; 'non_finite' for an
-    absurd load; or the displacement status of a frame that has no configuration.
+    Attributes
+    ----------
+    t_s
+        (N,) time, s.
+    wrenches
+        Joint wrenches of 12, 32, 42 and 43, frame 0 (N, N·m).
+    objective
+        (N,) the objective J of the paper's eq. (24), SI units.
+    primal_residual
+        (N,) the largest bound violation, N or N·m (0 without bounds: equilibrium holds by construction).
+    dual_residual
+        (N,) the max-abs stationarity residual on the feasible set.
+    iterations
+        (N,) ProxSuite's iteration counts (0 for the exact solve without bounds).
+    status
+        (N,) ``ok``; ``infeasible`` where equilibrium and bounds cannot be met together; ``max_iterations`` where
+        ProxSuite stopped short; ``non_finite`` for an absurd load; or the displacement status of a frame that
+        has no configuration.
+    load_scale
+        The factor k on the robot load.
     """
 
     t_s: np.ndarray
