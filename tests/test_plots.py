@@ -26,6 +26,7 @@ from limbmodel.report.plots import (
     SINGULAR_LABEL,
     analysis_figures,
     contiguous_runs,
+    near_singular,
     plot_comparison,
     plot_displacement,
     plot_wrench,
@@ -326,6 +327,21 @@ def _check_clipped_away_from_the_run(ax, magnitude: np.ndarray, far: np.ndarray)
     assert np.nanmax(magnitude[far]) <= top <= 1.2 * np.nanmax(magnitude[far])
     assert top < np.nanmax(magnitude)
     assert any("off scale" in t.get_text() and f"{np.nanmax(magnitude):.3g}" in t.get_text() for t in ax.texts)
+
+
+def test_near_singular_frames_of_the_demo_trial():
+    """The numbers docs/guide/singularities.md quotes: 147 frames near the two runs, the same at every k."""
+    full = analyze(read_trial(demo_trial_path()), load_scales=(1.0, 2.0))
+    near = near_singular(full.three[1.0])
+    assert np.array_equal(near, near_singular(full.three[2.0]))
+    t = full.three[1.0].t_s
+    assert int(near.sum()) == 147
+    assert [(round(t[a], 2), round(t[b - 1], 2)) for a, b in contiguous_runs(near)] == [(4.6, 5.34), (8.0, 8.71)]
+    cond = full.three[1.0].cond
+    edges = [i for a, b in contiguous_runs(near) for i in (a - 1, b) if 0 <= i < len(t)]
+    assert (cond[edges] <= 0.1 * DEFAULT_SINGULAR_COND).all()  # each window ends where cond falls to a tenth
+    f12 = np.linalg.norm(full.three[1.0].wrenches.force_N["12"], axis=1)
+    assert np.nanmax(np.where(near, np.nan, f12)) == pytest.approx(81.2, abs=0.05)
 
 
 def test_static_vs_dynamic_is_clipped_by_the_same_rule():

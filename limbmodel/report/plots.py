@@ -576,7 +576,8 @@ def _limit_away_from_singular(
         return
     ax.set_ylim(bottom, top)
     note = ax.text(
-        0.02, 0.96, f"▲▼ off scale next to a singular run; extreme {worst[0]:.3g} {unit} at t = {worst[1]:.2f} s",
+        0.02, 0.96, f"{'▲' if floor is not None else '▲▼'} off scale near a singular run\n"
+        f"extreme {worst[0]:.3g} {unit} at t = {worst[1]:.2f} s",
         transform=ax.transAxes, va="top", ha="left", fontsize=SMALL_FONT_SIZE,
         bbox={"facecolor": "white", "edgecolor": "0.8", "alpha": 0.85},
     )  # fmt: skip
