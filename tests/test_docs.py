@@ -84,6 +84,23 @@ def test_readme_fits_on_a_page():
     assert len(README.splitlines()) <= 120
 
 
+def test_section_references_in_the_code_name_existing_headings():
+    """Every 'docs/PAGE.md, "Heading"' in the package, kernel, tests and benchmarks names an existing heading."""
+    reference = re.compile(r'(docs/[A-Za-z0-9_/.-]+\.md)(?:,? \(?"([^"]+)")?')
+    found = 0
+    for folder in ("limbmodel", "cpp", "tests", "benchmarks"):
+        for path in (ROOT / folder).rglob("*"):
+            if path.suffix not in (".py", ".hpp", ".cpp") or path.name == "test_docs.py":
+                continue
+            for page, heading in reference.findall(path.read_text(encoding="utf-8")):
+                assert (ROOT / page).is_file(), f"{path.name}: {page}"
+                if heading:
+                    found += 1
+                    headings = re.findall(r"^#+ (.+)$", (ROOT / page).read_text(), flags=re.M)
+                    assert any(h.startswith(heading) for h in headings), f"{path.name}: {page}, {heading!r}"
+    assert found > 10
+
+
 # --- the generated tables -----------------------------------------------------------------------------------
 
 
