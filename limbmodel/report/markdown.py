@@ -47,11 +47,24 @@ CITATION = (
 
 
 def planned_report_files(load_scales: Sequence[float], with_report: bool, dynamics: bool = False) -> list[str]:
-    """Names (relative to the output directory) that :func:`write_figures_and_report` writes.
+    """Names (relative to the output directory) that `write_figures_and_report` writes.
 
-    The figure set does not depend on the load scales: the load-scale figures show however many
-    were analysed. ``dynamics`` adds the static vs dynamic comparison (the analysis must then keep
-    its static results: ``analyze(..., dynamics=True, compare_static=True)``).
+    The figure set does not depend on the load scales: the load-scale figures show however many were analysed.
+
+    Parameters
+    ----------
+    load_scales
+        The load scales analysed.
+    with_report
+        Whether report.md is written too.
+    dynamics
+        Add the static vs dynamic comparison (the analysis must then keep its static results:
+        ``analyze(..., dynamics=True, compare_static=True)``).
+
+    Returns
+    -------
+    list of str
+        The file names, in the order they are written.
     """
     dynamic = DYNAMICS_FIGURE_FILES if dynamics else ()
     return [*FIGURE_FILES, *dynamic, *([REPORT_FILE] if with_report else [])]
@@ -64,12 +77,29 @@ def write_figures_and_report(
     before_each: Callable[[str], None] | None = None,
     subject_path: str | os.PathLike[str] | None = None,
 ) -> list[Path]:
-    """Write every figure as a PNG (and report.md if ``with_report``) into ``out``; return the paths.
+    """Write every figure as a PNG (and report.md if ``with_report``) into ``out``.
 
-    Each file is written atomically (temporary file in ``out``, then os.replace); the CLI passes
-    a staging directory that it swaps in whole (:class:`limbmodel.io.files.ResultSet`).
-    ``before_each`` is called with each file's name before it is written (the CLI checks for
-    signals there). ``subject_path`` is the subject file the analysis used, named in the report.
+    Each file is written atomically (temporary file in ``out``, then os.replace); the CLI passes a staging
+    directory that it swaps in whole ([`ResultSet`][limbmodel.io.files.ResultSet]).
+
+    Parameters
+    ----------
+    result
+        The analysis of one trial.
+    out
+        The directory to write into.
+    with_report
+        Also write report.md.
+    before_each
+        Called with each file's name before it is written (the CLI checks for signals there).
+    subject_path
+        The subject file the analysis used, named in the report (None: the paper's subject, or parameters given
+        in Python).
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written.
     """
     out = Path(out)
     paths = []
@@ -101,7 +131,20 @@ class Peak:
 
 
 def peak_magnitude(values: np.ndarray, t_s: np.ndarray) -> Peak:
-    """Peak of |v| (Euclidean norm per frame) over the frames where v is finite."""
+    """Peak of |v| (Euclidean norm per frame) over the frames where v is finite.
+
+    Parameters
+    ----------
+    values
+        (N, 3) a vector per frame (e.g. a joint force, N).
+    t_s
+        (N,) time, s.
+
+    Returns
+    -------
+    Peak
+        The largest magnitude, its time and frame index (NaN, NaN, -1 if no frame is finite).
+    """
     mag = np.linalg.norm(np.asarray(values, float), axis=1)
     if not np.isfinite(mag).any():
         return Peak(float("nan"), float("nan"), -1)
@@ -127,7 +170,20 @@ class SingularRun:
 
 
 def singular_runs(three: ThreeActuatorResult, theta11_rad: np.ndarray) -> list[SingularRun]:
-    """The runs of singular frames of a three-actuator result, with their times and θ11 ranges."""
+    """The runs of singular frames of a three-actuator result, with their times and θ11 ranges.
+
+    Parameters
+    ----------
+    three
+        A three-actuator result.
+    theta11_rad
+        (N,) the trial's θ11, rad.
+
+    Returns
+    -------
+    list of SingularRun
+        One per contiguous run of singular frames, in time order.
+    """
     singular, _ = frame_masks(three)
     th = np.rad2deg(np.asarray(theta11_rad, float))
     runs = []

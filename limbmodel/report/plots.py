@@ -288,8 +288,19 @@ def _figure(figsize: tuple[float, float]) -> Figure:
 def plot_wrist_path(source: Trial | Motion, three: ThreeActuatorResult | None = None, title: str = "") -> Figure:
     """Fig. 13: the wrist-centre path r1y vs r1x (mm), start and end marked, direction arrows.
 
-    ``source`` is the trial (its measured path) or the solved motion. With ``three``, its singular
-    frames are marked on the path.
+    Parameters
+    ----------
+    source
+        The trial (its measured path) or the solved motion.
+    three
+        A three-actuator result whose singular frames are marked on the path (optional).
+    title
+        The figure's title (default: the paper's caption).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure, built without pyplot.
     """
     if isinstance(source, Trial):
         t, x, y = source.t_s, source.r1_m[:, 0] * 1e3, source.r1_m[:, 1] * 1e3
@@ -323,7 +334,20 @@ def plot_wrist_path(source: Trial | Motion, three: ThreeActuatorResult | None = 
 
 
 def plot_displacement(motion: Motion, title: str = "") -> Figure:
-    """Fig. 14: θ1..θ12 (deg) and hD (mm) vs time, one panel per coordinate, one joint per row."""
+    """Fig. 14: θ1..θ12 (deg) and hD (mm) vs time, one panel per coordinate, one joint per row.
+
+    Parameters
+    ----------
+    motion
+        The solved motion; frames that are not ``ok`` are shaded.
+    title
+        The figure's title (default: the paper's caption).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure, built without pyplot.
+    """
     ncols = max(len(c) for _, c in DISPLACEMENT_LAYOUT)
     fig = _figure((13.0, 11.5))
     grid = fig.subplots(len(DISPLACEMENT_LAYOUT), ncols, sharex=True, squeeze=False)
@@ -355,11 +379,32 @@ def plot_displacement(motion: Motion, title: str = "") -> Figure:
 
 
 def plot_wrench(results: ResultsByScale, joint: str, kind: str, figure_label: str = "") -> Figure:
-    """Components x, y, z (frame 0) of F_ij (``kind='F'``, N) or T_ij (``'T'``, N·m) vs time.
+    """Components x, y, z (frame 0) of F_ij (N) or T_ij (N·m) vs time.
 
-    ``results`` is one three- or multi-actuator result, or a dict of them by load scale k (one line
-    per k). Singular and failed frames are shaded, never drawn. A wrench that is identically zero
-    (e.g. three-actuator T32 with the shoulder actuated) is said so on the figure.
+    Singular and failed frames are shaded, never drawn. The axes are scaled to the frames away from singular
+    runs ([`near_singular`][limbmodel.report.plots.near_singular]); values beyond are clipped and marked. A wrench
+    that is identically zero (e.g. three-actuator T32 with the shoulder actuated) is said so on the figure.
+
+    Parameters
+    ----------
+    results
+        One three- or multi-actuator result, or a dict of them by load scale k (one line per k).
+    joint
+        The joint ``ij``: '12', '32', '42', '43' or '13'.
+    kind
+        'F' for the force, 'T' for the torque.
+    figure_label
+        The paper's figure number, e.g. 'Fig. 15', put at the head of the title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure, built without pyplot.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``kind`` or a joint the results do not have.
     """
     if kind not in ("F", "T"):
         raise ValueError(f"kind must be 'F' or 'T', got {kind!r}")
@@ -418,11 +463,24 @@ def plot_comparison(
 ) -> Figure:
     """Three- vs multi-actuator |F_ij| (N) and |T_ij| (N·m) vs time, one row per joint.
 
-    Near a three-actuator singularity the three-actuator loads grow without bound. With ``clip``,
-    each axis is scaled, from 0, to the values of the frames away from singular runs
-    (:func:`near_singular`) as the wrench figures are; every run of values left off the scale is
-    marked ▲ at the top edge and the largest is written out, so nothing is hidden. Without it the
-    axes show all the data.
+    Near a three-actuator singularity the three-actuator loads grow without bound. With ``clip``, each axis is
+    scaled, from 0, to the values of the frames away from singular runs
+    ([`near_singular`][limbmodel.report.plots.near_singular]) as the wrench figures are; every run of values left
+    off the scale is marked ▲ at the top edge and the largest is written out, so nothing is hidden.
+
+    Parameters
+    ----------
+    three, multi
+        The three- and multi-actuator results of one trial at one load scale.
+    joints
+        The joints ``ij``, one row each.
+    clip
+        Scale the axes to the frames away from singular runs; False: to all the data.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure, built without pyplot.
     """
     fig = _figure((12.0, 3.0 * len(joints) + 1.2))
     axes = fig.subplots(len(joints), 2, sharex=True, squeeze=False)
@@ -475,10 +533,25 @@ def plot_static_vs_dynamic(
 ) -> Figure:
     """Static vs dynamic |F_ij| (N) and |T_ij| (N·m) vs time, both analyses, one row per joint.
 
-    Static curves are wide and pale, dynamic ones dashed, in each analysis' colour; each panel
-    states the largest |dynamic − static| difference of the magnitude per analysis (over every
-    valid frame). With ``clip`` the axes are scaled to the frames away from the singular runs of
-    either three-actuator analysis and off-scale values marked, as in :func:`plot_comparison`.
+    Static curves are wide and pale, dynamic ones dashed, in each analysis' colour; each panel states the
+    largest |dynamic − static| difference of the magnitude per analysis (over every valid frame).
+
+    Parameters
+    ----------
+    static_three, dynamic_three
+        The quasi-static and the dynamic three-actuator results of one trial at one load scale.
+    static_multi, dynamic_multi
+        The same for the multi-actuator analysis.
+    joints
+        The joints ``ij``, one row each.
+    clip
+        Scale the axes to the frames away from the singular runs of either three-actuator analysis and mark the
+        values off the scale, as in [`plot_comparison`][limbmodel.report.plots.plot_comparison]; False: all the data.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure, built without pyplot.
     """
     fig = _figure((12.0, 3.0 * len(joints) + 1.4))
     axes = fig.subplots(len(joints), 2, sharex=True, squeeze=False)
@@ -588,11 +661,22 @@ def _limit_away_from_singular(
 
 
 def analysis_figures(result) -> dict[str, Callable[[], Figure]]:
-    """File name -> figure builder for every figure of a :class:`~limbmodel.pipeline.TrialAnalysis`.
+    """Every figure of a trial analysis, as a builder per file name.
 
-    The names are :data:`FIGURE_FILES`. The single-k figures (15, 16, 19, 20 and the comparison)
-    use k = 1 if it was analysed, else the smallest k; the load-scale figures (17, 18, 21, 22) show
-    every k analysed.
+    The single-k figures (15, 16, 19, 20 and the comparison) use k = 1 if it was analysed, else the smallest k;
+    the load-scale figures (17, 18, 21, 22) show every k analysed.
+
+    Parameters
+    ----------
+    result
+        A [`TrialAnalysis`][limbmodel.pipeline.TrialAnalysis].
+
+    Returns
+    -------
+    dict
+        File name ([`FIGURE_FILES`][limbmodel.report.plots.FIGURE_FILES], plus
+        [`DYNAMICS_FIGURE_FILES`][limbmodel.report.plots.DYNAMICS_FIGURE_FILES] for a dynamic analysis kept beside its
+        static one) -> a function that builds that figure.
     """
     three, multi = result.three, result.multi
     k_ref = reference_scale(three)
@@ -629,12 +713,35 @@ def _dynamics_figures(result, k_ref: float) -> dict[str, Callable[[], Figure]]:
 
 
 def figure_png(fig: Figure, dpi: int = DPI) -> bytes:
-    """The figure rendered as PNG bytes."""
+    """The figure rendered as PNG bytes.
+
+    Parameters
+    ----------
+    fig
+        The figure.
+    dpi
+        Resolution, dots per inch.
+
+    Returns
+    -------
+    bytes
+        The PNG file's content.
+    """
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     return buf.getvalue()
 
 
 def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = DPI) -> None:
-    """Write the figure as a PNG, atomically (a temporary file in the same directory, then os.replace)."""
+    """Write the figure as a PNG, atomically (a temporary file in the same directory, then os.replace).
+
+    Parameters
+    ----------
+    fig
+        The figure.
+    path
+        The PNG file to write.
+    dpi
+        Resolution, dots per inch.
+    """
     atomic_write_bytes(path, figure_png(fig, dpi))
