@@ -3,7 +3,7 @@
 No Pinocchio and no limbmodel physics: only the coordinate names come from the package. The subject
 (:class:`Subject`) is built here from a subject file's text (:func:`subject_from_toml`), with the
 paper's numbers typed in again, so neither ``read_subject`` nor ``LimbParameters`` is trusted.
-Forward kinematics is written from the frame chain of docs/conventions.md §2, the displacement is
+Forward kinematics is written from the frame chain of docs/conventions.md ("Frames"), the displacement is
 ``scipy.optimize.root`` from the previous frame, the three-actuator statics a dense 30×30 linear
 solve of the 18 equilibrium equations and 12 frictionless conditions, and the multi-actuator QP a
 dense KKT solve. SI inside.

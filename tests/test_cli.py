@@ -179,7 +179,7 @@ def assert_status_consistent(path: Path) -> list[str]:
 def assert_complete_results(
     out: Path, n_rows: int, names=RESULT_FILES, actuators: tuple[str, ...] = ("theta1", "theta2", "theta3")
 ) -> None:
-    """The named result files exist, parse, have the §7 header and n_rows rows; no stray hidden files."""
+    """The named result files exist, parse, have the documented header and n_rows rows; no stray hidden files."""
     for name in names:
         header, body = read_result(out / name)
         kind = name.split("_k")[0].removesuffix(".csv")
