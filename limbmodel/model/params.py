@@ -24,10 +24,33 @@ def _mm(x: float, y: float, z: float) -> np.ndarray:
 class LimbParameters:
     """Geometry and masses of the F_R-SUCr-S limb (Garner & Pandy 1999 bone data).
 
-    Lengths in m, masses in kg. ``operator_mass_kg`` scales the segment masses
-    through the fractions ``upper_arm_fraction`` and ``forearm_fraction``; the radius
-    carries ``radius_mass_share`` of the forearm mass, the ulna the rest. A subject's
-    parameters are read from a TOML file by :func:`limbmodel.model.subject.read_subject`.
+    Each vector is in the frame named by its prefix (docs/conventions.md, "Geometry and masses"), m. A
+    subject's parameters are read from a TOML file by [`read_subject`][limbmodel.model.subject.read_subject].
+
+    Attributes
+    ----------
+    r3_AB, r3_AC
+        J_A to J_B and J_A to J_C in the humerus frame 3, m.
+    r3_2m
+        J_A to the humerus's centre of mass, frame 3, m.
+    r7_BD, r7_BE
+        J_B to the radius-side point J_Dr and J_B to the wrist J_E in the radius frame 7, m.
+    r7_3m
+        J_B to the radius's centre of mass, frame 7, m.
+    r15_CD
+        J_C to the ulna-side point J_Du in the ulna frame 15, m.
+    r15_4m
+        J_C to the ulna's centre of mass, frame 15, m.
+    operator_mass_kg
+        Body mass, kg; it scales the segment masses through the fractions below.
+    upper_arm_fraction
+        Humerus mass as a fraction of the body mass.
+    forearm_fraction
+        Forearm (radius + ulna) mass as a fraction of the body mass.
+    radius_mass_share
+        The radius's share of the forearm mass; the ulna carries the rest.
+    gravity_m_s2
+        Magnitude of gravity, m/s² (along −Z0).
     """
 
     r3_AB: np.ndarray = field(default_factory=lambda: _mm(23.85, 25.19, -297.21))

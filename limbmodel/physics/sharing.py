@@ -55,9 +55,16 @@ _Y = VARIABLES.index("F43x_N")  # 18: F43, T43 = y are the last six variables
 
 @dataclass(frozen=True)
 class SharingWeights:
-    """Weights of the load-sharing objective (paper defaults: s1 = 0.01, w1…w5 = 1).
+    """Weights of the load-sharing objective J = s1² w1 |F43|² + w2 |T12|² + w3 |T32|² + w4 |T43|² + w5 |T42|².
 
-    ``s1`` scales |F43| (m, so that s1·|F43| is comparable to a torque in N·m).
+    The paper's defaults are s1 = 0.01 m and w1…w5 = 1; every weight must be finite and > 0.
+
+    Attributes
+    ----------
+    s1
+        Scale of |F43|, m, so that s1·|F43| is comparable to a torque in N·m.
+    w1, w2, w3, w4, w5
+        Dimensionless weights of |F43|², |T12|², |T32|², |T43|² and |T42|².
     """
 
     s1: float = PAPER_S1_M
