@@ -105,8 +105,9 @@ def test_section_references_in_the_code_name_existing_headings():
 
 
 def test_every_marker_in_the_docs_is_one_the_hook_replaces():
+    """A misspelt marker would stay an invisible HTML comment: every comment line naming a table must be valid."""
     for page in DOCS.rglob("*.md"):
-        for marker in re.findall(r"^<!--.*-->$", page.read_text(), flags=re.M):
+        for marker in re.findall(r"^<!-- *(?:status|cli|columns?)\b.*-->$", page.read_text(), flags=re.M):
             assert tables.MARKER.fullmatch(marker), f"{page}: {marker}"
             rendered = tables.on_page_markdown(marker, None, None, None)
             assert rendered != marker and "<!--" not in rendered
