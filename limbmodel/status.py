@@ -46,7 +46,18 @@ STATUS_MEANINGS: dict[Status, str] = {
 
 
 def status_counts(statuses) -> str:
-    """'ok 880, singular 9': how many frames have each status, most frequent first (for reprs and summaries)."""
+    """How many frames have each status, most frequent first (for reprs and summaries).
+
+    Parameters
+    ----------
+    statuses
+        The per-frame statuses (strings or `Status` members).
+
+    Returns
+    -------
+    str
+        E.g. ``'ok 880, singular 9'``.
+    """
     counts: dict[str, int] = {}
     for s in statuses:
         counts[str(s)] = counts.get(str(s), 0) + 1

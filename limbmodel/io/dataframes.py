@@ -29,8 +29,18 @@ def import_pandas():
 
 
 def columns_to_dataframe(columns: Sequence[Column]):
-    """A DataFrame of writer columns (name, values, format): '%s' columns as strings ('singular' as booleans),
-    '%.0f' ones as integers, the rest as floats."""
+    """A DataFrame of writer columns.
+
+    Parameters
+    ----------
+    columns
+        (name, values, %-format) per column, as the writers make them.
+
+    Returns
+    -------
+    pandas.DataFrame
+        '%s' columns as strings ('singular' as booleans), '%.0f' ones as integers, the rest as floats.
+    """
     pd = import_pandas()
     data = {}
     for name, values, fmt in columns:

@@ -73,16 +73,36 @@ DISPLACEMENT_COORDINATES: tuple[str, ...] = tuple(c for c in COORDINATES if c no
 
 
 def write_displacement(path: str | os.PathLike[str], motion: Motion) -> None:
-    """Write displacement.csv: t_s, theta1_deg..theta12_deg, hD_mm, closure_residual, status, iterations, closure_cond.
+    """Write displacement.csv atomically.
 
-    ``closure_cond`` is the unit-free condition number of the closure's free Jacobian (see ``Motion``); it
-    comes last so the documented leading columns (..., closure_residual, status) keep their places.
+    It holds the solved coordinates (deg, mm) with each frame's residual, status, iterations and closure_cond; the
+    columns are those of `displacement_columns` (docs/guide/results.md, "Columns").
+
+    Parameters
+    ----------
+    path
+        The file to write.
+    motion
+        The solved motion.
     """
     _write_columns(path, displacement_columns(motion))
 
 
 def displacement_columns(motion: Motion) -> list[Column]:
-    """The columns of displacement.csv, in the file's units (deg, mm)."""
+    """The columns of displacement.csv, in the file's order and units (deg, mm).
+
+    ``closure_cond`` comes last, so that the leading columns (..., closure_residual, status) keep their places.
+
+    Parameters
+    ----------
+    motion
+        The solved motion.
+
+    Returns
+    -------
+    list of Column
+        (name, values, %-format) per column.
+    """
     cols: list[Column] = [("t_s", motion.t_s, "%.9f")]
     for c in DISPLACEMENT_COORDINATES:
         if c in TRANSLATIONS:
@@ -99,15 +119,34 @@ def displacement_columns(motion: Motion) -> list[Column]:
 
 
 def write_three_actuator(path: str | os.PathLike[str], result: ThreeActuatorResult) -> None:
-    """Write forces_three_actuator.csv: t_s, wrenches (N, N·m), tau per actuator, cond, singular, status, cond_si.
+    """Write forces_three_actuator.csv atomically.
 
-    ``cond`` is the dimensionless singularity measure, ``cond_si`` the raw SI condition number (a diagnostic).
+    It holds joint wrenches (N, N·m), the actuators' efforts, cond, singular, status, cond_si; the columns are those
+    of `three_actuator_columns` (docs/guide/results.md, "Columns").
+
+    Parameters
+    ----------
+    path
+        The file to write.
+    result
+        The three-actuator result.
     """
     _write_columns(path, three_actuator_columns(result))
 
 
 def three_actuator_columns(result: ThreeActuatorResult) -> list[Column]:
-    """The columns of forces_three_actuator.csv (N, N·m; ``singular`` as 'true'/'false')."""
+    """The columns of forces_three_actuator.csv, in the file's order and units (N, N·m; ``singular`` as 'true'/'false').
+
+    Parameters
+    ----------
+    result
+        The three-actuator result.
+
+    Returns
+    -------
+    list of Column
+        (name, values, %-format) per column.
+    """
     cols = [("t_s", result.t_s, "%.9f"), *_wrench_columns(result.wrenches, THREE_ACTUATOR_JOINTS)]
     for k, c in enumerate(result.actuators):
         cols.append((f"tau_{c}_{'N' if c in TRANSLATIONS else 'Nm'}", result.efforts[:, k], "%.9f"))
@@ -121,12 +160,34 @@ def three_actuator_columns(result: ThreeActuatorResult) -> list[Column]:
 
 
 def write_multi_actuator(path: str | os.PathLike[str], result: MultiActuatorResult) -> None:
-    """Write forces_multi_actuator.csv: t_s, wrenches (N, N·m), objective, status, QP residuals, iterations."""
+    """Write forces_multi_actuator.csv atomically.
+
+    It holds joint wrenches (N, N·m), the objective, status, the QP's residuals and iterations; the columns are those
+    of `multi_actuator_columns` (docs/guide/results.md, "Columns").
+
+    Parameters
+    ----------
+    path
+        The file to write.
+    result
+        The multi-actuator result.
+    """
     _write_columns(path, multi_actuator_columns(result))
 
 
 def multi_actuator_columns(result: MultiActuatorResult) -> list[Column]:
-    """The columns of forces_multi_actuator.csv (N, N·m)."""
+    """The columns of forces_multi_actuator.csv, in the file's order and units (N, N·m).
+
+    Parameters
+    ----------
+    result
+        The multi-actuator result.
+
+    Returns
+    -------
+    list of Column
+        (name, values, %-format) per column.
+    """
     cols = [("t_s", result.t_s, "%.9f"), *_wrench_columns(result.wrenches, MULTI_ACTUATOR_JOINTS)]
     cols += [
         ("objective", result.objective, "%.9e"),
@@ -139,7 +200,21 @@ def multi_actuator_columns(result: MultiActuatorResult) -> list[Column]:
 
 
 def rates_columns(rates: Rates, order: int) -> list[Column]:
-    """The columns of velocities.csv (``order`` 1) or accelerations.csv (2), in deg or mm per s or s²."""
+    """The columns of velocities.csv (``order`` 1) or accelerations.csv (2), in the file's order and units (deg or mm
+    per s or s²).
+
+    Parameters
+    ----------
+    rates
+        The rates of a dynamic analysis.
+    order
+        1 for the velocities, 2 for the accelerations.
+
+    Returns
+    -------
+    list of Column
+        (name, values, %-format) per column.
+    """
     if order == 1:
         return _rates_columns(rates, 1, "s", "velocity_residual")
     return _rates_columns(rates, 2, "s2", "acceleration_residual")
@@ -160,12 +235,32 @@ def _rates_columns(rates: Rates, order: int, per: str, residual: str) -> list[Co
 
 
 def write_velocities(path: str | os.PathLike[str], rates: Rates) -> None:
-    """Write velocities.csv: t_s, theta1_deg_s..theta12_deg_s, hD_mm_s, r1x_mm_s, r1y_mm_s, velocity_residual,
-    status."""
+    """Write velocities.csv atomically.
+
+    It holds q̇ of every coordinate (deg/s, mm/s), the velocity residual and status; the columns are those of
+    `rates_columns` (docs/guide/results.md, "Columns").
+
+    Parameters
+    ----------
+    path
+        The file to write.
+    rates
+        The rates of a dynamic analysis.
+    """
     _write_columns(path, rates_columns(rates, 1))
 
 
 def write_accelerations(path: str | os.PathLike[str], rates: Rates) -> None:
-    """Write accelerations.csv: t_s, theta1_deg_s2..theta12_deg_s2, hD_mm_s2, r1x_mm_s2, r1y_mm_s2,
-    acceleration_residual, status."""
+    """Write accelerations.csv atomically.
+
+    It holds q̈ of every coordinate (deg/s², mm/s²), the acceleration residual and status; the columns are those of
+    `rates_columns` (docs/guide/results.md, "Columns").
+
+    Parameters
+    ----------
+    path
+        The file to write.
+    rates
+        The rates of a dynamic analysis.
+    """
     _write_columns(path, rates_columns(rates, 2))

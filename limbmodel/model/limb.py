@@ -37,7 +37,18 @@ LOOP_CUTS: tuple[tuple[str, str, str], ...] = (
 
 
 def coordinate_unit(name: str) -> str:
-    """SI unit of a coordinate: 'm' for translations, 'rad' for angles."""
+    """SI unit of a coordinate.
+
+    Parameters
+    ----------
+    name
+        A paper coordinate, e.g. ``'theta4'`` or ``'hD'``.
+
+    Returns
+    -------
+    str
+        ``'m'`` for the translations hD, r1x, r1y; ``'rad'`` for the angles.
+    """
     return "m" if name in TRANSLATIONS else "rad"
 
 
@@ -105,23 +116,67 @@ class LimbModel:
         )
 
     def index(self, name: str) -> int:
-        """Index of a paper coordinate (e.g. ``'theta4'``, ``'hD'``) in Pinocchio's q."""
+        """Index of a paper coordinate in Pinocchio's q.
+
+        Parameters
+        ----------
+        name
+            A paper coordinate, e.g. ``'theta4'`` or ``'hD'``.
+
+        Returns
+        -------
+        int
+            Its index in q (and in v: every joint has one degree of freedom).
+
+        Raises
+        ------
+        UnknownCoordinateError
+            For a name that is not a coordinate; the message lists the valid ones.
+        """
         try:
             return self._q_index[name]
         except KeyError:
             raise UnknownCoordinateError(name, COORDINATES) from None
 
     def indices(self, names) -> np.ndarray:
-        """Indices in q of several coordinates, in the given order."""
+        """Indices in q of several coordinates, in the given order.
+
+        Parameters
+        ----------
+        names
+            Paper coordinates.
+
+        Returns
+        -------
+        numpy.ndarray
+            (len(names),) integer indices.
+        """
         return np.array([self.index(n) for n in names], dtype=int)
 
     def other_indices(self, names) -> np.ndarray:
-        """Indices in q of every coordinate not in ``names``, in q's order."""
+        """Indices in q of every coordinate not in ``names``, in q's order.
+
+        Parameters
+        ----------
+        names
+            Paper coordinates to leave out.
+
+        Returns
+        -------
+        numpy.ndarray
+            (nq − len(names),) integer indices.
+        """
         chosen = set(self.indices(names).tolist())
         return np.array([i for i in range(self.nq) if i not in chosen], dtype=int)
 
     def set_r1z(self, r1z_m: float) -> None:
-        """Set the height of the robot plane, r1z (m), a constant of the F_R joint."""
+        """Set the height of the robot plane, r1z, a constant of the F_R joint, in place.
+
+        Parameters
+        ----------
+        r1z_m
+            Height of the robot plane above the shoulder J_A along Z0, m.
+        """
         placement = self._ground_placement.copy()
         placement.translation = placement.translation + np.array([0.0, 0.0, float(r1z_m)])
         self.closures[0].model.joint1_placement = placement
@@ -129,10 +184,20 @@ class LimbModel:
         self.r1z_m = float(r1z_m)
 
     def at_r1z(self, r1z_m: float) -> LimbModel:
-        """An independent copy of this model with the robot plane at height ``r1z_m`` (m); ``self`` is unchanged.
+        """An independent copy of this model with the robot plane at another height; ``self`` is unchanged.
 
-        The copy shares the Pinocchio model (never modified after construction) and has its own
-        ``data`` and loop closures, so an analysis can set r1z and use it without touching the caller's.
+        The copy shares the Pinocchio model (never modified after construction) and has its own ``data`` and loop
+        closures, so an analysis can set r1z and use it without touching the caller's.
+
+        Parameters
+        ----------
+        r1z_m
+            Height of the robot plane, m.
+
+        Returns
+        -------
+        LimbModel
+            The copy.
         """
         other = copy.copy(self)
         other.data = self.model.createData()
@@ -149,18 +214,55 @@ class LimbModel:
         return other
 
     def configuration(self, **coordinates: float) -> np.ndarray:
-        """Pinocchio q from paper coordinates (rad, m); unspecified ones are 0."""
+        """Pinocchio q from paper coordinates; unspecified ones are 0.
+
+        Parameters
+        ----------
+        **coordinates
+            Coordinate name -> value, rad (m for hD, r1x, r1y).
+
+        Returns
+        -------
+        numpy.ndarray
+            (nq,) configuration.
+        """
         q = np.zeros(self.nq)
         for name, value in coordinates.items():
             q[self.index(name)] = value
         return q
 
     def natural_posture(self, r1x_m: float, r1y_m: float, theta11_rad: float) -> np.ndarray:
-        """The natural initial posture (docs/conventions.md) as q, with the given inputs."""
+        """The natural initial posture (docs/conventions.md) as q, with the given inputs.
+
+        Parameters
+        ----------
+        r1x_m, r1y_m
+            The wrist position on the robot plane, m.
+        theta11_rad
+            The forearm angle θ11, rad.
+
+        Returns
+        -------
+        numpy.ndarray
+            (nq,) configuration; it closes the loops only approximately.
+        """
         return self.configuration(**{**NATURAL_POSTURE, "r1x": r1x_m, "r1y": r1y_m, "theta11": theta11_rad})
 
     def frame_placement(self, q: np.ndarray, frame: str) -> pin.SE3:
-        """World placement of a named frame at configuration q (m)."""
+        """World placement of a named frame at configuration q.
+
+        Parameters
+        ----------
+        q
+            (nq,) configuration, rad and m.
+        frame
+            A frame of the URDF, e.g. ``'loop1_robot'``.
+
+        Returns
+        -------
+        pinocchio.SE3
+            Its placement in frame 0, translation in m.
+        """
         pin.forwardKinematics(self.model, self.data, q)
         return pin.updateFramePlacement(self.model, self.data, self.model.getFrameId(frame)).copy()
 

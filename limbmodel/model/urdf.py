@@ -103,10 +103,19 @@ def _link(name: str, body: str = "") -> str:
 
 
 def build_urdf(params: LimbParameters = PAPER) -> str:
-    """Return the URDF text of the F_R-SUCr-S mechanism as an open tree (docs/conventions.md, "The model's name").
+    """The URDF text of the F_R-SUCr-S mechanism as an open tree (docs/conventions.md, "The model's name").
 
-    Lengths in m, angles in rad, masses in kg. The two loops are cut; the frame
-    pairs that must coincide are named in the file's comments.
+    The two loops are cut; the frame pairs that must coincide are named in the file's comments.
+
+    Parameters
+    ----------
+    params
+        The subject's geometry (m) and masses (kg); default the paper's.
+
+    Returns
+    -------
+    str
+        The URDF document: lengths in m, angles in rad, masses in kg.
     """
     p = params
     r_elbow = _rpy(p.elbow_rotation)

@@ -22,7 +22,18 @@ if TYPE_CHECKING:
 
 
 def damping_unit(name: str) -> str:
-    """Unit of a coordinate's damping coefficient: 'N·s/m' for hD, r1x, r1y, else 'N·m·s/rad'."""
+    """Unit of a coordinate's damping coefficient.
+
+    Parameters
+    ----------
+    name
+        A paper coordinate.
+
+    Returns
+    -------
+    str
+        ``'N·s/m'`` for hD, r1x, r1y, else ``'N·m·s/rad'``.
+    """
     return "N·s/m" if name in TRANSLATIONS else "N·m·s/rad"
 
 
@@ -54,7 +65,25 @@ class DampingCoefficients:
 
     @classmethod
     def parse(cls, text: str) -> DampingCoefficients:
-        """Parse ``"theta4=0.02,theta9=0.01"`` (SI; spaces allowed; an empty text is no damping)."""
+        """Parse the command line's form, e.g. ``"theta4=0.02,theta9=0.01"``.
+
+        Parameters
+        ----------
+        text
+            Comma-separated ``COORDINATE=VALUE`` items, SI (spaces allowed; an empty text is no damping).
+
+        Returns
+        -------
+        DampingCoefficients
+            The checked coefficients.
+
+        Raises
+        ------
+        InvalidParameterError
+            For a malformed item, a coordinate given twice, or a value that is not finite and ≥ 0.
+        UnknownCoordinateError
+            For a name that is not a coordinate.
+        """
         values: dict[str, str] = {}
         for item in (part.strip() for part in str(text).split(",")):
             if not item:
@@ -78,7 +107,18 @@ class DampingCoefficients:
         return any(b > 0.0 for b in self.coefficients.values())
 
     def vector(self, limb: LimbModel) -> np.ndarray:
-        """The coefficients as (nv,) in Pinocchio's velocity order, 0 for undamped coordinates."""
+        """The coefficients in Pinocchio's velocity order.
+
+        Parameters
+        ----------
+        limb
+            The model (its coordinates' order).
+
+        Returns
+        -------
+        numpy.ndarray
+            (nv,) b per coordinate (N·m·s/rad, N·s/m), 0 for undamped ones.
+        """
         b = np.zeros(limb.model.nv)
         for name, value in self.coefficients.items():
             b[limb.index(name)] = value

@@ -35,7 +35,20 @@ class JointWrenches:
 
     @classmethod
     def from_array(cls, values: np.ndarray, joints: tuple[str, ...]) -> JointWrenches:
-        """Views into ``values`` (N, len(joints), 6): per joint, (F, T) in frame 0."""
+        """Joint wrenches as views into one array.
+
+        Parameters
+        ----------
+        values
+            (N, len(joints), 6): per frame and joint, (F, T) in frame 0, N and N·m.
+        joints
+            The joints ``ij``, in the array's order.
+
+        Returns
+        -------
+        JointWrenches
+            Views into ``values`` (no copy).
+        """
         forces = {j: values[:, i, :3] for i, j in enumerate(joints)}
         return cls(forces, {j: values[:, i, 3:] for i, j in enumerate(joints)})
 
@@ -44,7 +57,13 @@ class JointWrenches:
         return tuple(self.force_N)
 
     def blank(self, mask: np.ndarray) -> None:
-        """Set the frames in ``mask`` to NaN, so a bad frame never carries valid-looking numbers."""
+        """Set the frames in ``mask`` to NaN, in place, so a bad frame never carries valid-looking numbers.
+
+        Parameters
+        ----------
+        mask
+            (N,) boolean mask of the frames to blank.
+        """
         for j in self.joints:
             self.force_N[j][mask] = np.nan
             self.torque_Nm[j][mask] = np.nan

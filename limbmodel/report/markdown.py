@@ -215,7 +215,18 @@ def _k(k: float) -> str:
 
 
 def figure_captions(result: TrialAnalysis) -> dict[str, str]:
-    """One-line caption per figure file."""
+    """One-line caption per figure file.
+
+    Parameters
+    ----------
+    result
+        The analysis of one trial.
+
+    Returns
+    -------
+    dict of str to str
+        Figure file name -> its caption.
+    """
     scales = ", ".join(_k(k) for k in sorted(result.three))
     k3 = reference_scale(result.three)
     km = k3 if k3 in result.multi else reference_scale(result.multi)
@@ -336,7 +347,7 @@ def _t32_line(result: TrialAnalysis) -> str:
     scales = sorted(result.three)
     t32 = {k: _nanmax(np.abs(result.three[k].wrenches.torque_Nm["32"])) for k in scales}
     values = ", ".join(f"{v:.2e} N·m (k = {_k(k)})" for k, v in t32.items())
-    damped = set(result.damping.coefficients) if result.damping is not None else set()
+    damped = {c for c, b in result.damping.coefficients.items() if b > 0} if result.damping is not None else set()
     paper = tuple(result.three[scales[0]].actuators) == tuple(DEFAULT_ACTUATORS) and not damped & JB_COORDINATES
     if not paper:
         return f"- max |T32| = {values}"

@@ -123,14 +123,38 @@ def _scales_text(scales: Sequence[float]) -> str:
 
 
 def contiguous_runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """The [start, stop) index ranges of the runs of True in a 1-D boolean mask."""
+    """The index ranges of the runs of True in a 1-D boolean mask.
+
+    Parameters
+    ----------
+    mask
+        (N,) boolean mask.
+
+    Returns
+    -------
+    list of tuple
+        (start, stop) of each run, stop exclusive, in order.
+    """
     m = np.asarray(mask, dtype=bool).astype(np.int8)
     edges = np.flatnonzero(np.diff(np.concatenate([[0], m, [0]])))
     return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
 def run_time_span(t_s: np.ndarray, start: int, stop: int) -> tuple[float, float]:
-    """Time span shaded for frames [start, stop): out to the midpoints with the neighbouring frames."""
+    """Time span shaded for frames [start, stop): out to the midpoints with the neighbouring frames.
+
+    Parameters
+    ----------
+    t_s
+        (N,) time, s.
+    start, stop
+        The frames' index range, stop exclusive.
+
+    Returns
+    -------
+    tuple of float
+        (from, to), s.
+    """
     t = np.asarray(t_s, float)
     lo = 0.5 * (t[start - 1] + t[start]) if start > 0 else t[start]
     hi = 0.5 * (t[stop - 1] + t[stop]) if stop < len(t) else t[stop - 1]
@@ -138,7 +162,18 @@ def run_time_span(t_s: np.ndarray, start: int, stop: int) -> tuple[float, float]
 
 
 def frame_masks(obj: Motion | Result) -> tuple[np.ndarray, np.ndarray]:
-    """(singular, failed) frame masks of a result: failed means not ok and not singular."""
+    """The singular and the failed frames of a result.
+
+    Parameters
+    ----------
+    obj
+        A motion, or a three- or multi-actuator result.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        (singular, failed) boolean masks (N,): failed means neither ``ok`` nor singular.
+    """
     status = np.asarray(obj.status).astype(str)
     singular = status == Status.SINGULAR
     if isinstance(obj, ThreeActuatorResult):
@@ -195,7 +230,26 @@ def _failed_statuses(objs: Sequence[Motion | Result]) -> list[str]:
 
 
 def shade_frames(ax: Axes, t_s: np.ndarray, mask: np.ndarray, color: str, label: str) -> list:
-    """Shade each contiguous run of ``mask`` as a vertical span; the first span carries ``label``."""
+    """Shade each contiguous run of ``mask`` as a vertical span; the first span carries ``label``.
+
+    Parameters
+    ----------
+    ax
+        The axes to draw on.
+    t_s
+        (N,) time, s.
+    mask
+        (N,) frames to shade.
+    color
+        The spans' colour.
+    label
+        The legend label of the first span.
+
+    Returns
+    -------
+    list
+        The spans drawn.
+    """
     spans = []
     for start, stop in contiguous_runs(mask):
         lo, hi = run_time_span(t_s, start, stop)
@@ -259,7 +313,18 @@ def _analysis_name(result: Result) -> str:
 
 
 def reference_scale(scales: Sequence[float]) -> float:
-    """The load scale of the single-k figures: k = 1 if available, else the smallest."""
+    """The load scale of the single-k figures: k = 1 if available, else the smallest.
+
+    Parameters
+    ----------
+    scales
+        The load scales analysed.
+
+    Returns
+    -------
+    float
+        The load scale k.
+    """
     scales = list(scales)
     return 1.0 if 1.0 in scales else min(scales)
 
@@ -699,7 +764,18 @@ def analysis_figures(result) -> dict[str, Callable[[], Figure]]:
 
 
 def has_dynamics_comparison(result) -> bool:
-    """Whether a :class:`~limbmodel.pipeline.TrialAnalysis` is dynamic with its static analyses beside it."""
+    """Whether an analysis is dynamic with its static analyses beside it (so the static vs dynamic figure is drawn).
+
+    Parameters
+    ----------
+    result
+        A [`TrialAnalysis`][limbmodel.pipeline.TrialAnalysis].
+
+    Returns
+    -------
+    bool
+        True when ``result.rates`` is set and ``static_three``, ``static_multi`` are not empty.
+    """
     return result.rates is not None and bool(result.static_three) and bool(result.static_multi)
 
 
