@@ -126,7 +126,8 @@ def test_cli_reference_is_the_help_each_command_prints():
     commands = tables.cli_commands()
     bad = _limbmodel("no-such-command", env=env)
     assert bad.returncode == 2
-    accepted = re.findall(r"'([a-z-]+)'", bad.stderr.split("choose from", 1)[1])
+    choices = bad.stderr.split("choose from", 1)[1].strip().rstrip(")").split(",")
+    accepted = [c.strip().strip("'") for c in choices]  # quoted or not, as the Python version prints them
     assert commands == accepted, "the reference documents exactly the commands the CLI accepts"
     reference = tables.cli_reference()
     for command in ["", *commands]:
