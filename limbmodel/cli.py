@@ -421,7 +421,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
 
     epilog = f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}"
     pa = sub.add_parser(
-        "analyze", help="analyze a trial CSV (columns as in the README, units in the names)", epilog=epilog
+        "analyze", help="analyze a trial CSV (columns in docs/guide/trials.md, units in the names)", epilog=epilog
     )
     pa.add_argument("trial", type=Path, help="trial CSV file")
     pa.add_argument("--load-scale", type=_load_scales, default=(1.0,), metavar="K[,K...]",
@@ -623,7 +623,8 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard, comman
         if figures:
             from limbmodel.report.markdown import write_figures_and_report
 
-            write_figures_and_report(result, result_set.stage, with_report=with_report, before_each=before_each)
+            write_figures_and_report(result, result_set.stage, with_report=with_report, before_each=before_each,
+                                     subject_path=args.subject)  # fmt: skip
         interrupt.check()
         trial_record = (trial_path, digest.hexdigest(), len(trial))
         _write_run_json(result_set, result, args, command_line, kwargs["params"], trial_record, started_utc, t0)

@@ -46,14 +46,35 @@ displacement, after each chunk of 2048 frames of the force analyses, and at the 
 
 @dataclass(repr=False)
 class TrialAnalysis:
-    """Displacement and force analyses of one trial; ``three``/``multi`` are keyed by load scale k.
+    """Displacement and force analyses of one trial, from `analyze`.
 
-    ``rates`` holds the closed-loop velocities and accelerations of a dynamic analysis (None:
-    static, and ``three``/``multi`` are quasi-static); ``damping`` its viscous coefficients
-    (None: frictionless). ``static_three``/``static_multi`` are the quasi-static analyses of
-    the same trial, kept beside dynamic ones when asked for (``compare_static``), else empty.
-    ``trial`` is the conditioned trial the analyses ran on and ``conditioning`` the record of
-    what :func:`limbmodel.signal.condition` did to the trial given (None: not conditioned).
+    Attributes
+    ----------
+    trial
+        The trial analysed.
+    motion
+        The displacement analysis.
+    three, multi
+        Load scale k -> the three-actuator and the multi-actuator analysis.
+    rates
+        The closed-loop velocities and accelerations of a dynamic analysis (None: static, and ``three``/``multi``
+        are quasi-static).
+    damping
+        The dynamic analysis's viscous coefficients (None: frictionless).
+    static_three, static_multi
+        The quasi-static analyses of the same trial, kept beside dynamic ones when asked for (``compare_static``),
+        else empty.
+    params
+        The subject analysed (report.md names it).
+    weights
+        The load-sharing QP's weights (s1 in m, w1…w5).
+    bounds
+        The QP's bounds, variable name -> (low, high) in SI; empty: unbounded.
+    conditioning
+        The record of what [`condition`][limbmodel.signal.condition] did to the trial given (None: not
+        conditioned); ``trial`` is then the conditioned trial the analyses ran on.
+    muscles
+        Load scale k -> the muscle-driven analysis (empty unless asked for).
     """
 
     trial: Trial
@@ -64,6 +85,9 @@ class TrialAnalysis:
     damping: DampingCoefficients | None = None
     static_three: dict[float, ThreeActuatorResult] = field(default_factory=dict)
     static_multi: dict[float, MultiActuatorResult] = field(default_factory=dict)
+    params: LimbParameters = PAPER
+    weights: SharingWeights = field(default_factory=SharingWeights)
+    bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
     conditioning: ConditioningRecord | None = None
     muscles: dict = field(default_factory=dict)
     """The muscle-driven analyses (:class:`~limbmodel.muscles.results.MuscleDrivenResult`) by load scale, if asked."""
@@ -204,16 +228,65 @@ def analyze(
     it) and has that status and NaN numbers in every result; a frame flagged in its loads, in the force
     results. Bridged frames hold numbers, with the status 'interpolated'.
 
-    ``dynamics`` makes both force analyses Newton–Euler's with the rates of
-    :func:`~limbmodel.physics.rates.solve_rates`, from the conditioned inputs (not filtered a second time);
-    frames whose rates are not 'ok' (e.g. 'short_run', or a flagged frame: a gap) keep that status in the
-    force results, with NaN numbers. ``damping`` (coordinate -> b ≥ 0, N·m·s/rad or N·s/m for
-    hD, r1x, r1y; needs ``dynamics``) makes the three-actuator frictionless conditions read
-    "generalized force along the axis = −b q̇"; the multi-actuator analysis solves for the
-    joints' total wrenches, damper included, so damping does not enter it. ``compare_static``
-    also runs the quasi-static analyses into ``static_three``/``static_multi``. ``muscles`` (a
-    :class:`~limbmodel.muscles.muscleset.MuscleSet`, the path of a muscle set file, or ``"default"``) also runs
-    the muscle-driven analysis at each load scale into ``muscles`` (dynamic with ``dynamics``).
+    Parameters
+    ----------
+    trial
+        The trial (SI arrays), e.g. from [`read_trial`][limbmodel.io.trial.read_trial].
+    actuators
+        The 3 actuated coordinates of the three-actuator analysis, a tuple or one comma-separated string
+        (default θ1, θ2, θ3).
+    load_scales
+        Factors k ≥ 0 on the robot load F_d, T_d (not on gravity); each is analysed.
+    weights
+        The load-sharing QP's weights (default: the paper's, s1 = 0.01 m, w1…w5 = 1).
+    bounds
+        QP variable name -> (low, high), SI (N, N·m), e.g. ``{"T32x_Nm": (-5.0, 5.0)}``; None: unbounded.
+    singular_cond
+        Threshold on the three-actuator singularity measure ``cond`` (dimensionless).
+    params
+        The subject's geometry (m) and masses (kg); default the paper's.
+    settings
+        The displacement solver's settings (default [`SolverSettings()`][limbmodel.physics.kinematics.SolverSettings]).
+    limb
+        A model to analyse instead of ``load(params)``.
+    progress
+        ``progress(stage, done, total)``, called as each stage advances.
+    dynamics
+        Make both force analyses Newton–Euler's along the measured motion, with the rates of
+        [`solve_rates`][limbmodel.physics.rates.solve_rates], from the conditioned inputs (not filtered a second
+        time); frames whose rates are not ``ok`` (e.g. ``short_run``, or a flagged frame: a gap) keep that status
+        in the force results, with NaN numbers.
+    lowpass_hz
+        Cut-off (Hz) of the zero-lag low-pass of the inputs and the loads, ``'auto'`` (residual analysis) or
+        None (off); docs/conditioning.md.
+    damping
+        Coordinate -> viscous coefficient b ≥ 0 (N·m·s/rad, or N·s/m for hD, r1x, r1y); needs ``dynamics``. It makes
+        the three-actuator frictionless conditions read "generalized force along the axis = −b q̇"; the
+        multi-actuator analysis solves for the joints' total wrenches, damper included, so damping does not
+        enter it.
+    compare_static
+        With ``dynamics``, also run the quasi-static analyses into ``static_three``/``static_multi``.
+    lowpass_loads_hz
+        Another cut-off (Hz, or ``'auto'``) for the loads; None: that of the inputs.
+    spikes, spike_threshold
+        Run the Hampel spike test, and its threshold (multiples of the robust standard deviation).
+    fill_gaps
+        Bridge runs of up to this many missing or spiked samples by cubic interpolation (status ``interpolated``).
+    r1z_tolerance_m
+        The largest spread of r1z over the trial accepted, m; its median is used.
+    muscles
+        A [`MuscleSet`][limbmodel.muscles.muscleset.MuscleSet], the path of a muscle set file, or ``"default"``:
+        also run the muscle-driven analysis at each load scale into ``muscles`` (dynamic with ``dynamics``).
+
+    Returns
+    -------
+    TrialAnalysis
+        The motion and, per load scale, both force analyses (and the rates of a dynamic analysis).
+
+    Raises
+    ------
+    LimbModelError
+        A subclass naming the bad option (unknown coordinate, bad load scale, bound or weight, ...).
     """
     actuators = check_options(actuators, load_scales, bounds, singular_cond)
     coefficients = check_dynamics_options(dynamics, lowpass_hz, damping)
@@ -229,7 +302,8 @@ def analyze(
 
     motion = _displacement(limb, trial, record, settings, stage("displacement"))
     loads = _with_flags(motion, record.load_status)  # a frame whose load is flagged has no forces
-    out = TrialAnalysis(trial, motion, conditioning=record)
+    out = TrialAnalysis(trial, motion, conditioning=record, params=limb.params, weights=weights or SharingWeights(),
+                        bounds=dict(bounds or {}))  # fmt: skip
     if not dynamics or compare_static:
         static = _force_analyses(limb, trial, loads, actuators, load_scales, weights, bounds, singular_cond, stage)
         out.three, out.multi = static
@@ -372,11 +446,27 @@ def write_results(
 ) -> list[Path]:
     """Write an analysis's result files into ``out_dir``, all or nothing, as ``limbmodel analyze`` does.
 
-    The CSVs (``displacement.csv``, ``forces_three_actuator{_kK}.csv``, ``forces_multi_actuator{_kK}.csv``), with
-    ``figures`` the PNG figures, with ``report`` report.md and the figures. The set is staged beside ``out_dir`` and
-    swapped in whole (:class:`limbmodel.io.files.ResultSet`): on any error ``out_dir`` is left as it was. Existing
-    result files are replaced only with ``overwrite`` (else :class:`~limbmodel.errors.ResultsExistError`); other
-    files in ``out_dir`` are kept. Returns the paths written.
+    The set is staged beside ``out_dir`` and swapped in whole ([`ResultSet`][limbmodel.io.files.ResultSet]): on any
+    error ``out_dir`` is left as it was. Other files in ``out_dir`` are kept.
+
+    Parameters
+    ----------
+    result
+        The analysis, from [`analyze`][limbmodel.pipeline.analyze].
+    out_dir
+        The output directory (created if missing).
+    overwrite
+        Replace result files already there (else [`ResultsExistError`][limbmodel.errors.ResultsExistError]).
+    figures
+        Also write the PNG figures.
+    report
+        Also write report.md, with the figures.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written: the CSVs (``displacement.csv``, ``forces_three_actuator{_kK}.csv``,
+        ``forces_multi_actuator{_kK}.csv``, the rates' files of a dynamic analysis) and any figures and report.
     """
     from limbmodel.io import files
 

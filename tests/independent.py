@@ -1,14 +1,14 @@
-"""A second, independent implementation of the limb, straight from the spec's formulas (numpy + scipy).
+"""A second, independent implementation of the limb, straight from the formulas of docs/conventions.md (numpy + scipy).
 
 No Pinocchio and no limbmodel physics: only the coordinate names come from the package. The subject
 (:class:`Subject`) is built here from a subject file's text (:func:`subject_from_toml`), with the
 paper's numbers typed in again, so neither ``read_subject`` nor ``LimbParameters`` is trusted.
-Forward kinematics is written from the frame chain of docs/conventions.md §2, the displacement is
+Forward kinematics is written from the frame chain of docs/conventions.md ("Frames"), the displacement is
 ``scipy.optimize.root`` from the previous frame, the three-actuator statics a dense 30×30 linear
 solve of the 18 equilibrium equations and 12 frictionless conditions, and the multi-actuator QP a
 dense KKT solve. SI inside.
 
-This is the tests' one written-out copy of the spec's statics (equilibrium, frictionless conditions,
+This is the tests' one written-out copy of the statics (equilibrium, frictionless conditions,
 potential): ``physics.py`` feeds the same functions a :class:`Pose` placed by Pinocchio, so that the
 statics tests check the package at its own configurations against these equations.
 
@@ -54,7 +54,7 @@ PRISMATIC = ("hD", "r1x", "r1y")
 
 # ---------------------------------------------------------------- the subject
 
-PAPER_POINTS_MM = {  # spec §3, in the frame named by the prefix
+PAPER_POINTS_MM = {  # docs/conventions.md, "Geometry and masses", in the frame named by the prefix
     "r3_AB": (23.85, 25.19, -297.21),
     "r3_AC": (0.81, 25.18, -303.29),
     "r3_2m": (-5.47, 8.88, -125.73),
@@ -90,7 +90,7 @@ class Subject:
 
 
 def subject_from_toml(text: str) -> Subject:
-    """A subject from a subject file's text (spec §8); an empty text is the paper's subject."""
+    """A subject from a subject file's text (docs/guide/subjects.md); an empty text is the paper's subject."""
     d = tomllib.loads(text)
     mass = d.get("mass_kg", 75.0)
     forearm = d.get("forearm_mass_fraction", 0.016) * mass
@@ -171,7 +171,7 @@ class Pose:
 
 
 def bone_points(p: Subject, A: np.ndarray, R03: np.ndarray, R07: np.ndarray, R015: np.ndarray) -> dict:
-    """J_A ... J_E and the mass centres (m, frame 0) from the bones' rotations and the subject's vectors (spec §3)."""
+    """J_A ... J_E and the mass centres (m, frame 0) from the bones' rotations and the subject's vectors."""
     B = A + R03 @ p.r3_AB
     C = A + R03 @ p.r3_AC
     return {
@@ -182,7 +182,7 @@ def bone_points(p: Subject, A: np.ndarray, R03: np.ndarray, R07: np.ndarray, R01
 
 
 def frames(p: Subject, q: dict[str, float]) -> dict[str, np.ndarray]:
-    """R_0_i of the frames of both open chains (spec §2) at coordinates q (rad), keyed by i."""
+    """R_0_i of the frames of both open chains (docs/conventions.md, "Frames") at coordinates q (rad), keyed by i."""
     R = {"1": Rz(q["theta1"])}
     R["2"] = R["1"] @ Rx(q["theta2"])
     R["3"] = R["2"] @ Rz(q["theta3"])
@@ -206,7 +206,7 @@ def slider_origin(Du: np.ndarray, R017: np.ndarray, hD_m: float) -> np.ndarray:
 
 
 def pose(p: Subject, q: dict[str, float]) -> Pose:
-    """Forward kinematics of both open chains (spec §2) at coordinates q (rad, m)."""
+    """Forward kinematics of both open chains (docs/conventions.md, "Frames") at coordinates q (rad, m)."""
     R = frames(p, q)
     x = bone_points(p, np.zeros(3), R["3"], R["7"], R["15"])
     A, B, C, Du, E = x["A"], x["B"], x["C"], x["Du"], x["E"]
@@ -254,7 +254,7 @@ def solve_closure(
 
 
 def natural_posture(theta11_rad: float) -> np.ndarray:
-    """The spec's natural initial posture (§4) for the 12 unknowns, rad and m."""
+    """The natural initial posture (conventions) for the 12 unknowns, rad and m."""
     deg = dict(zip((f"theta{i}" for i in range(1, 13)), NATURAL_POSTURE_DEG, strict=True))
     return np.array([NATURAL_HD_M if n == "hD" else np.deg2rad(deg[n]) for n in UNKNOWNS])
 
@@ -289,12 +289,12 @@ EQUATIONS = ("humerus_F", "humerus_T", "ulna_F", "ulna_T", "radius_F", "radius_T
 
 
 def wrench_columns(joints=JOINTS) -> list[str]:
-    """CSV column names F12x_N ... T13z_Nm (spec §7), in order."""
+    """CSV column names F12x_N ... T13z_Nm (docs/guide/results.md), in order."""
     return [f"{k}{j}{a}_{'N' if k == 'F' else 'Nm'}" for j in joints for k in "FT" for a in "xyz"]
 
 
 def equilibrium(p: Subject, P: Pose, Fd_N, Td7_Nm, k: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """The 18 equilibrium equations (spec eqs. 3-8) as M x = b, x = (F12, T12, F32, T32, ..., F13, T13).
+    """The 18 equilibrium equations (the paper's eqs. 3-8) as M x = b, x = (F12, T12, F32, T32, ..., F13, T13).
 
     Rows in :data:`EQUATIONS` order; F_ij is what link i exerts on link j (N, N·m), the load F_d, T_d
     (T_d given in frame 7) scaled by k.
@@ -337,7 +337,7 @@ def potential(p: Subject, P: Pose, Fd_N) -> float:
 
 
 def generalized_force_rows(P: Pose) -> dict[str, np.ndarray]:
-    """Per coordinate, the row g (30,) with g·x = its generalized force (spec eqs. 9-23)."""
+    """Per coordinate, the row g (30,) with g·x = its generalized force (the paper's eqs. 9-23)."""
     points = {"A": P.A, "B": P.B, "C": P.C, "Dr": P.Dr, "E": P.E}
     rows = {}
     for name in COORDINATES:
@@ -369,7 +369,7 @@ def three_actuator(p: Subject, q: dict, Fd_N, Td7_Nm, actuators, k: float = 1.0)
 
 
 def multi_actuator(p: Subject, q: dict, Fd_N, Td7_Nm, k: float = 1.0, s1=0.01, w=(1.0,) * 5):
-    """(x (24,), J) of the load-sharing QP (spec §5) with F13 = T13 = 0: a dense KKT solve."""
+    """(x (24,), J) of the load-sharing QP (docs/conventions.md) with F13 = T13 = 0: a dense KKT solve."""
     P = pose(p, q)
     M, b = equilibrium(p, P, Fd_N, Td7_Nm, k)
     A = M[:, :24]

@@ -35,10 +35,19 @@ EXIT_OK, EXIT_FLAGGED, EXIT_BAD_INPUT, EXIT_OUTPUT_FAILED, EXIT_INTERNAL_ERROR =
 
 @dataclass
 class BatchReport:
-    """What a batch did: one :class:`TrialSummary` per trial (command-line order) and summary.csv's path.
+    """What a batch did.
 
-    ``summary_error`` says why summary.csv could not be written ('' when it was): the trial folders are
-    written all the same, and the exit code is then at least 3.
+    Attributes
+    ----------
+    trials
+        One `TrialSummary` per trial, in command-line order.
+    summary_path
+        The path of summary.csv.
+    notes
+        Notes for the user (e.g. two trials with the same stem).
+    summary_error
+        Why summary.csv could not be written ('' when it was): the trial folders are written all the same, and
+        the exit code is then at least 3.
     """
 
     trials: list[TrialSummary]
@@ -145,22 +154,49 @@ def run_batch(
 ) -> BatchReport:
     """Analyse every trial into ``out/<trial stem>/`` (the files of ``analyze``, run.json included); write summary.csv.
 
-    ``analysis``: keyword arguments of :func:`limbmodel.analyze` (actuators, load_scales, weights,
-    bounds, singular_cond, params...); ``subject`` (a TOML file) sets ``params`` (default the paper's).
-    Every trial is read and checked first; a bad one is reported in the summary, the others run.
-    If a trial's folder already holds results and ``overwrite`` is not given (and, with ``resume``, they
-    are not up to date), the whole batch is refused before anything is written: ResultsExistError naming
-    each such folder and why, summary.csv unchanged. ``jobs`` trials run at once in a local process pool
-    (default: the CPU cores), or on the dask.distributed cluster at ``scheduler`` (not both:
-    InvalidParameterError). ``resume`` skips a trial whose folder's run.json shows the same trial
-    bytes, options and subject, and whose files have the sizes and SHA-256 it records; the skipped
-    trial keeps its recorded outcome (exit code 1 if it had flagged frames). ``options`` (default:
-    ``analysis``, ``subject`` and ``plots``) and ``command_line`` go into each run.json.
-    ``interrupt`` is called between steps and may raise (KeyboardInterrupt) to stop: committed
-    trial folders stay (the exception's ``written`` attribute lists them), nothing is half-written,
-    the pool's workers are killed, and summary.csv is left as it was. Only this process writes
-    files. A compiled kernel that does not match the installed Pinocchio refuses the batch up front
-    (KernelMismatchError).
+    Every trial is read and checked first; a bad one is reported in the summary, the others run. If a trial's
+    folder already holds results and ``overwrite`` is not given (and, with ``resume``, they are not up to date),
+    the whole batch is refused before anything is written: ResultsExistError naming each such folder and why,
+    summary.csv unchanged. A compiled kernel that does not match the installed Pinocchio refuses the batch up
+    front (KernelMismatchError).
+
+    Parameters
+    ----------
+    trials
+        The trial CSV files.
+    out
+        The output directory: one folder per trial, and summary.csv.
+    analysis
+        Keyword arguments of [`analyze`][limbmodel.pipeline.analyze] (actuators, load_scales, weights, bounds,
+        singular_cond, params...).
+    subject
+        A subject TOML file; sets ``params`` (default the paper's subject).
+    plots, report
+        Also write the figures; also report.md with the figures.
+    overwrite
+        Replace result files already there.
+    resume
+        Skip a trial whose folder's run.json shows the same trial bytes, options and subject, and whose files
+        have the sizes and SHA-256 it records; the skipped trial keeps its recorded outcome (exit code 1 if it
+        had flagged frames).
+    jobs
+        Trials analysed at once in a local process pool (default: the CPU cores). Not with ``scheduler``
+        (InvalidParameterError).
+    scheduler
+        Address of a dask.distributed scheduler to run the trials on instead.
+    options, command_line
+        What goes into each run.json (default options: ``analysis``, ``subject`` and ``plots``).
+    quiet
+        No progress bar.
+    interrupt
+        Called between steps; may raise (KeyboardInterrupt) to stop: committed trial folders stay (the
+        exception's ``written`` attribute lists them), nothing is half-written, the pool's workers are killed,
+        and summary.csv is left as it was.
+
+    Returns
+    -------
+    BatchReport
+        Each trial's summary row (``.trials``) and the worst of their exit codes (``.exit_code``).
     """
     from limbmodel.model.kernel import kernel_module
     from limbmodel.model.params import PAPER
@@ -291,7 +327,8 @@ class _TrialWriter:
             if self.plots:
                 from limbmodel.report.markdown import write_figures_and_report
 
-                write_figures_and_report(result, rs.stage, with_report=self.report, before_each=before_each)
+                write_figures_and_report(result, rs.stage, with_report=self.report, before_each=before_each,
+                                         subject_path=self.subject_json["path"])  # fmt: skip
             record = run_record.build_run_record(
                 files=names, statuses=files.output_statuses(result), command_line=self.command_line,
                 options=self.options,

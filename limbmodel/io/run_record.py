@@ -6,8 +6,8 @@ the files: the package and library versions, the command line, every option afte
 (taken generically from the parsed options: paths as strings, tuples as lists), the subject,
 the trial's path and the SHA-256 of the exact bytes read, what the signal conditioning did
 (``conditioning``: the cut-off per channel, the spikes, gaps and r1z spread), the per-file counts of ok and
-flagged frames (read back from the written CSVs' ``status`` columns), each result file's size
-and SHA-256 (``file_digests``: what ``batch --resume`` checks a folder's files against), the start
+flagged frames (from the ``status`` array of each result written, :func:`status_counts`), each result file's
+size and SHA-256 (``file_digests``: what ``batch --resume`` checks a folder's files against), the start
 time (UTC, ISO 8601) and the wall time in seconds. Keys carry units where the value has one.
 
 This module imports only the standard library.

@@ -1,4 +1,4 @@
-"""Read a trial input file (docs/conventions.md, "Trial files") into SI arrays.
+"""Read a trial input file (docs/guide/trials.md) into SI arrays.
 
 This module imports NumPy but not Pinocchio, so checking a trial is quick.
 
@@ -57,12 +57,25 @@ _EXPECTED = ", ".join(_spelled(q) for q in TRIAL_QUANTITIES)
 
 @dataclass(frozen=True, eq=False)
 class Trial:
-    """One trial in SI, one row per sample (read-only arrays when made by :func:`read_trial`).
+    """One trial in SI, one row per sample (read-only arrays when made by `read_trial`).
 
-    ``t_s`` (N,) s; ``r1_m`` (N, 3) wrist position J_E in frame 0, m; ``theta11_rad`` (N,);
-    ``Fd_N`` (N, 3) robot force on the wrist, frame 0; ``Td7_Nm`` (N, 3) robot torque in
-    frame-7 components. ``units`` maps each quantity to the unit its column had in the file
-    (``{'r1x': 'mm', 'theta11': 'deg', ...}``; empty for a trial built in memory).
+    Attributes
+    ----------
+    path
+        The file it was read from (None for a trial built in memory).
+    t_s
+        (N,) time, s.
+    r1_m
+        (N, 3) wrist position J_E in frame 0, m.
+    theta11_rad
+        (N,) forearm angle θ11, rad.
+    Fd_N
+        (N, 3) robot force on the wrist, frame 0, N.
+    Td7_Nm
+        (N, 3) robot torque on the wrist in frame-7 components, N·m.
+    units
+        Each quantity -> the unit its column had in the file (``{'r1x': 'mm', 'theta11': 'deg', ...}``; empty for a
+        trial built in memory).
     """
 
     path: Path | None
@@ -288,20 +301,35 @@ def _parse_value(path: Path, text: str, line: int, column: str, missing_ok: bool
 def read_trial(
     path: str | os.PathLike[str], digest: _Hash | None = None, r1z_tolerance_m: float | None = None
 ) -> Trial:
-    """Read a trial CSV (the README's "Inputs and outputs") and convert it to SI.
+    """Read a trial CSV (docs/guide/trials.md) and convert it to SI.
 
-    Column order is free, extra columns are ignored, whitespace around names and values
-    is tolerated. Any bad input raises :class:`~limbmodel.errors.TrialFormatError` naming
-    the file, the row (file line number, header = 1) and the column: among them a file that is
-    not a regular file (FIFO, device), larger than MAX_TRIAL_BYTES, and |theta11| beyond
-    THETA11_LIMIT_RAD, a column without a single value and, if ``r1z_tolerance_m`` is given, an r1z whose
-    spread exceeds it (:func:`check_r1z`; the analysis checks it anyway, with its own tolerance). An empty or
-    NaN cell of any other column than the time is a missing value: NaN in the arrays, flagged by the
-    conditioning (:mod:`limbmodel.signal`). The file is streamed: memory
-    grows by 88 bytes per row, not with its text.
+    Column order is free, extra columns are ignored, whitespace around names and values is tolerated. An empty
+    or NaN cell of any other column than the time is a missing value: NaN in the arrays, flagged by the
+    conditioning (:mod:`limbmodel.signal`). The file is streamed: memory grows by 88 bytes per row, not with
+    its text.
 
-    ``digest`` (a ``hashlib`` object, optional) is updated with the exact bytes read: after a
-    successful read, the whole file as it was read (run.json records its SHA-256).
+    Parameters
+    ----------
+    path
+        The trial CSV file.
+    digest
+        A ``hashlib`` object, optional, updated with the exact bytes read: after a successful read, the whole
+        file as it was read (run.json records its SHA-256).
+    r1z_tolerance_m
+        If given, an r1z whose spread exceeds it (m) is refused here ([`check_r1z`][limbmodel.io.trial.check_r1z];
+        the analysis checks it anyway, with its own tolerance).
+
+    Returns
+    -------
+    Trial
+        Time (s), wrist position r1 (m), θ11 (rad), the robot force (N, frame 0) and torque (N·m, frame 7).
+
+    Raises
+    ------
+    TrialFormatError
+        For any bad input, naming the file, the row (file line number, header = 1) and the column: among
+        them a file that is not a regular file (FIFO, device), larger than MAX_TRIAL_BYTES, |theta11|
+        beyond THETA11_LIMIT_RAD, and a column without a single value.
     """
     path = Path(path)
     with _open_regular(path) as f:

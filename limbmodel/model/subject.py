@@ -40,7 +40,7 @@ from limbmodel.model.params import MM, PAPER, LimbParameters
 UPPER_ARM_POINTS = ("r3_AB", "r3_AC", "r3_2m")
 FOREARM_POINTS = ("r7_BD", "r7_BE", "r7_3m", "r15_CD", "r15_4m")
 POINTS = UPPER_ARM_POINTS + FOREARM_POINTS
-"""The names of the ``[points_mm]`` table: the bone vectors of the spec, in their bone frame."""
+"""The names of the ``[points_mm]`` table: the bone vectors of docs/conventions.md, in their bone frame."""
 
 POINTS_TABLE = "points_mm"
 
@@ -109,10 +109,23 @@ def valid_keys() -> str:
 
 
 def read_subject(path: str | Path) -> LimbParameters:
-    """The limb parameters of the subject described by the TOML file ``path`` (see the module docstring).
+    """The limb parameters of the subject described by a TOML file (see the module docstring).
 
-    Raises :class:`~limbmodel.errors.SubjectFormatError` naming the file and the key for a missing
-    or unreadable file, a TOML syntax error (with its line), an unknown key, or a bad value.
+    Parameters
+    ----------
+    path
+        The subject TOML file; every key is optional and keeps the paper's value.
+
+    Returns
+    -------
+    LimbParameters
+        The subject's geometry (m) and masses (kg).
+
+    Raises
+    ------
+    SubjectFormatError
+        Naming the file and the key, for a missing or unreadable file, a TOML syntax error (with its line), an
+        unknown key, or a bad value.
     """
     path = Path(path)
     try:

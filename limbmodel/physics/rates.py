@@ -19,7 +19,7 @@ start-up transient takes to decay 10⁶-fold (42 samples at 6 Hz and 100 Hz); a 
 than the padding. It needs uniform sampling and refuses otherwise.
 
 **Closed-loop rates.** With the relative-twist Jacobian J (12, nv) of both loops
-(:meth:`~limbmodel.physics.closure.ClosureEvaluator.twist_jacobian_at`), the velocity
+(Pinocchio's, computed in the compiled kernel, ``cpp/rates.hpp``), the velocity
 constraint is J q̇ = 0: J_free q̇_free = −J_locked q̇_locked. Its time derivative is
 J q̈ + J̇ q̇ = 0. The drift J̇ q̇ comes from Pinocchio: after
 ``pin.forwardKinematics(model, data, q, q̇, q̈)``, ``FrameAnchorConstraintModel.calc``
@@ -131,12 +131,26 @@ class RatesSolver:
 class Rates(FrameSeries):
     """Closed-loop velocities and accelerations along a motion, SI, Pinocchio order.
 
-    ``velocity`` and ``acceleration`` are (N, nv): rad/s and rad/s² (m/s, m/s² for hD,
-    r1x, r1y). ``rates['theta4']`` gives that coordinate's (velocity, acceleration).
-    ``velocity_residual`` is the max-abs J q̇ and ``acceleration_residual`` the max-abs
-    J q̈ + J̇ q̇ of both loops per frame (m/s, rad/s; m/s², rad/s²). ``status`` is 'ok',
-    'short_run', or the motion's status; frames that are not 'ok' are NaN.
-    ``lowpass_hz`` is the cut-off the inputs were filtered with (None: unfiltered).
+    ``rates['theta4']`` gives that coordinate's (velocity, acceleration). Frames that are not ``ok`` are NaN.
+
+    Attributes
+    ----------
+    t_s
+        (N,) time, s.
+    velocity
+        (N, nv) q̇: rad/s (m/s for hD, r1x, r1y).
+    acceleration
+        (N, nv) q̈: rad/s² (m/s² for hD, r1x, r1y).
+    velocity_residual
+        (N,) max-abs J q̇ of both loops (m/s, rad/s).
+    acceleration_residual
+        (N,) max-abs J q̈ + J̇ q̇ of both loops (m/s², rad/s²).
+    status
+        (N,) ``ok``, ``short_run``, or the motion's status.
+    locked
+        The 3 locked coordinates whose rates come from the spline.
+    lowpass_hz
+        The cut-off the inputs were filtered with, Hz (None: unfiltered).
     """
 
     t_s: np.ndarray
@@ -181,9 +195,22 @@ def ok_runs(ok: np.ndarray) -> list[tuple[int, int]]:
 def solve_rates(limb: LimbModel, motion: Motion, lowpass_hz: float | None = None) -> Rates:
     """Velocities and accelerations of every coordinate along a solved motion (see the module docstring).
 
-    ``lowpass_hz`` (Hz, optional) low-passes the locked inputs before they are
-    differentiated: 4th-order zero-lag Butterworth, -3 dB at ``lowpass_hz``; it needs
-    uniform sampling and 0 < lowpass_hz < the Nyquist frequency.
+    Parameters
+    ----------
+    limb
+        The model the motion was solved on.
+    motion
+        The solved motion; its three locked inputs are fitted with a not-a-knot cubic spline.
+    lowpass_hz
+        Optional cut-off (Hz) of a 4th-order zero-lag Butterworth applied to the locked inputs before they are
+        differentiated (−3 dB at ``lowpass_hz``); it needs uniform sampling and 0 < lowpass_hz < the Nyquist
+        frequency.
+
+    Returns
+    -------
+    Rates
+        q̇ (rad/s, m/s) and q̈ (rad/s², m/s²) per frame, the constraints' residuals and each frame's status
+        (``short_run`` where too few consecutive frames were solved).
     """
     n = len(motion)
     if motion.q.shape != (n, limb.nq):

@@ -42,9 +42,12 @@ SPAN_ALPHA = 0.3
 SINGULAR_LABEL = "singular actuator set"
 ZERO_TOLERANCE = 1e-9
 """A wrench component whose max |value| is below this (N, N·m) is identically zero: shown as such."""
-NEAR_SINGULAR_S = 0.1
-"""Frames within this time (s) of a singular run are *near* it: the three-actuator loads grow without bound there
-(cond just below the threshold), so they set no axis range and the report gives the peak away from them too."""
+NEAR_SINGULAR_FRACTION = 0.1
+"""A frame is *near* a singular run when it is joined to one by frames whose ``cond`` all exceed this fraction of
+the singularity threshold ``singular_cond`` (:func:`near_singular`). There the three-actuator loads, which grow
+with ``cond``, are still far above their level elsewhere; such frames set no axis range, and the report gives the
+peaks *away from singular runs* without them. On the demo trial 0.1 × 4.6e3 = 460 is 1.24 times the median
+``cond``."""
 AWAY_MARGIN = 0.15
 """Margin added on each side of the range of the frames away from singular runs, as a fraction of that range."""
 
@@ -122,14 +125,38 @@ def _scales_text(scales: Sequence[float]) -> str:
 
 
 def contiguous_runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """The [start, stop) index ranges of the runs of True in a 1-D boolean mask."""
+    """The index ranges of the runs of True in a 1-D boolean mask.
+
+    Parameters
+    ----------
+    mask
+        (N,) boolean mask.
+
+    Returns
+    -------
+    list of tuple
+        (start, stop) of each run, stop exclusive, in order.
+    """
     m = np.asarray(mask, dtype=bool).astype(np.int8)
     edges = np.flatnonzero(np.diff(np.concatenate([[0], m, [0]])))
     return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
 def run_time_span(t_s: np.ndarray, start: int, stop: int) -> tuple[float, float]:
-    """Time span shaded for frames [start, stop): out to the midpoints with the neighbouring frames."""
+    """Time span shaded for frames [start, stop): out to the midpoints with the neighbouring frames.
+
+    Parameters
+    ----------
+    t_s
+        (N,) time, s.
+    start, stop
+        The frames' index range, stop exclusive.
+
+    Returns
+    -------
+    tuple of float
+        (from, to), s.
+    """
     t = np.asarray(t_s, float)
     lo = 0.5 * (t[start - 1] + t[start]) if start > 0 else t[start]
     hi = 0.5 * (t[stop - 1] + t[stop]) if stop < len(t) else t[stop - 1]
@@ -137,7 +164,18 @@ def run_time_span(t_s: np.ndarray, start: int, stop: int) -> tuple[float, float]
 
 
 def frame_masks(obj: Motion | Result) -> tuple[np.ndarray, np.ndarray]:
-    """(singular, failed) frame masks of a result: failed means not ok and not singular."""
+    """The singular and the failed frames of a result.
+
+    Parameters
+    ----------
+    obj
+        A motion, or a three- or multi-actuator result.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        (singular, failed) boolean masks (N,): failed means neither ``ok`` nor singular.
+    """
     status = np.asarray(obj.status).astype(str)
     singular = status == Status.SINGULAR
     if isinstance(obj, ThreeActuatorResult):
@@ -146,16 +184,42 @@ def frame_masks(obj: Motion | Result) -> tuple[np.ndarray, np.ndarray]:
     return singular, failed
 
 
-def near_singular(t_s: np.ndarray, singular: np.ndarray) -> np.ndarray:
-    """Mask of the frames within NEAR_SINGULAR_S of a run of ``singular`` frames (the runs included).
+def near_singular(three: ThreeActuatorResult) -> np.ndarray:
+    """Mask (n,) of the frames near a singular run of a three-actuator result, the singular frames included.
 
-    The bounds are inclusive, with 1 ns of slack so that a frame exactly NEAR_SINGULAR_S away counts as near
-    whatever the rounding of its time stamp.
+    Each run of singular frames is grown on both sides for as long as ``cond`` stays above
+    :data:`NEAR_SINGULAR_FRACTION` × ``three.singular_cond``; a frame whose ``cond`` is at most that, or not
+    finite (its displacement failed), ends the growth. Frames of high ``cond`` that no singular run reaches
+    are not near one. The rule depends on ``cond`` alone, so every load scale and the static and dynamic
+    analyses of one trial have the same mask.
+
+    Parameters
+    ----------
+    three
+        A three-actuator result (its ``cond``, ``singular`` and ``status``).
+
+    Returns
+    -------
+    numpy.ndarray
+        Boolean mask, True on the singular frames and on the frames near them.
     """
-    t = np.asarray(t_s, float)
-    near = np.zeros(len(t), bool)
-    for start, stop in contiguous_runs(singular):
-        near |= (t >= t[start] - NEAR_SINGULAR_S - 1e-9) & (t <= t[stop - 1] + NEAR_SINGULAR_S + 1e-9)
+    singular, _ = frame_masks(three)
+    cond = np.asarray(three.cond, float)
+    with np.errstate(invalid="ignore"):
+        high = singular | (np.isfinite(cond) & (cond > NEAR_SINGULAR_FRACTION * three.singular_cond))
+    near = np.zeros(len(cond), bool)
+    for start, stop in contiguous_runs(high):
+        if singular[start:stop].any():
+            near[start:stop] = True
+    return near
+
+
+def _near_any(results: Sequence[Motion | Result]) -> np.ndarray:
+    """Union of :func:`near_singular` over the three-actuator results among ``results`` (others add nothing)."""
+    near = np.zeros(len(results[0].t_s), bool)
+    for r in results:
+        if isinstance(r, ThreeActuatorResult):
+            near |= near_singular(r)
     return near
 
 
@@ -168,7 +232,26 @@ def _failed_statuses(objs: Sequence[Motion | Result]) -> list[str]:
 
 
 def shade_frames(ax: Axes, t_s: np.ndarray, mask: np.ndarray, color: str, label: str) -> list:
-    """Shade each contiguous run of ``mask`` as a vertical span; the first span carries ``label``."""
+    """Shade each contiguous run of ``mask`` as a vertical span; the first span carries ``label``.
+
+    Parameters
+    ----------
+    ax
+        The axes to draw on.
+    t_s
+        (N,) time, s.
+    mask
+        (N,) frames to shade.
+    color
+        The spans' colour.
+    label
+        The legend label of the first span.
+
+    Returns
+    -------
+    list
+        The spans drawn.
+    """
     spans = []
     for start, stop in contiguous_runs(mask):
         lo, hi = run_time_span(t_s, start, stop)
@@ -239,7 +322,18 @@ def _analysis_name(result: Result) -> str:
 
 
 def reference_scale(scales: Sequence[float]) -> float:
-    """The load scale of the single-k figures: k = 1 if available, else the smallest."""
+    """The load scale of the single-k figures: k = 1 if available, else the smallest.
+
+    Parameters
+    ----------
+    scales
+        The load scales analysed.
+
+    Returns
+    -------
+    float
+        The load scale k.
+    """
     scales = list(scales)
     return 1.0 if 1.0 in scales else min(scales)
 
@@ -268,8 +362,19 @@ def _figure(figsize: tuple[float, float]) -> Figure:
 def plot_wrist_path(source: Trial | Motion, three: ThreeActuatorResult | None = None, title: str = "") -> Figure:
     """Fig. 13: the wrist-centre path r1y vs r1x (mm), start and end marked, direction arrows.
 
-    ``source`` is the trial (its measured path) or the solved motion. With ``three``, its singular
-    frames are marked on the path.
+    Parameters
+    ----------
+    source
+        The trial (its measured path) or the solved motion.
+    three
+        A three-actuator result whose singular frames are marked on the path (optional).
+    title
+        The figure's title (default: the paper's caption).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure, built without pyplot.
     """
     if isinstance(source, Trial):
         t, x, y = source.t_s, source.r1_m[:, 0] * 1e3, source.r1_m[:, 1] * 1e3
@@ -303,7 +408,20 @@ def plot_wrist_path(source: Trial | Motion, three: ThreeActuatorResult | None = 
 
 
 def plot_displacement(motion: Motion, title: str = "") -> Figure:
-    """Fig. 14: θ1..θ12 (deg) and hD (mm) vs time, one panel per coordinate, one joint per row."""
+    """Fig. 14: θ1..θ12 (deg) and hD (mm) vs time, one panel per coordinate, one joint per row.
+
+    Parameters
+    ----------
+    motion
+        The solved motion; frames that are not ``ok`` are shaded.
+    title
+        The figure's title (default: the paper's caption).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure, built without pyplot.
+    """
     ncols = max(len(c) for _, c in DISPLACEMENT_LAYOUT)
     fig = _figure((13.0, 11.5))
     grid = fig.subplots(len(DISPLACEMENT_LAYOUT), ncols, sharex=True, squeeze=False)
@@ -335,11 +453,32 @@ def plot_displacement(motion: Motion, title: str = "") -> Figure:
 
 
 def plot_wrench(results: ResultsByScale, joint: str, kind: str, figure_label: str = "") -> Figure:
-    """Components x, y, z (frame 0) of F_ij (``kind='F'``, N) or T_ij (``'T'``, N·m) vs time.
+    """Components x, y, z (frame 0) of F_ij (N) or T_ij (N·m) vs time.
 
-    ``results`` is one three- or multi-actuator result, or a dict of them by load scale k (one line
-    per k). Singular and failed frames are shaded, never drawn. A wrench that is identically zero
-    (e.g. three-actuator T32 with the shoulder actuated) is said so on the figure.
+    Singular and failed frames are shaded, never drawn. The axes are scaled to the frames away from singular
+    runs ([`near_singular`][limbmodel.report.plots.near_singular]); values beyond are clipped and marked. A wrench
+    that is identically zero (e.g. three-actuator T32 with the shoulder actuated) is said so on the figure.
+
+    Parameters
+    ----------
+    results
+        One three- or multi-actuator result, or a dict of them by load scale k (one line per k).
+    joint
+        The joint ``ij``: '12', '32', '42', '43' or '13'.
+    kind
+        'F' for the force, 'T' for the torque.
+    figure_label
+        The paper's figure number, e.g. 'Fig. 15', put at the head of the title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure, built without pyplot.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``kind`` or a joint the results do not have.
     """
     if kind not in ("F", "T"):
         raise ValueError(f"kind must be 'F' or 'T', got {kind!r}")
@@ -354,19 +493,17 @@ def plot_wrench(results: ResultsByScale, joint: str, kind: str, figure_label: st
     axes = fig.subplots(3, 1, sharex=True)
     t = first.t_s
     peak = 0.0
-    singular = np.zeros(len(t), bool)
     curves: list[np.ndarray] = []
     for k in scales:
         r = by_k[k]
         values = r.wrenches.force_N[joint] if kind == "F" else r.wrenches.torque_Nm[joint]
         curves.append(values)
-        singular |= frame_masks(r)[0]
         if np.isfinite(values).any():
             peak = max(peak, float(np.nanmax(np.abs(values))))
         for a, ax in enumerate(axes):
             ax.plot(r.t_s, values[:, a], lw=1.6, label=f"k = {k:g}", **styles[k])
     handles = _shade_invalid(axes, t, [by_k[k] for k in scales])
-    away = ~near_singular(t, singular)
+    away = ~_near_any([by_k[k] for k in scales])
     colors = [styles[k]["color"] for k in scales]
     for a, ax in enumerate(axes):
         ax.set_ylabel(f"{kind}{joint}{'xyz'[a]} ({unit})", fontsize=FONT_SIZE)
@@ -396,18 +533,33 @@ def plot_comparison(
     three: ThreeActuatorResult,
     multi: MultiActuatorResult,
     joints: Sequence[str] = ("12", "32", "42"),
-    clip_quantile: float | None = 0.95,
+    clip: bool = True,
 ) -> Figure:
     """Three- vs multi-actuator |F_ij| (N) and |T_ij| (N·m) vs time, one row per joint.
 
-    Near a three-actuator singularity the three-actuator loads grow without bound. With
-    ``clip_quantile``, each axis is scaled to that quantile of the values shown (at least the
-    whole multi-actuator curve), and every peak left off the scale is marked at the top edge
-    and written out, so nothing is hidden; ``None`` scales to the full data.
+    Near a three-actuator singularity the three-actuator loads grow without bound. With ``clip``, each axis is
+    scaled, from 0, to the values of the frames away from singular runs
+    ([`near_singular`][limbmodel.report.plots.near_singular]) as the wrench figures are; every run of values left
+    off the scale is marked ▲ at the top edge and the largest is written out, so nothing is hidden.
+
+    Parameters
+    ----------
+    three, multi
+        The three- and multi-actuator results of one trial at one load scale.
+    joints
+        The joints ``ij``, one row each.
+    clip
+        Scale the axes to the frames away from singular runs; False: to all the data.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure, built without pyplot.
     """
     fig = _figure((12.0, 3.0 * len(joints) + 1.2))
     axes = fig.subplots(len(joints), 2, sharex=True, squeeze=False)
     t = three.t_s
+    away = ~_near_any([three]) if clip else np.ones(len(t), bool)
     for r, joint in enumerate(joints):
         for c, kind in enumerate("FT"):
             ax = axes[r, c]
@@ -421,7 +573,7 @@ def plot_comparison(
                 mag = np.linalg.norm(w, axis=1)
                 curves.append(mag)
                 ax.plot(res.t_s, mag, style, color=color, lw=1.6, label=name)
-            _limit_with_marks(ax, t, curves, [THREE_COLOR, "tab:blue"], unit, clip_quantile)
+            _limit_away_from_singular(ax, t, curves, [THREE_COLOR, "tab:blue"], unit, away, floor=0.0)
             zero = [name for name, cv in zip(("three-actuator", "multi-actuator"), curves, strict=True)
                     if np.isfinite(cv).any() and np.nanmax(cv) < ZERO_TOLERANCE]  # fmt: skip
             for name in zero:
@@ -451,17 +603,34 @@ def plot_static_vs_dynamic(
     static_multi: MultiActuatorResult,
     dynamic_multi: MultiActuatorResult,
     joints: Sequence[str] = ("12", "32", "42"),
-    clip_quantile: float | None = 0.95,
+    clip: bool = True,
 ) -> Figure:
     """Static vs dynamic |F_ij| (N) and |T_ij| (N·m) vs time, both analyses, one row per joint.
 
-    Static curves are wide and pale, dynamic ones dashed, in each analysis' colour; each panel
-    states the largest |dynamic − static| difference of the magnitude per analysis. Axes are
-    scaled and off-scale peaks marked as in :func:`plot_comparison`.
+    Static curves are wide and pale, dynamic ones dashed, in each analysis' colour; each panel states the
+    largest |dynamic − static| difference of the magnitude per analysis (over every valid frame).
+
+    Parameters
+    ----------
+    static_three, dynamic_three
+        The quasi-static and the dynamic three-actuator results of one trial at one load scale.
+    static_multi, dynamic_multi
+        The same for the multi-actuator analysis.
+    joints
+        The joints ``ij``, one row each.
+    clip
+        Scale the axes to the frames away from the singular runs of either three-actuator analysis and mark the
+        values off the scale, as in [`plot_comparison`][limbmodel.report.plots.plot_comparison]; False: all the data.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure, built without pyplot.
     """
     fig = _figure((12.0, 3.0 * len(joints) + 1.4))
     axes = fig.subplots(len(joints), 2, sharex=True, squeeze=False)
     t = dynamic_three.t_s
+    away = ~_near_any([static_three, dynamic_three]) if clip else np.ones(len(t), bool)
     pairs = (
         ("three-actuator", THREE_COLOR, static_three, dynamic_three),
         ("multi-actuator", "tab:blue", static_multi, dynamic_multi),
@@ -482,7 +651,7 @@ def plot_static_vs_dynamic(
                 diff = np.abs(mags[1] - mags[0])
                 worst = f"{np.nanmax(diff):.3g} {unit}" if np.isfinite(diff).any() else "—"
                 notes.append(f"{name[:5]}: max |Δ| {worst}")
-            _limit_with_marks(ax, t, curves, colors, unit, clip_quantile)
+            _limit_away_from_singular(ax, t, curves, colors, unit, away, floor=0.0)
             ax.text(0.98, 0.96, "\n".join(notes), transform=ax.transAxes, ha="right", va="top",
                     fontsize=SMALL_FONT_SIZE, bbox={"facecolor": "white", "edgecolor": "0.8", "alpha": 0.85}
                     ).set_in_layout(False)  # fmt: skip
@@ -515,51 +684,32 @@ def _label_magnitude_panel(ax: Axes, kind: str, joint: str, unit: str) -> None:
     _style(ax)
 
 
-def _limit_with_marks(
-    ax: Axes, t: np.ndarray, curves: Sequence[np.ndarray], colors: Sequence[str], unit: str, q: float | None
-) -> None:
-    """Y-range 0..top; mark and label the runs of each curve that exceed it (see plot_comparison)."""
-    finite = [c[np.isfinite(c)] for c in curves]
-    full = max((float(c.max()) for c in finite if c.size), default=1.0)
-    top = full
-    if q is not None:
-        shown = np.concatenate([c for c in finite if c.size] or [np.zeros(1)])
-        top = max(float(np.quantile(shown, q)) * 1.3, max((float(c.max()) for c in finite[1:] if c.size), default=0))
-        top = min(top * 1.05, full * 1.05)
-    top = top if top > ZERO_TOLERANCE else 1.0
-    ax.set_ylim(0.0, top * 1.02 if top >= full else top)
-    worst: tuple[float, float] | None = None
-    for curve, color in zip(curves, colors, strict=True):
-        over = np.isfinite(curve) & (curve > top)
-        for start, stop in contiguous_runs(over):
-            i = start + int(np.nanargmax(curve[start:stop]))
-            ax.plot(t[i], top, marker="^", ms=8, color=color, clip_on=False, zorder=5)
-            if worst is None or curve[i] > worst[0]:
-                worst = (float(curve[i]), float(t[i]))
-    if worst is not None:
-        note = ax.text(
-            0.02, 0.96, f"▲ off scale; max {worst[0]:.3g} {unit}\nat t = {worst[1]:.2f} s", transform=ax.transAxes,
-            va="top", ha="left", fontsize=SMALL_FONT_SIZE,
-            bbox={"facecolor": "white", "edgecolor": "0.8", "alpha": 0.85},
-        )  # fmt: skip
-        note.set_in_layout(False)
-
-
 def _limit_away_from_singular(
-    ax: Axes, t: np.ndarray, curves: Sequence[np.ndarray], colors: Sequence[str], unit: str, away: np.ndarray
+    ax: Axes,
+    t: np.ndarray,
+    curves: Sequence[np.ndarray],
+    colors: Sequence[str],
+    unit: str,
+    away: np.ndarray,
+    floor: float | None = None,
 ) -> None:
     """Y-range from the frames away from singular runs (:func:`near_singular`), plus AWAY_MARGIN on each side.
 
-    Values beyond it (the frames next to a singular run, where cond is just below the threshold and the loads
-    diverge) are clipped: each run of them is marked ▲ at the top edge or ▼ at the bottom edge in its curve's
-    colour, and the largest |value| is written out. Without such values the range is matplotlib's.
+    Values beyond it (the frames next to a singular run, where cond is high and the loads diverge) are
+    clipped: each run of them is marked ▲ at the top edge or ▼ at the bottom edge in its curve's colour, and
+    the largest |value| is written out. Without such values the range is matplotlib's. ``floor`` (for
+    magnitudes: 0) fixes the bottom of the range instead.
     """
+    if floor is not None:
+        ax.set_ylim(bottom=floor)
     shown = np.concatenate([c[away & np.isfinite(c)] for c in curves])
     if not shown.size or away.all():
         return
     lo, hi = float(shown.min()), float(shown.max())
+    if floor is not None:
+        lo = floor
     pad = AWAY_MARGIN * max(hi - lo, 0.05 * max(abs(lo), abs(hi)), ZERO_TOLERANCE)
-    bottom, top = lo - pad, hi + pad
+    bottom, top = (lo if floor is not None else lo - pad), hi + pad
     worst: tuple[float, float] | None = None
     for curve, color in zip(curves, colors, strict=True):
         finite = np.isfinite(curve)
@@ -573,7 +723,8 @@ def _limit_away_from_singular(
         return
     ax.set_ylim(bottom, top)
     note = ax.text(
-        0.02, 0.96, f"▲▼ off scale next to a singular run; extreme {worst[0]:.3g} {unit} at t = {worst[1]:.2f} s",
+        0.02, 0.96, f"{'▲' if floor is not None else '▲▼'} off scale near a singular run\n"
+        f"extreme {worst[0]:.3g} {unit} at t = {worst[1]:.2f} s",
         transform=ax.transAxes, va="top", ha="left", fontsize=SMALL_FONT_SIZE,
         bbox={"facecolor": "white", "edgecolor": "0.8", "alpha": 0.85},
     )  # fmt: skip
@@ -584,11 +735,22 @@ def _limit_away_from_singular(
 
 
 def analysis_figures(result) -> dict[str, Callable[[], Figure]]:
-    """File name -> figure builder for every figure of a :class:`~limbmodel.pipeline.TrialAnalysis`.
+    """Every figure of a trial analysis, as a builder per file name.
 
-    The names are :data:`FIGURE_FILES`. The single-k figures (15, 16, 19, 20 and the comparison)
-    use k = 1 if it was analysed, else the smallest k; the load-scale figures (17, 18, 21, 22) show
-    every k analysed.
+    The single-k figures (15, 16, 19, 20 and the comparison) use k = 1 if it was analysed, else the smallest k;
+    the load-scale figures (17, 18, 21, 22) show every k analysed.
+
+    Parameters
+    ----------
+    result
+        A [`TrialAnalysis`][limbmodel.pipeline.TrialAnalysis].
+
+    Returns
+    -------
+    dict
+        File name ([`FIGURE_FILES`][limbmodel.report.plots.FIGURE_FILES], plus
+        [`DYNAMICS_FIGURE_FILES`][limbmodel.report.plots.DYNAMICS_FIGURE_FILES] for a dynamic analysis kept beside its
+        static one) -> a function that builds that figure.
     """
     three, multi = result.three, result.multi
     k_ref = reference_scale(three)
@@ -621,7 +783,18 @@ def _muscle_figures(result, k_ref: float) -> dict[str, Callable[[], Figure]]:
 
 
 def has_dynamics_comparison(result) -> bool:
-    """Whether a :class:`~limbmodel.pipeline.TrialAnalysis` is dynamic with its static analyses beside it."""
+    """Whether an analysis is dynamic with its static analyses beside it (so the static vs dynamic figure is drawn).
+
+    Parameters
+    ----------
+    result
+        A [`TrialAnalysis`][limbmodel.pipeline.TrialAnalysis].
+
+    Returns
+    -------
+    bool
+        True when ``result.rates`` is set and ``static_three``, ``static_multi`` are not empty.
+    """
     return result.rates is not None and bool(result.static_three) and bool(result.static_multi)
 
 
@@ -635,14 +808,37 @@ def _dynamics_figures(result, k_ref: float) -> dict[str, Callable[[], Figure]]:
 
 
 def figure_png(fig: Figure, dpi: int = DPI) -> bytes:
-    """The figure rendered as PNG bytes."""
+    """The figure rendered as PNG bytes.
+
+    Parameters
+    ----------
+    fig
+        The figure.
+    dpi
+        Resolution, dots per inch.
+
+    Returns
+    -------
+    bytes
+        The PNG file's content.
+    """
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     return buf.getvalue()
 
 
 def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = DPI) -> None:
-    """Write the figure as a PNG, atomically (a temporary file in the same directory, then os.replace)."""
+    """Write the figure as a PNG, atomically (a temporary file in the same directory, then os.replace).
+
+    Parameters
+    ----------
+    fig
+        The figure.
+    path
+        The PNG file to write.
+    dpi
+        Resolution, dots per inch.
+    """
     atomic_write_bytes(path, figure_png(fig, dpi))
 
 
