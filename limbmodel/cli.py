@@ -143,12 +143,14 @@ def summarize(result: TrialAnalysis, stream=None) -> None:
     if rates is not None:
         filtered = f", inputs low-passed at {rates.lowpass_hz:g} Hz" if rates.lowpass_hz is not None else ""
         print(f"rates: {int(rates.ok.sum())}/{n} frames ok{filtered}; force analyses are dynamic", file=stream)
+    from limbmodel.io.files import scale_text
+
     for k, r in result.three.items():
         sing = int(r.singular.sum())
         note = f", {sing} singular (actuators {','.join(r.actuators)}; forces not reported there)" if sing else ""
-        print(f"three-actuator k={k:g}: {int((r.status == 'ok').sum())}/{n} frames ok{note}", file=stream)
+        print(f"three-actuator k={scale_text(k)}: {int((r.status == 'ok').sum())}/{n} frames ok{note}", file=stream)
     for k, r in result.multi.items():
-        print(f"multi-actuator k={k:g}: {int((r.status == 'ok').sum())}/{n} frames ok", file=stream)
+        print(f"multi-actuator k={scale_text(k)}: {int((r.status == 'ok').sum())}/{n} frames ok", file=stream)
 
 
 class HelpFormatter(argparse.HelpFormatter):

@@ -96,6 +96,8 @@ def test_close_load_scales_write_distinct_files(scales: str, suffixes: tuple[str
     assert res.code == 0, res.err
     names = ["displacement.csv"] + [f"forces_{a}_actuator{s}.csv" for a in ("three", "multi") for s in suffixes]
     assert f"wrote {len(names) + 1} files" in res.err
+    ks = [files_module.scale_text(float(k)) for k in scales.split(",")]
+    assert all(f"three-actuator k={k}: 12/12 frames ok" in res.err for k in ks), res.err  # the summary tells them apart
     assert sorted(os.listdir(out)) == sorted([*names, "run.json"])
     assert_new_set(out, tuple(names))
     record = json.loads((out / "run.json").read_text(encoding="utf-8"))

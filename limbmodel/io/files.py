@@ -85,13 +85,17 @@ COMPLETE_MARKER = ".limbmodel-complete"
 TEST_KILL_HOOK = "LIMBMODEL_TEST_KILL_AT"
 
 
-def _scale_tag(k: float) -> str:
-    """The file-name suffix of load scale ``k``: none for 1, else ``_k`` and the shortest decimal that reads back as k.
+def scale_text(k: float) -> str:
+    """Load scale ``k`` as the shortest decimal that reads back as k: '1', '1.5', '2', '1.5000001', '1e-05'."""
+    return repr(float(k) + 0.0).removesuffix(".0")  # + 0.0: -0.0 is 0
 
-    ``_k1.5``, ``_k2``, ``_k1.5000001``, ``_k1e-05``: distinct scales always get distinct names.
+
+def _scale_tag(k: float) -> str:
+    """The file-name suffix of load scale ``k``: none for 1, else ``_k`` and :func:`scale_text` (``_k1.5``, ``_k2``).
+
+    Distinct scales therefore always get distinct names, and the name reads back as the scale.
     """
-    k = float(k) + 0.0  # -0.0 is 0.0
-    return "" if k == 1.0 else "_k" + repr(k).removesuffix(".0")
+    return "" if k == 1.0 else f"_k{scale_text(k)}"
 
 
 def _outputs(result: TrialAnalysis) -> dict[str, tuple[Callable[[Path, Any], None], Any]]:
