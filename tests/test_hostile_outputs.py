@@ -193,6 +193,27 @@ def test_analyze_into_a_folder_holding_a_busy_trial_folder_is_refused(tmp_path: 
     assert snapshot(root) == before
 
 
+def test_stale_lock_files_of_killed_runs_do_not_block(tmp_path: Path, capsys) -> None:
+    """A lock file is only a lock while a run holds it: a killed run's files (beside, inside, above) are taken over."""
+    root = tmp_path / "R"
+    (root / "a").mkdir(parents=True)
+    for stale in (tmp_path / ".R.limbmodel-lock", root / ".a.limbmodel-lock", root / "a" / ".x.limbmodel-lock"):
+        stale.write_text("")
+    good = trial(tmp_path)
+    for out in (root, root / "a"):
+        res = run(["analyze", good, "--out", out, "--overwrite", "--quiet"], capsys)
+        assert res.code == 0, res.err
+        assert_new_set(out)
+
+
+def test_an_entry_removed_while_the_set_is_linked_is_skipped(tmp_path: Path) -> None:
+    """Regression: an entry of --out deleted during the commit's linking made the run fail ('No such file')."""
+    (tmp_path / "dst").mkdir()
+    dev = os.stat(tmp_path).st_dev
+    files_module._link_tree(tmp_path / "gone", tmp_path / "dst" / "gone", dev)
+    assert os.listdir(tmp_path / "dst") == []
+
+
 # ------------------------------------------------------------------- 6, 7, 11: trial names that are not folder names
 
 
