@@ -595,6 +595,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         signum = e.signum if isinstance(e, Interrupted) else signal.SIGINT
         name = signal.Signals(signum).name
         state = "the new results are in place" if interrupt.committed else "previous results untouched"
+        if getattr(args, "command", None) == "batch":  # trial folders are committed one by one
+            state = "trial folders finished before it hold their new sets; the others and summary.csv are untouched"
         print(f"\nlimbmodel: interrupted by {name}; {state}", file=sys.stderr)
         return 128 + signum
     except Exception as e:

@@ -481,6 +481,28 @@ def test_sigterm_just_after_the_commit_says_the_new_set_is_in_place(signals: int
     assert beside(out) == []
 
 
+def test_batch_interrupted_after_a_trial_s_commit_says_that_folder_is_new(tmp_path: Path, capsys, monkeypatch) -> None:
+    """Regression: SIGTERM just after a trial folder's commit said 'previous results untouched'."""
+    import limbmodel.batch.runner as runner_module
+
+    trials = batch_trials(tmp_path)
+    root = tmp_path / "R"
+    write = runner_module._TrialWriter.write
+
+    def write_then_sigterm(self, planned, outcome):
+        row = write(self, planned, outcome)
+        os.kill(os.getpid(), signal.SIGTERM)  # acted on at the batch's next check
+        return row
+
+    monkeypatch.setattr(runner_module._TrialWriter, "write", write_then_sigterm)
+    res = run(["batch", *trials, "--out", root, "--quiet", "--jobs", "1"], capsys)
+    assert res.code == 128 + signal.SIGTERM, res
+    assert "previous results untouched" not in res.err
+    assert "trial folders finished before it hold their new sets" in res.err
+    assert_new_set(root / "a")
+    assert not (root / "summary.csv").exists()
+
+
 def test_result_set_commit_reports_committed(tmp_path: Path) -> None:
     with ResultSet(tmp_path / "o", [], overwrite=False) as rs:
         assert not rs.committed
