@@ -209,6 +209,11 @@ def _read_only(folder: Path) -> int | None:
     return None
 
 
+def _mode_text(mode: int) -> str:
+    """Why a folder of :func:`_read_only`'s ``mode`` is not written into."""
+    return f"{'read-only' if mode & 0o222 == 0 else 'not writable by this user'} (mode {mode:o})"
+
+
 def _mount_points() -> set[str]:
     """Every mount point this process sees (Linux: /proc/self/mountinfo, bind mounts included); else none."""
     try:
@@ -394,7 +399,7 @@ class OutputLock:
             raise _error("cannot write to output directory", out, e) from e
         mode = _read_only(out.parent)
         if mode is not None:
-            e = OSError(errno.EACCES, f"it is read-only (mode {mode:o})")
+            e = OSError(errno.EACCES, f"it is {_mode_text(mode)}")
             raise _beside_error(out, e)
         try:
             while True:
@@ -445,8 +450,9 @@ class ResultSet:
 
     Use as a context manager around the whole run: files go into :attr:`stage`; :meth:`commit`
     swaps them in; leaving the ``with`` block without a commit removes the staging directory and
-    leaves ``out`` as it was. ``cleaned`` lists what killed runs had left and was removed.
-    ``parent_locked``: this process holds the lock of the folder holding ``out`` (a batch's root).
+    leaves ``out`` as it was. ``cleaned`` lists what killed runs had left and was removed;
+    ``committed`` says whether the new set is in ``out``. ``parent_locked``: this process holds the
+    lock of the folder holding ``out`` (a batch's root).
     """
 
     def __init__(self, out: str | os.PathLike[str], names: Sequence[str], overwrite: bool, parent_locked: bool = False):
@@ -551,7 +557,7 @@ class ResultSet:
         mode = _read_only(self.out)
         if mode is not None:
             raise OutputError(
-                f"output directory '{self.out}' is read-only (mode {mode:o}); make it writable or choose another --out"
+                f"output directory '{self.out}' is {_mode_text(mode)}; make it writable or choose another --out"
             )
         self._refuse_mounts()
         in_the_way = [n for n in self.names if (self.out / n).exists() and not (self.out / n).is_file()]
