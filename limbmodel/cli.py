@@ -204,13 +204,17 @@ def summarize(result: TrialAnalysis, stream=None) -> None:
         filtered = f", inputs low-passed at {rates.lowpass_hz:g} Hz" if rates.lowpass_hz is not None else ""
         print(f"rates: {int(rates.ok.sum())}/{n} frames ok{counts(rates.status)}{filtered}; force analyses are "
               "dynamic", file=stream)  # fmt: skip
+    from limbmodel.io.files import scale_text
+
     for k, r in result.three.items():
         sing = int(r.singular.sum())
         note = f", {sing} singular (actuators {','.join(r.actuators)}; forces not reported there)" if sing else ""
         ok3 = int((r.status == "ok").sum())
-        print(f"three-actuator k={k:g}: {ok3}/{n} frames ok{counts(r.status, ('singular',))}{note}", file=stream)
+        print(f"three-actuator k={scale_text(k)}: {ok3}/{n} frames ok{counts(r.status, ('singular',))}{note}",
+              file=stream)  # fmt: skip
     for k, r in result.multi.items():
-        print(f"multi-actuator k={k:g}: {int((r.status == 'ok').sum())}/{n} frames ok{counts(r.status)}", file=stream)
+        print(f"multi-actuator k={scale_text(k)}: {int((r.status == 'ok').sum())}/{n} frames ok{counts(r.status)}",
+              file=stream)  # fmt: skip
 
 
 class HelpFormatter(argparse.HelpFormatter):
@@ -775,6 +779,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         signum = e.signum if isinstance(e, Interrupted) else signal.SIGINT
         name = signal.Signals(signum).name
         state = "the new results are in place" if interrupt.committed else "previous results untouched"
+        if getattr(args, "command", None) == "batch":  # trial folders are committed one by one
+            state = "trial folders finished before it hold their new sets; the others and summary.csv are untouched"
         print(f"\nlimbmodel: interrupted by {name}; {state}", file=sys.stderr)
         return 128 + signum
     except Exception as e:

@@ -96,6 +96,8 @@ def test_close_load_scales_write_distinct_files(scales: str, suffixes: tuple[str
     assert res.code == 0, res.err
     names = ["displacement.csv"] + [f"forces_{a}_actuator{s}.csv" for a in ("three", "multi") for s in suffixes]
     assert f"wrote {len(names) + 1} files" in res.err
+    ks = [files_module.scale_text(float(k)) for k in scales.split(",")]
+    assert all(f"three-actuator k={k}: 12/12 frames ok" in res.err for k in ks), res.err  # the summary tells them apart
     assert sorted(os.listdir(out)) == sorted([*names, "run.json"])
     assert_new_set(out, tuple(names))
     record = json.loads((out / "run.json").read_text(encoding="utf-8"))
@@ -189,6 +191,27 @@ def test_analyze_into_a_folder_holding_a_busy_trial_folder_is_refused(tmp_path: 
     assert res.code == 2, res
     assert f"'{root / 'a'}'" in res.err
     assert snapshot(root) == before
+
+
+def test_stale_lock_files_of_killed_runs_do_not_block(tmp_path: Path, capsys) -> None:
+    """A lock file is only a lock while a run holds it: a killed run's files (beside, inside, above) are taken over."""
+    root = tmp_path / "R"
+    (root / "a").mkdir(parents=True)
+    for stale in (tmp_path / ".R.limbmodel-lock", root / ".a.limbmodel-lock", root / "a" / ".x.limbmodel-lock"):
+        stale.write_text("")
+    good = trial(tmp_path)
+    for out in (root, root / "a"):
+        res = run(["analyze", good, "--out", out, "--overwrite", "--quiet"], capsys)
+        assert res.code == 0, res.err
+        assert_new_set(out)
+
+
+def test_an_entry_removed_while_the_set_is_linked_is_skipped(tmp_path: Path) -> None:
+    """Regression: an entry of --out deleted during the commit's linking made the run fail ('No such file')."""
+    (tmp_path / "dst").mkdir()
+    dev = os.stat(tmp_path).st_dev
+    files_module._link_tree(tmp_path / "gone", tmp_path / "dst" / "gone", dev)
+    assert os.listdir(tmp_path / "dst") == []
 
 
 # ------------------------------------------------------------------- 6, 7, 11: trial names that are not folder names
@@ -456,6 +479,28 @@ def test_sigterm_just_after_the_commit_says_the_new_set_is_in_place(signals: int
     assert_no_traceback(p.stderr)
     assert_new_set(out)
     assert beside(out) == []
+
+
+def test_batch_interrupted_after_a_trial_s_commit_says_that_folder_is_new(tmp_path: Path, capsys, monkeypatch) -> None:
+    """Regression: SIGTERM just after a trial folder's commit said 'previous results untouched'."""
+    import limbmodel.batch.runner as runner_module
+
+    trials = batch_trials(tmp_path)
+    root = tmp_path / "R"
+    write = runner_module._TrialWriter.write
+
+    def write_then_sigterm(self, planned, outcome):
+        row = write(self, planned, outcome)
+        os.kill(os.getpid(), signal.SIGTERM)  # acted on at the batch's next check
+        return row
+
+    monkeypatch.setattr(runner_module._TrialWriter, "write", write_then_sigterm)
+    res = run(["batch", *trials, "--out", root, "--quiet", "--jobs", "1"], capsys)
+    assert res.code == 128 + signal.SIGTERM, res
+    assert "previous results untouched" not in res.err
+    assert "trial folders finished before it hold their new sets" in res.err
+    assert_new_set(root / "a")
+    assert not (root / "summary.csv").exists()
 
 
 def test_result_set_commit_reports_committed(tmp_path: Path) -> None:

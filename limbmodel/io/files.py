@@ -86,13 +86,17 @@ COMPLETE_MARKER = ".limbmodel-complete"
 TEST_KILL_HOOK = "LIMBMODEL_TEST_KILL_AT"
 
 
-def _scale_tag(k: float) -> str:
-    """The file-name suffix of load scale ``k``: none for 1, else ``_k`` and the shortest decimal that reads back as k.
+def scale_text(k: float) -> str:
+    """Load scale ``k`` as the shortest decimal that reads back as k: '1', '1.5', '2', '1.5000001', '1e-05'."""
+    return repr(float(k) + 0.0).removesuffix(".0")  # + 0.0: -0.0 is 0
 
-    ``_k1.5``, ``_k2``, ``_k1.5000001``, ``_k1e-05``: distinct scales always get distinct names.
+
+def _scale_tag(k: float) -> str:
+    """The file-name suffix of load scale ``k``: none for 1, else ``_k`` and :func:`scale_text` (``_k1.5``, ``_k2``).
+
+    Distinct scales therefore always get distinct names, and the name reads back as the scale.
     """
-    k = float(k) + 0.0  # -0.0 is 0.0
-    return "" if k == 1.0 else "_k" + repr(k).removesuffix(".0")
+    return "" if k == 1.0 else f"_k{scale_text(k)}"
 
 
 def _outputs(result: TrialAnalysis) -> dict[str, tuple[Callable[[Path, Any], None], Any]]:
@@ -212,6 +216,11 @@ def _read_only(folder: Path) -> int | None:
     if st.st_mode & 0o222 == 0 or not os.access(folder, os.W_OK | os.X_OK):
         return st.st_mode & 0o7777
     return None
+
+
+def _mode_text(mode: int) -> str:
+    """Why a folder of :func:`_read_only`'s ``mode`` is not written into."""
+    return f"{'read-only' if mode & 0o222 == 0 else 'not writable by this user'} (mode {mode:o})"
 
 
 def _mount_points() -> set[str]:
@@ -399,7 +408,7 @@ class OutputLock:
             raise _error("cannot write to output directory", out, e) from e
         mode = _read_only(out.parent)
         if mode is not None:
-            e = OSError(errno.EACCES, f"it is read-only (mode {mode:o})")
+            e = OSError(errno.EACCES, f"it is {_mode_text(mode)}")
             raise _beside_error(out, e)
         try:
             while True:
@@ -450,8 +459,9 @@ class ResultSet:
 
     Use as a context manager around the whole run: files go into :attr:`stage`; :meth:`commit`
     swaps them in; leaving the ``with`` block without a commit removes the staging directory and
-    leaves ``out`` as it was. ``cleaned`` lists what killed runs had left and was removed.
-    ``parent_locked``: this process holds the lock of the folder holding ``out`` (a batch's root).
+    leaves ``out`` as it was. ``cleaned`` lists what killed runs had left and was removed;
+    ``committed`` says whether the new set is in ``out``. ``parent_locked``: this process holds the
+    lock of the folder holding ``out`` (a batch's root).
     """
 
     def __init__(self, out: str | os.PathLike[str], names: Sequence[str], overwrite: bool, parent_locked: bool = False):
@@ -556,7 +566,7 @@ class ResultSet:
         mode = _read_only(self.out)
         if mode is not None:
             raise OutputError(
-                f"output directory '{self.out}' is read-only (mode {mode:o}); make it writable or choose another --out"
+                f"output directory '{self.out}' is {_mode_text(mode)}; make it writable or choose another --out"
             )
         self._refuse_mounts()
         in_the_way = [n for n in self.names if (self.out / n).exists() and not (self.out / n).is_file()]
