@@ -329,6 +329,28 @@ def test_a_bad_scheduler_fails_in_one_line_fast(address: str, needle: str, tmp_p
     assert not (tmp_path / "out").exists()
 
 
+def test_a_peer_that_never_answers_is_not_waited_for(tmp_path: Path) -> None:
+    """A listening socket that never answers (the kernel accepts the connection): a distributed.Client would wait
+    for ever; the batch gives up after CONNECT_TIMEOUT_S, in one line."""
+    pytest.importorskip("distributed", reason="dask.distributed is the optional [dask] extra")
+    from limbmodel.batch.dask_backend import CONNECT_TIMEOUT_S
+
+    (a,) = make_trials(tmp_path, {"a.csv": 0})
+    with socket.socket() as silent:
+        silent.bind(("127.0.0.1", 0))
+        silent.listen(8)
+        address = f"tcp://127.0.0.1:{silent.getsockname()[1]}"
+        t0 = time.monotonic()
+        cmd = [sys.executable, "-m", "limbmodel", "batch", str(a), "--out", str(tmp_path / "out"), "--scheduler",
+               address]  # fmt: skip
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+        elapsed = time.monotonic() - t0
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.count("\n") == 1 and f"no Dask scheduler answers at '{address}'" in p.stderr, p.stderr
+    assert elapsed < CONNECT_TIMEOUT_S + 20, f"took {elapsed:.1f} s"
+    assert not (tmp_path / "out").exists()
+
+
 def test_dask_with_no_worker_fails_the_trials_after_the_grace_period(tmp_path: Path, monkeypatch) -> None:
     distributed = pytest.importorskip("distributed", reason="dask.distributed is the optional [dask] extra")
     import limbmodel.batch.dask_backend as dask_backend

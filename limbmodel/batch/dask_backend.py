@@ -10,23 +10,27 @@ Dask counts a worker's death against every task that worker holds, running or qu
 A trial that finished but whose result died with its worker before the client fetched it is
 submitted again (up to :data:`LOST_RESUBMITS` times). Trials are prioritised in command-line order.
 
-The address is checked for its form before any connection (:func:`check_address`), and a TCP
-connection to it is tried with a :data:`CONNECT_TIMEOUT_S` timeout before a Client is made, so a wrong
-address fails in a line, fast. While it waits, the client asks the scheduler how many workers it
-has: once there has been none for :data:`NO_WORKERS_GRACE_S` seconds, the trials not finished are
-reported failed (:class:`NoWorkersError`) instead of waiting for ever.
+The address is checked for its form before any connection (:func:`check_address`); a TCP
+connection to it is tried, and the scheduler asked for its identity, each bounded by
+:data:`CONNECT_TIMEOUT_S`, before a Client is made (a Client waits for ever on a peer that accepts and
+never answers), so a wrong address fails in a line, fast. While it waits, the client asks the
+scheduler how many workers it has: once there has been none for :data:`NO_WORKERS_GRACE_S` seconds,
+the trials not finished are reported failed (:class:`NoWorkersError`) instead of waiting for ever.
 """
 
 from __future__ import annotations
 
+import asyncio
 import math
 import secrets
 import socket
 import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 from types import ModuleType
+from typing import Any
 
 from limbmodel.batch.local import Outcomes
 from limbmodel.batch.worker import TrialJob, run_job
@@ -77,17 +81,46 @@ def check_address(address: str) -> tuple[str, str, int | None]:
 
 
 def check_reachable(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
-    """A ClusterError, fast, if dask.distributed is missing, the address is malformed, or nothing accepts a TCP
-    connection there within ``timeout_s`` (for the schemes that run over TCP)."""
-    import_distributed()
+    """A ClusterError, fast, if dask.distributed is missing, the address is malformed, nothing accepts a TCP
+    connection there within ``timeout_s`` (for the schemes that run over TCP), or what is there does not
+    answer as a Dask scheduler within ``timeout_s`` (a distributed.Client would wait for ever)."""
+    distributed = import_distributed()
     scheme, host, port = check_address(address)
-    if scheme not in _PROBED or port is None:
-        return
+    if scheme in _PROBED and port is not None:
+        try:
+            socket.create_connection((host, port), timeout=timeout_s).close()
+        except OSError as e:
+            reason = "timed out" if isinstance(e, TimeoutError) else (e.strerror or str(e))
+            raise ClusterError(f"cannot reach the Dask scheduler at '{address}': {reason}") from None
+    answer: list = []
+    # In a thread of its own: asyncio.run needs a thread with no running event loop (run_batch may be called
+    # from one, e.g. in Jupyter); wait_for bounds the handshake, the join is only a backstop.
+    thread = threading.Thread(target=lambda: answer.append(_identity(distributed, address, timeout_s)), daemon=True)
+    thread.start()
+    thread.join(timeout_s + 5.0)
+    reply = answer[0] if answer else TimeoutError()
+    if isinstance(reply, BaseException):
+        reason = "timed out" if isinstance(reply, TimeoutError) else f"{type(reply).__name__}: {reply}"
+        raise ClusterError(f"no Dask scheduler answers at '{address}' within {timeout_s:g} s ({reason})")
+    if not isinstance(reply, dict) or reply.get("type") != "Scheduler":
+        raise ClusterError(f"'{address}' answers, but not as a Dask scheduler")
+
+
+def _identity(distributed: ModuleType, address: str, timeout_s: float) -> Any:
+    """The scheduler's answer to 'identity' (a dict), or the exception that stopped the exchange."""
+
+    async def ask():
+        comm = await distributed.comm.connect(address, timeout=timeout_s)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            await comm.close()
+
     try:
-        socket.create_connection((host, port), timeout=timeout_s).close()
-    except OSError as e:
-        reason = "timed out" if isinstance(e, TimeoutError) else (e.strerror or str(e))
-        raise ClusterError(f"cannot reach the Dask scheduler at '{address}': {reason}") from None
+        return asyncio.run(asyncio.wait_for(ask(), timeout_s))
+    except BaseException as e:  # noqa: BLE001  (reported by the caller, whatever it is)
+        return e
 
 
 def import_distributed() -> ModuleType:
