@@ -272,6 +272,21 @@ def test_a_kernel_mismatch_refuses_the_whole_batch(tmp_path: Path, capsys, monke
     assert not out.exists() and "bad_input" not in res.err
 
 
+def test_a_worker_with_a_mismatched_kernel_fails_its_trial_not_as_bad_input(tmp_path: Path, monkeypatch) -> None:
+    """A Dask worker's install can differ from the client's: its trials are 'failed' with the message, exit 2."""
+    import limbmodel.batch.local as local
+    from limbmodel.errors import KernelMismatchError
+
+    def mismatched(job, progress=None):
+        raise KernelMismatchError("limbmodel's kernel was built against Pinocchio 9.9.9")
+
+    monkeypatch.setattr(local, "run_job", mismatched)
+    trials = make_trials(tmp_path, {"a.csv": 0, "b.csv": 300})
+    report = run_batch(trials, tmp_path / "out", jobs=1)
+    assert [(t.status, t.exit_code) for t in report.trials] == [("failed", 2), ("failed", 2)]
+    assert all("KernelMismatchError: limbmodel's kernel was built against" in t.message for t in report.trials)
+
+
 def test_jobs_and_scheduler_are_refused_together_by_the_api(tmp_path: Path) -> None:
     (a,) = make_trials(tmp_path, {"a.csv": 0})
     with pytest.raises(InvalidParameterError, match="exclude each other"):

@@ -98,15 +98,20 @@ def _refusal(refused: Sequence[PlannedTrial], total: int, resume: bool) -> Resul
 def _skipped_row(planned: PlannedTrial, out: Path) -> TrialSummary:
     """A trial skipped by --resume, with its real outcome read from its run.json: status, exit code, counts."""
     previous = run_record.read_run_record(out / planned.folder) or {}
-    counts = previous.get("results", {})
-    flagged = {stem: c.get("flagged", 0) for stem, c in counts.items() if c.get("flagged", 0)}
+    results = previous.get("results")
+    counts = {
+        str(stem): c for stem, c in (results.items() if isinstance(results, dict) else ())
+        if isinstance(c, dict) and isinstance(c.get("ok"), int) and isinstance(c.get("flagged"), int)
+    }  # fmt: skip
+    wall_s = previous.get("wall_s")
+    wall_s = float(wall_s) if isinstance(wall_s, (int, float)) and not isinstance(wall_s, bool) else None
+    flagged = {stem: c["flagged"] for stem, c in counts.items() if c["flagged"]}
     if flagged:
         where = ", ".join(f"{stem} {n}" for stem, n in flagged.items())
         return TrialSummary(planned.path, planned.folder, "skipped", EXIT_FLAGGED, planned.frames, counts,
-                            f"{planned.message}; flagged frames in its run.json: {where}",
-                            previous.get("wall_s"))  # fmt: skip
+                            f"{planned.message}; flagged frames in its run.json: {where}", wall_s)  # fmt: skip
     return TrialSummary(planned.path, planned.folder, "skipped", EXIT_OK, planned.frames, counts, planned.message,
-                        previous.get("wall_s"))  # fmt: skip
+                        wall_s)  # fmt: skip
 
 
 def run_batch(
