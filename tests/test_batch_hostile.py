@@ -378,3 +378,55 @@ def test_dask_with_no_worker_fails_the_trials_after_the_grace_period(tmp_path: P
     assert [t.status for t in report.trials] == ["failed", "failed"] and report.exit_code == 4
     assert all("had no worker for 0.5 s" in t.message for t in report.trials), report.trials
     assert [r["status"] for r in read_summary(tmp_path / "out")] == ["failed", "failed"]
+
+
+@pytest.mark.slow
+def test_dask_whose_only_worker_dies_mid_trial_fails_it_instead_of_waiting(tmp_path: Path, monkeypatch) -> None:
+    """A scheduler and one worker without a nanny (nothing restarts it), from the dask command; the worker dies
+    (test hook) on trial a: the batch reports a failed after the grace period, where it used to wait for ever."""
+    import shutil
+
+    distributed = pytest.importorskip("distributed", reason="dask.distributed is the optional [dask] extra")
+    import limbmodel.batch.dask_backend as dask_backend
+
+    dask_cli = shutil.which("dask", path=str(Path(sys.executable).parent)) or shutil.which("dask")
+    if dask_cli is None:
+        pytest.skip("the dask command is not installed")
+    monkeypatch.setattr(dask_backend, "NO_WORKERS_GRACE_S", 1.0)
+    monkeypatch.setattr(dask_backend, "_WORKER_CHECK_S", 0.1)
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    env = {k: v for k, v in os.environ.items() if k != TEST_EXIT_HOOK}
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    scheduler = subprocess.Popen([dask_cli, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                                 env=env, **quiet)  # fmt: skip
+    worker = subprocess.Popen(
+        [dask_cli, "worker", address, "--host", "127.0.0.1", "--no-nanny", "--nthreads", "1", "--no-dashboard"],
+        env={**env, TEST_EXIT_HOOK: "a"}, **quiet,
+    )  # fmt: skip
+    try:
+
+        def joined() -> bool:
+            assert scheduler.poll() is None and worker.poll() is None, "dask scheduler or worker exited"
+            try:
+                with distributed.Client(address, timeout="2s") as client:
+                    return len(client.scheduler_info()["workers"]) >= 1
+            except (OSError, TimeoutError):
+                return False
+
+        wait_until(joined, 90, "the dask worker joined the scheduler")
+        (a,) = make_trials(tmp_path, {"a.csv": 0})
+        report = run_batch([a], tmp_path / "out", scheduler=address)
+        assert worker.wait(timeout=30) == 70  # the hook killed it
+        assert [(t.status, t.exit_code) for t in report.trials] == [("failed", 4)]
+        assert "had no worker for 1 s" in report.trials[0].message
+    finally:
+        for proc in (worker, scheduler):
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in (worker, scheduler):
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
