@@ -206,7 +206,8 @@ def test_a_resumed_trial_keeps_its_outcome_and_the_columns_their_order(tmp_path:
         assert {k: v for k, v in after.items() if k.endswith(("_ok", "_flagged"))} == {
             k: v for k, v in before.items() if k.endswith(("_ok", "_flagged"))
         }
-    assert resumed[1]["displacement_flagged"] == "3" and "displacement 3" in resumed[1]["message"]
+    assert resumed[1]["displacement_flagged"] == "3" and "recorded outcome: flagged" in resumed[1]["message"]
+    assert "displacement 3" in resumed[1]["message"] and "recorded outcome: ok" in resumed[0]["message"]
 
 
 @pytest.mark.parametrize(

@@ -106,12 +106,10 @@ def _skipped_row(planned: PlannedTrial, out: Path) -> TrialSummary:
     wall_s = previous.get("wall_s")
     wall_s = float(wall_s) if isinstance(wall_s, (int, float)) and not isinstance(wall_s, bool) else None
     flagged = {stem: c["flagged"] for stem, c in counts.items() if c["flagged"]}
-    if flagged:
-        where = ", ".join(f"{stem} {n}" for stem, n in flagged.items())
-        return TrialSummary(planned.path, planned.folder, "skipped", EXIT_FLAGGED, planned.frames, counts,
-                            f"{planned.message}; flagged frames in its run.json: {where}", wall_s)  # fmt: skip
-    return TrialSummary(planned.path, planned.folder, "skipped", EXIT_OK, planned.frames, counts, planned.message,
-                        wall_s)  # fmt: skip
+    where = ", ".join(f"{stem} {n}" for stem, n in flagged.items())
+    outcome = f"recorded outcome: flagged (flagged frames: {where})" if flagged else "recorded outcome: ok"
+    return TrialSummary(planned.path, planned.folder, "skipped", EXIT_FLAGGED if flagged else EXIT_OK, planned.frames,
+                        counts, f"{planned.message}; {outcome}", wall_s)  # fmt: skip
 
 
 def run_batch(
