@@ -288,6 +288,26 @@ def test_a_worker_with_a_mismatched_kernel_fails_its_trial_not_as_bad_input(tmp_
     assert all("KernelMismatchError: limbmodel's kernel was built against" in t.message for t in report.trials)
 
 
+def test_a_pool_worker_reads_its_trial_and_refuses_bytes_changed_since_the_check(tmp_path: Path, monkeypatch) -> None:
+    """Pool jobs carry the trial's path and SHA-256, not its arrays: a file rewritten after the batch checked it is
+    bad input (the worker's TrialFormatError crosses the pipe as a LimbModelError with its message)."""
+    import limbmodel.batch.runner as runner
+
+    a, b = make_trials(tmp_path, {"a.csv": 0, "b.csv": 300})
+    real_plan = runner.plan_batch
+
+    def plan_then_rewrite_b(*args, **kwargs):
+        planned = real_plan(*args, **kwargs)
+        write_trial(b, rows(N, start=301))
+        return planned
+
+    monkeypatch.setattr(runner, "plan_batch", plan_then_rewrite_b)
+    report = run_batch([a, b], tmp_path / "out", jobs=2)
+    assert [(t.status, t.exit_code) for t in report.trials] == [("ok", 0), ("bad_input", 2)]
+    assert str(b) in report.trials[1].message and "changed after the batch checked it" in report.trials[1].message
+    assert not (tmp_path / "out" / "b").exists()
+
+
 def test_jobs_and_scheduler_are_refused_together_by_the_api(tmp_path: Path) -> None:
     (a,) = make_trials(tmp_path, {"a.csv": 0})
     with pytest.raises(InvalidParameterError, match="exclude each other"):

@@ -204,7 +204,7 @@ def run_batch(
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise OutputError(f"cannot create output directory '{out}': {e.strerror or e}") from e
-    if scheduler is not None:
+    if scheduler is not None and job_list:  # every trial skipped or bad: no need of the cluster
         from limbmodel.batch.dask_backend import run_on_dask
 
         outcomes = run_on_dask(job_list, scheduler, check)

@@ -48,11 +48,11 @@ class TrialJob:
             return self.trial
         import hashlib
 
-        from limbmodel.errors import TrialFormatError
+        from limbmodel.errors import InvalidParameterError, TrialFormatError
         from limbmodel.io.trial import read_trial
 
         if self.path is None:
-            raise ValueError("a TrialJob needs the trial's arrays or its path")
+            raise InvalidParameterError("a TrialJob needs the trial's arrays or its path")
         digest = hashlib.sha256()
         trial = read_trial(self.path, digest=digest)
         if self.sha256 is not None and digest.hexdigest() != self.sha256:
