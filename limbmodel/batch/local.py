@@ -202,7 +202,7 @@ def run_in_pool(jobs: Sequence[TrialJob], n_workers: int, check: Callable[[], No
                 assert job is not None
                 w.job = None
                 try:
-                    outcome: TrialOutcome | BaseException = pickle.loads(w.conn.recv_bytes())
+                    data = w.conn.recv_bytes()
                 except (EOFError, OSError):  # the worker died before it sent the whole outcome
                     workers.remove(w)
                     w.stop(now=True)
@@ -210,7 +210,12 @@ def run_in_pool(jobs: Sequence[TrialJob], n_workers: int, check: Callable[[], No
                     if attempts[job.folder] < POOL_ATTEMPTS:
                         queue.appendleft(job)
                         continue
-                    outcome = WorkerDiedError(f"the worker process died on each of {POOL_ATTEMPTS} attempts")
+                    yield job, WorkerDiedError(f"the worker process died on each of {POOL_ATTEMPTS} attempts")
+                    continue
+                try:
+                    outcome: TrialOutcome | BaseException = pickle.loads(data)
+                except Exception as e:  # noqa: BLE001  (checked in the worker; a failure here is reported, not raised)
+                    outcome = RuntimeError(f"the trial's outcome could not be read back: {type(e).__name__}: {e}")
                 yield job, outcome
         finished = True
     finally:
