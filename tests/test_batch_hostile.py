@@ -206,7 +206,8 @@ def test_a_resumed_trial_keeps_its_outcome_and_the_columns_their_order(tmp_path:
         assert {k: v for k, v in after.items() if k.endswith(("_ok", "_flagged"))} == {
             k: v for k, v in before.items() if k.endswith(("_ok", "_flagged"))
         }
-    assert resumed[1]["displacement_flagged"] == "3" and "displacement 3" in resumed[1]["message"]
+    assert resumed[1]["displacement_flagged"] == "3" and "recorded outcome: flagged" in resumed[1]["message"]
+    assert "displacement 3" in resumed[1]["message"] and "recorded outcome: ok" in resumed[0]["message"]
 
 
 @pytest.mark.parametrize(
@@ -272,6 +273,41 @@ def test_a_kernel_mismatch_refuses_the_whole_batch(tmp_path: Path, capsys, monke
     assert not out.exists() and "bad_input" not in res.err
 
 
+def test_a_worker_with_a_mismatched_kernel_fails_its_trial_not_as_bad_input(tmp_path: Path, monkeypatch) -> None:
+    """A Dask worker's install can differ from the client's: its trials are 'failed' with the message, exit 2."""
+    import limbmodel.batch.local as local
+    from limbmodel.errors import KernelMismatchError
+
+    def mismatched(job, progress=None):
+        raise KernelMismatchError("limbmodel's kernel was built against Pinocchio 9.9.9")
+
+    monkeypatch.setattr(local, "run_job", mismatched)
+    trials = make_trials(tmp_path, {"a.csv": 0, "b.csv": 300})
+    report = run_batch(trials, tmp_path / "out", jobs=1)
+    assert [(t.status, t.exit_code) for t in report.trials] == [("failed", 2), ("failed", 2)]
+    assert all("KernelMismatchError: limbmodel's kernel was built against" in t.message for t in report.trials)
+
+
+def test_a_pool_worker_reads_its_trial_and_refuses_bytes_changed_since_the_check(tmp_path: Path, monkeypatch) -> None:
+    """Pool jobs carry the trial's path and SHA-256, not its arrays: a file rewritten after the batch checked it is
+    bad input (the worker's TrialFormatError crosses the pipe as a LimbModelError with its message)."""
+    import limbmodel.batch.runner as runner
+
+    a, b = make_trials(tmp_path, {"a.csv": 0, "b.csv": 300})
+    real_plan = runner.plan_batch
+
+    def plan_then_rewrite_b(*args, **kwargs):
+        planned = real_plan(*args, **kwargs)
+        write_trial(b, rows(N, start=301))
+        return planned
+
+    monkeypatch.setattr(runner, "plan_batch", plan_then_rewrite_b)
+    report = run_batch([a, b], tmp_path / "out", jobs=2)
+    assert [(t.status, t.exit_code) for t in report.trials] == [("ok", 0), ("bad_input", 2)]
+    assert str(b) in report.trials[1].message and "changed after the batch checked it" in report.trials[1].message
+    assert not (tmp_path / "out" / "b").exists()
+
+
 def test_jobs_and_scheduler_are_refused_together_by_the_api(tmp_path: Path) -> None:
     (a,) = make_trials(tmp_path, {"a.csv": 0})
     with pytest.raises(InvalidParameterError, match="exclude each other"):
@@ -329,6 +365,28 @@ def test_a_bad_scheduler_fails_in_one_line_fast(address: str, needle: str, tmp_p
     assert not (tmp_path / "out").exists()
 
 
+def test_a_peer_that_never_answers_is_not_waited_for(tmp_path: Path) -> None:
+    """A listening socket that never answers (the kernel accepts the connection): a distributed.Client would wait
+    for ever; the batch gives up after CONNECT_TIMEOUT_S, in one line."""
+    pytest.importorskip("distributed", reason="dask.distributed is the optional [dask] extra")
+    from limbmodel.batch.dask_backend import CONNECT_TIMEOUT_S
+
+    (a,) = make_trials(tmp_path, {"a.csv": 0})
+    with socket.socket() as silent:
+        silent.bind(("127.0.0.1", 0))
+        silent.listen(8)
+        address = f"tcp://127.0.0.1:{silent.getsockname()[1]}"
+        t0 = time.monotonic()
+        cmd = [sys.executable, "-m", "limbmodel", "batch", str(a), "--out", str(tmp_path / "out"), "--scheduler",
+               address]  # fmt: skip
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+        elapsed = time.monotonic() - t0
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.count("\n") == 1 and f"no Dask scheduler answers at '{address}'" in p.stderr, p.stderr
+    assert elapsed < CONNECT_TIMEOUT_S + 20, f"took {elapsed:.1f} s"
+    assert not (tmp_path / "out").exists()
+
+
 def test_dask_with_no_worker_fails_the_trials_after_the_grace_period(tmp_path: Path, monkeypatch) -> None:
     distributed = pytest.importorskip("distributed", reason="dask.distributed is the optional [dask] extra")
     import limbmodel.batch.dask_backend as dask_backend
@@ -341,3 +399,55 @@ def test_dask_with_no_worker_fails_the_trials_after_the_grace_period(tmp_path: P
     assert [t.status for t in report.trials] == ["failed", "failed"] and report.exit_code == 4
     assert all("had no worker for 0.5 s" in t.message for t in report.trials), report.trials
     assert [r["status"] for r in read_summary(tmp_path / "out")] == ["failed", "failed"]
+
+
+@pytest.mark.slow
+def test_dask_whose_only_worker_dies_mid_trial_fails_it_instead_of_waiting(tmp_path: Path, monkeypatch) -> None:
+    """A scheduler and one worker without a nanny (nothing restarts it), from the dask command; the worker dies
+    (test hook) on trial a: the batch reports a failed after the grace period, where it used to wait for ever."""
+    import shutil
+
+    distributed = pytest.importorskip("distributed", reason="dask.distributed is the optional [dask] extra")
+    import limbmodel.batch.dask_backend as dask_backend
+
+    dask_cli = shutil.which("dask", path=str(Path(sys.executable).parent)) or shutil.which("dask")
+    if dask_cli is None:
+        pytest.skip("the dask command is not installed")
+    monkeypatch.setattr(dask_backend, "NO_WORKERS_GRACE_S", 1.0)
+    monkeypatch.setattr(dask_backend, "_WORKER_CHECK_S", 0.1)
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    env = {k: v for k, v in os.environ.items() if k != TEST_EXIT_HOOK}
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    scheduler = subprocess.Popen([dask_cli, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                                 env=env, **quiet)  # fmt: skip
+    worker = subprocess.Popen(
+        [dask_cli, "worker", address, "--host", "127.0.0.1", "--no-nanny", "--nthreads", "1", "--no-dashboard"],
+        env={**env, TEST_EXIT_HOOK: "a"}, **quiet,
+    )  # fmt: skip
+    try:
+
+        def joined() -> bool:
+            assert scheduler.poll() is None and worker.poll() is None, "dask scheduler or worker exited"
+            try:
+                with distributed.Client(address, timeout="2s") as client:
+                    return len(client.scheduler_info()["workers"]) >= 1
+            except (OSError, TimeoutError):
+                return False
+
+        wait_until(joined, 90, "the dask worker joined the scheduler")
+        (a,) = make_trials(tmp_path, {"a.csv": 0})
+        report = run_batch([a], tmp_path / "out", scheduler=address)
+        assert worker.wait(timeout=30) == 70  # the hook killed it
+        assert [(t.status, t.exit_code) for t in report.trials] == [("failed", 4)]
+        assert "had no worker for 1 s" in report.trials[0].message
+    finally:
+        for proc in (worker, scheduler):
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in (worker, scheduler):
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()

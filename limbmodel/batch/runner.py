@@ -108,15 +108,18 @@ def _refusal(refused: Sequence[PlannedTrial], total: int, resume: bool) -> Resul
 def _skipped_row(planned: PlannedTrial, out: Path) -> TrialSummary:
     """A trial skipped by --resume, with its real outcome read from its run.json: status, exit code, counts."""
     previous = run_record.read_run_record(out / planned.folder) or {}
-    counts = previous.get("results", {})
-    flagged = {stem: c.get("flagged", 0) for stem, c in counts.items() if c.get("flagged", 0)}
-    if flagged:
-        where = ", ".join(f"{stem} {n}" for stem, n in flagged.items())
-        return TrialSummary(planned.path, planned.folder, "skipped", EXIT_FLAGGED, planned.frames, counts,
-                            f"{planned.message}; flagged frames in its run.json: {where}",
-                            previous.get("wall_s"))  # fmt: skip
-    return TrialSummary(planned.path, planned.folder, "skipped", EXIT_OK, planned.frames, counts, planned.message,
-                        previous.get("wall_s"))  # fmt: skip
+    results = previous.get("results")
+    counts = {
+        str(stem): c for stem, c in (results.items() if isinstance(results, dict) else ())
+        if isinstance(c, dict) and isinstance(c.get("ok"), int) and isinstance(c.get("flagged"), int)
+    }  # fmt: skip
+    wall_s = previous.get("wall_s")
+    wall_s = float(wall_s) if isinstance(wall_s, (int, float)) and not isinstance(wall_s, bool) else None
+    flagged = {stem: c["flagged"] for stem, c in counts.items() if c["flagged"]}
+    where = ", ".join(f"{stem} {n}" for stem, n in flagged.items())
+    outcome = f"recorded outcome: flagged (flagged frames: {where})" if flagged else "recorded outcome: ok"
+    return TrialSummary(planned.path, planned.folder, "skipped", EXIT_FLAGGED if flagged else EXIT_OK, planned.frames,
+                        counts, f"{planned.message}; {outcome}", wall_s)  # fmt: skip
 
 
 def _holding_root_lock(run: Callable[..., BatchReport]) -> Callable[..., BatchReport]:
@@ -254,7 +257,7 @@ def run_batch(
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise OutputError(f"cannot create output directory '{out}': {e.strerror or e}") from e
-    if scheduler is not None:
+    if scheduler is not None and job_list:  # every trial skipped or bad: no need of the cluster
         from limbmodel.batch.dask_backend import run_on_dask
 
         outcomes = run_on_dask(job_list, scheduler, check)
