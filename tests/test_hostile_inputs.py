@@ -4,6 +4,7 @@ per-frame status, or read correctly: never a silent wrong result, never a traceb
 
 from __future__ import annotations
 
+import dataclasses
 import html.parser
 from pathlib import Path
 
@@ -14,6 +15,7 @@ import limbmodel
 from limbmodel import cli
 from limbmodel.errors import TrialFormatError
 from limbmodel.io.trial import read_trial
+from limbmodel.model.subject import subject_parameters
 
 DEMO_LINES = limbmodel.demo_trial_path().read_text(encoding="utf-8").splitlines()
 
@@ -345,3 +347,57 @@ def test_cli_trial_at_theta11_plus_720_deg_exits_0(tmp_path, capsys):
     written = [float(r.split(",")[header.index("theta11_deg")]) for r in rows[1:]]
     np.testing.assert_allclose(written, given, rtol=0, atol=1e-6)
     assert min(given) > 600
+
+
+# --- a motion solved on another limb -------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def other_limb_case(slice_inputs):
+    """The slice's motion solved on a subject with longer bones (its loops on the paper's limb open by cm)."""
+    t_s, inputs, paper_motion = slice_inputs
+    params = subject_parameters({"upper_arm_scale": 1.08, "forearm_scale": 0.95})
+    other = limbmodel.solve_displacement(limbmodel.load(params=params), inputs, t_s)
+    assert other.ok.all()
+    trial = read_trial(limbmodel.demo_trial_path())
+    return paper_motion, other, trial.Fd_N[: len(t_s)], trial.Td7_Nm[: len(t_s)]
+
+
+@pytest.mark.parametrize("analysis", ["three_actuator", "multi_actuator"])
+def test_motion_solved_on_another_limb_is_refused(other_limb_case, analysis):
+    from limbmodel.physics.closure import closure_residual
+
+    _, other, fd, td = other_limb_case
+    limb = limbmodel.load()
+    assert np.abs(closure_residual(limb, other.q[0])).max() > 0.01  # its loops are open by more than 1 cm
+    with pytest.raises(limbmodel.InvalidParameterError, match="does not close this limb's loops") as info:
+        getattr(limbmodel, analysis)(limb, other, fd, td)
+    assert "another limb" in str(info.value) and "120 of its 120 solved frames" in str(info.value)
+    assert isinstance(info.value, limbmodel.LimbModelError)
+
+
+@pytest.mark.parametrize("analysis", ["three_actuator", "multi_actuator"])
+def test_frames_that_do_not_close_get_a_failed_status(other_limb_case, analysis):
+    """Three frames of another limb's motion in this limb's motion: those frames fail, the others are unchanged."""
+    paper, other, fd, td = other_limb_case
+    limb = limbmodel.load()
+    q = paper.q.copy()
+    q[[10, 50, 51]] = other.q[[10, 50, 51]]
+    mixed = dataclasses.replace(paper, q=q)
+    result = getattr(limbmodel, analysis)(limb, mixed, fd, td)
+    reference = getattr(limbmodel, analysis)(limb, paper, fd, td)
+    assert sorted(np.flatnonzero(result.status != "ok")) == [10, 50, 51]
+    assert set(result.status[[10, 50, 51]]) == {"no_convergence"}
+    assert np.isnan(result.wrenches.force_N["32"][[10, 50, 51]]).all()
+    keep = result.status == "ok"
+    np.testing.assert_array_equal(result.wrenches.force_N["32"][keep], reference.wrenches.force_N["32"][keep])
+
+
+def test_motion_solved_to_a_looser_tolerance_is_accepted(slice_inputs):
+    t_s, inputs, _ = slice_inputs
+    limb = limbmodel.load()
+    settings = limbmodel.SolverSettings(tolerance=1e-6)
+    loose = limbmodel.solve_displacement(limb, inputs[:20], t_s[:20], settings=settings)
+    trial = read_trial(limbmodel.demo_trial_path())
+    result = limbmodel.three_actuator(limb, loose, trial.Fd_N[:20], trial.Td7_Nm[:20])
+    assert (result.status == loose.status).all()

@@ -32,7 +32,7 @@ from limbmodel.io.trial import Trial, read_trial
 from limbmodel.model.limb import LimbModel, load
 from limbmodel.names import COORDINATES, DEFAULT_ACTUATORS, DEFAULT_SINGULAR_COND, THREE_ACTUATOR_JOINTS, TRANSLATIONS
 from limbmodel.physics.closure import ClosureEvaluator, closure_jacobian, closure_residual
-from limbmodel.physics.kinematics import DisplacementSolver, SolverSettings
+from limbmodel.physics.kinematics import DisplacementSolver, SolverSettings, solve_displacement
 from limbmodel.physics.statics import WORKING_PRECISION_COND, ThreeActuatorSolver, three_actuator
 from limbmodel.pipeline import analyze
 from limbmodel.status import Status
@@ -579,7 +579,8 @@ def test_three_actuator_does_not_change_the_callers_model(demo_motion, demo_tria
     fresh = load()
     before = _model_state(fresh)
     rows = [0, 400]
-    moved = dataclasses.replace(ph.sub_motion(demo_motion, rows), r1z_m=0.003)
+    moved = solve_displacement(load().at_r1z(0.003), demo_trial.inputs[rows])  # a motion at another r1z
+    assert moved.ok.all()
     three_actuator(fresh, moved, demo_trial.Fd_N[rows], demo_trial.Td7_Nm[rows])
     _assert_same_state(fresh, before)
 

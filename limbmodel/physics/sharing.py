@@ -44,7 +44,14 @@ from limbmodel.names import MULTI_ACTUATOR_JOINTS, PAPER_S1_M
 from limbmodel.names import QP_VARIABLES as VARIABLES
 from limbmodel.physics.kinematics import Motion
 from limbmodel.physics.results import JointWrenches, MultiActuatorResult
-from limbmodel.physics.statics import ForceAnalysisRun, OpenTree, Statics, as_one_frame, frame_chunks
+from limbmodel.physics.statics import (
+    ForceAnalysisRun,
+    OpenTree,
+    Statics,
+    as_one_frame,
+    check_motion_closes,
+    frame_chunks,
+)
 from limbmodel.status import Status
 
 N_VARIABLES = len(VARIABLES)  # 24
@@ -521,8 +528,11 @@ def multi_actuator(
     e.g. ``{'T32x_Nm': (-5.0, 5.0)}`` for a physiological torque limit. ``velocities`` and
     ``accelerations`` (N, nv; Pinocchio order) add the bones' inertial wrenches (None: static).
     ``solver`` sets ProxSuite's tolerance and caps (default :class:`LoadSharingSolver`).
-    Frames the displacement analysis did not solve keep their status.
+    Frames the displacement analysis did not solve keep their status. The motion must close this limb's
+    loops (:func:`~limbmodel.physics.statics.check_motion_closes`): frames that do not get 'no_convergence',
+    and a motion solved on another limb is refused.
     """
+    motion = check_motion_closes(limb, motion)
     run = MultiActuatorRun(limb, motion, Fd_N, Td7_Nm, weights, load_scale, bounds, velocities, accelerations, solver)
     for rows, chunk_progress in frame_chunks(len(motion), progress):  # in chunks: memory bounded on long trials
         run.add(rows, run.cut_tree(rows, chunk_progress, with_jacobian=False))

@@ -12,6 +12,7 @@ inertial wrench and the same equations are Newton–Euler's (docs/conventions.md
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -23,7 +24,7 @@ from limbmodel.model.kernel import kernel_module
 from limbmodel.model.limb import LimbModel
 from limbmodel.names import DEFAULT_ACTUATORS, THREE_ACTUATOR_JOINTS, TRANSLATIONS
 from limbmodel.names import DEFAULT_SINGULAR_COND as DEFAULT_SINGULAR_COND
-from limbmodel.physics.kinematics import Motion, validate_coordinate_set
+from limbmodel.physics.kinematics import Motion, SolverSettings, validate_coordinate_set
 from limbmodel.physics.results import JointWrenches, ThreeActuatorResult
 from limbmodel.status import Status
 
@@ -463,8 +464,11 @@ def three_actuator(
     conditions' zero, e.g. viscous damping −b q̇ (:func:`limbmodel.physics.damping.damping_torque`);
     on the actuated coordinates it is ignored, so ``efforts`` are the joints' total generalized
     forces there (a damped actuator's own share is effort + b q̇). Singular frames get status
-    'singular' and NaN wrenches; frames whose numbers are not finite, 'non_finite'.
+    'singular' and NaN wrenches; frames whose numbers are not finite, 'non_finite'. The motion must close
+    this limb's loops (:func:`check_motion_closes`): frames that do not get 'no_convergence', and a motion
+    solved on another limb is refused.
     """
+    motion = check_motion_closes(limb, motion)
     run = ThreeActuatorRun(
         limb, motion, Fd_N, Td7_Nm, actuators, load_scale, singular_cond, velocities, accelerations, generalized_forces
     )
@@ -491,6 +495,50 @@ def frame_chunks(n: int, progress: Callable[[int, int], None] | None = None):
     for start in range(0, n, FRAMES_PER_CHUNK):
         call = None if progress is None else (lambda done, total, start=start: progress(start + done, n))
         yield slice(start, min(n, start + FRAMES_PER_CHUNK)), call
+
+
+OPEN_MOTION_SHARE = 0.5
+"""A motion whose loops are open (:func:`check_motion_closes`) on more than this share of its solved frames is
+refused: it was solved on another limb."""
+
+
+def check_motion_closes(limb: LimbModel, motion: Motion) -> Motion:
+    """``motion`` as the force analyses may take it on ``limb``: its solved frames must close this limb's loops.
+
+    Each 'ok' frame's closure residual is evaluated on ``limb`` at the motion's r1z. A frame is open when the
+    residual (max-abs, m / rad; lengths divided by the limb length L of :func:`characteristic_length_m` when it
+    exceeds 1, so that a limb given in mm is held to the same tolerance) exceeds both the displacement's
+    tolerance (:class:`SolverSettings`, 1e-10) and twice the residual the motion itself records (a motion
+    solved to a looser tolerance passes). Open frames
+    get the status 'no_convergence' (their loops are not closed to the tolerance), so the analyses give them
+    NaN. If more than :data:`OPEN_MOTION_SHARE` of the solved frames are open, the motion was solved on
+    another geometry (other bone vectors, another subject, another r1z) and an InvalidParameterError says so.
+    Costs one kernel evaluation per solved frame.
+    """
+    nq = limb.model.nq
+    q = np.asarray(motion.q, dtype=float)
+    if q.ndim != 2 or q.shape[1] != nq:
+        raise InvalidParameterError(f"motion.q must be (N, nq) = (N, {nq}) for this limb, got shape {q.shape}")
+    solved = np.flatnonzero(np.asarray(motion.status) == Status.OK)
+    if solved.size == 0:
+        return motion
+    kernel = limb.at_r1z(motion.r1z_m).kernel
+    per_length = np.tile(np.repeat([1.0 / max(1.0, characteristic_length_m(limb)), 1.0], 3), 2)
+    residual = np.array([np.abs(kernel.closure_residual(q[i]) * per_length).max() for i in solved])
+    recorded = np.nan_to_num(np.asarray(motion.closure_residual, dtype=float)[solved], nan=0.0)
+    open_ = ~(residual <= np.maximum(SolverSettings().tolerance, 2.0 * recorded))  # NaN q is open too
+    if not open_.any():
+        return motion
+    if open_.sum() > OPEN_MOTION_SHARE * solved.size:
+        raise InvalidParameterError(
+            f"the motion does not close this limb's loops: closure residual up to {np.nanmax(residual):.3g} "
+            f"(m / rad) on {int(open_.sum())} of its {solved.size} solved frames, where it was solved to "
+            f"{np.nanmax(recorded):.1e}; it was solved on another limb (other bone vectors or subject, or r1z "
+            f"{motion.r1z_m * 1e3:g} mm); solve the displacement on this limb"
+        )
+    status = np.array(motion.status, dtype=object)
+    status[solved[open_]] = Status.NO_CONVERGENCE
+    return dataclasses.replace(motion, status=status.astype(str))
 
 
 def check_rates(rates: np.ndarray | None, n: int, nv: int, name: str) -> np.ndarray | None:
