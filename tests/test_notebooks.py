@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import nbformat
@@ -41,3 +42,20 @@ def test_notebook_runs(path: Path, tmp_path: Path):
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"]
     assert not errors, f"{path.name}: {errors[0].ename}: {errors[0].evalue}"
     assert all(c.execution_count is not None for c in nb.cells if c.cell_type == "code"), "a cell did not run"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [], f"{path.name} wrote into its working directory"
+    if path.name.startswith("05_"):  # its text describes the static-vs-dynamic figure: the cell must show it
+        cell = next(c for c in nb.cells if c.cell_type == "code" and "plot_static_vs_dynamic" in c.source)
+        assert any("image/png" in o.get("data", {}) for o in cell.outputs), "the comparison figure is not shown"
+
+
+REPO = NOTEBOOK_DIR.parent
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebook_cites_only_shipped_files(path: Path):
+    """Every file a notebook names (limbmodel/..., docs/..., urdf/...) exists; no section of an unshipped spec."""
+    nb = nbformat.read(path, as_version=4)
+    text = "\n".join(c.source for c in nb.cells)
+    for cited in re.findall(r"\b((?:limbmodel|docs|urdf)/[\w/.-]*\w)", text):
+        assert (REPO / cited).exists(), f"{path.name} cites {cited}, which is not in the repository"
+    assert "spec §" not in text and "spec (§" not in text, f"{path.name} cites a section of the unshipped spec"
