@@ -130,6 +130,30 @@ def test_line_break_inside_a_quoted_field_is_refused(tmp_path):
     assert (info.value.row, info.value.column) == (4, "note")
 
 
+def test_crlf_line_ends_are_read(tmp_path):
+    path = tmp_path / "crlf.csv"
+    path.write_bytes(("\r\n".join(DEMO_LINES[:11]) + "\r\n").encode())
+    assert len(read_trial(path)) == 10
+
+
+def test_carriage_return_line_ends_are_named(tmp_path):
+    path = tmp_path / "mac.csv"
+    path.write_bytes(("\r".join(DEMO_LINES[:11]) + "\r").encode())
+    with pytest.raises(TrialFormatError, match="carriage return alone .* LF or CRLF") as info:
+        read_trial(path)
+    assert info.value.row == 1 and "universal-newline" not in str(info.value)
+
+
+def test_carriage_return_inside_a_line_is_named(tmp_path):
+    lines = list(DEMO_LINES[:11])
+    lines[3] = lines[3].replace(",", ",\r", 1)
+    path = tmp_path / "cr.csv"
+    path.write_bytes(("\n".join(lines) + "\n").encode())
+    with pytest.raises(TrialFormatError, match="carriage return \\(CR\\) inside the line") as info:
+        read_trial(path)
+    assert info.value.row == 4
+
+
 # --- report.md escapes the trial name --------------------------------------------------------------
 
 

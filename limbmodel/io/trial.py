@@ -386,6 +386,10 @@ def _records(path: Path, lines: Iterable[str]) -> Iterator[tuple[int, list[str]]
                 path, "malformed CSV: text after the closing quote of a quoted field (a quoted value must be "
                 "followed by ',' or the end of the line)", row=number,
             ) from None  # fmt: skip
+        if "new-line character" in str(e):
+            what = ("lines that end in a carriage return alone (old Mac line ends): save the file with LF or CRLF "
+                    "line ends") if text.rstrip("\r\n").count("\r") > 1 else "a carriage return (CR) inside the line"
+            raise TrialFormatError(path, f"malformed CSV: {what}", row=number) from None
         raise TrialFormatError(path, f"malformed CSV: {e}", row=number) from None
 
 
