@@ -425,3 +425,22 @@ def test_motion_solved_to_a_looser_tolerance_is_accepted(slice_inputs):
     trial = read_trial(limbmodel.demo_trial_path())
     result = limbmodel.three_actuator(limb, loose, trial.Fd_N[:20], trial.Td7_Nm[:20])
     assert (result.status == loose.status).all()
+
+
+def test_closure_is_rechecked_only_for_a_motion_not_known_to_close(slice_inputs, other_limb_case):
+    """solve_displacement's motions carry a digest of geometry and q: unchanged, they skip the check; a q
+    changed in place, or another limb, is checked frame by frame."""
+    from limbmodel.physics.statics import check_motion_closes
+
+    t_s, inputs, _ = slice_inputs
+    limb = limbmodel.load()
+    motion = limbmodel.solve_displacement(limb, inputs[:10], t_s[:10])
+    assert motion.closure_digest is not None
+    assert check_motion_closes(limb, motion) is motion
+    motion.q[3, limb.index("theta4")] += 1e-3  # edited in place: the digest no longer matches
+    checked = check_motion_closes(limb, motion)
+    assert list(np.flatnonzero(checked.status != "ok")) == [3] and checked.status[3] == "no_convergence"
+    paper, other, _, _ = other_limb_case
+    assert other.closure_digest != paper.closure_digest
+    with pytest.raises(limbmodel.InvalidParameterError):
+        check_motion_closes(limb, other)

@@ -8,6 +8,8 @@ the size of a change is the largest of its unit-free components (the max-norm).
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -17,6 +19,7 @@ import numpy as np
 from limbmodel.errors import InvalidParameterError, UnknownCoordinateError
 from limbmodel.model.kernel import kernel_module
 from limbmodel.model.limb import NATURAL_POSTURE, LimbModel
+from limbmodel.model.params import LimbParameters
 from limbmodel.names import COORDINATES, INPUTS, TRANSLATIONS
 from limbmodel.physics.results import FrameSeries
 from limbmodel.status import status_counts
@@ -245,6 +248,9 @@ class Motion(FrameSeries):
     r1z_m: float
     _index: dict = field(repr=False, default_factory=dict)
     closure_cond: np.ndarray | None = None
+    closure_digest: str | None = field(default=None, repr=False)
+    """:func:`closure_digest` of the limb it was solved on and of ``q`` (None: not known). The force analyses
+    re-check the closure of a motion only when it does not match (``statics.check_motion_closes``)."""
 
     def __post_init__(self):
         if self.closure_cond is None:
@@ -288,6 +294,17 @@ def natural_home(limb: LimbModel, near_theta11_rad: float | None = None) -> tupl
     values = np.array([j_e[0], j_e[1], theta11])
     q[limb.indices(INPUTS)] = values
     return q, values
+
+
+def closure_digest(params: LimbParameters, r1z_m: float, q: np.ndarray) -> str:
+    """SHA-256 (hex) of what the loop closure of postures ``q`` depends on: the bone vectors, r1z (m) and q."""
+    h = hashlib.sha256()
+    for f in dataclasses.fields(params):
+        if f.name[:1] == "r" and f.name[1:2].isdigit():
+            h.update(np.ascontiguousarray(getattr(params, f.name), dtype=float).tobytes())
+    h.update(np.float64(r1z_m).tobytes())
+    h.update(np.ascontiguousarray(q, dtype=float).tobytes())
+    return h.hexdigest()
 
 
 HOME_TURN_FRAMES = 5
@@ -349,4 +366,5 @@ def solve_displacement(
         r1z_m=limb.r1z_m,
         _index={name: limb.index(name) for name in COORDINATES},
         closure_cond=cond,
+        closure_digest=closure_digest(limb.params, limb.r1z_m, q_out),
     )

@@ -24,7 +24,7 @@ from limbmodel.model.kernel import kernel_module
 from limbmodel.model.limb import LimbModel
 from limbmodel.names import DEFAULT_ACTUATORS, THREE_ACTUATOR_JOINTS, TRANSLATIONS
 from limbmodel.names import DEFAULT_SINGULAR_COND as DEFAULT_SINGULAR_COND
-from limbmodel.physics.kinematics import Motion, SolverSettings, validate_coordinate_set
+from limbmodel.physics.kinematics import Motion, SolverSettings, closure_digest, validate_coordinate_set
 from limbmodel.physics.results import JointWrenches, ThreeActuatorResult
 from limbmodel.status import Status
 
@@ -513,15 +513,16 @@ def check_motion_closes(limb: LimbModel, motion: Motion) -> Motion:
     get the status 'no_convergence' (their loops are not closed to the tolerance), so the analyses give them
     NaN. If more than :data:`OPEN_MOTION_SHARE` of the solved frames are open, the motion was solved on
     another geometry (other bone vectors, another subject, another r1z) and an InvalidParameterError says so.
-    Costs one kernel evaluation per solved frame.
+    Costs one kernel evaluation per solved frame, unless the motion's :attr:`~Motion.closure_digest` shows it
+    was solved on this geometry and its q is unchanged.
     """
     nq = limb.model.nq
     q = np.asarray(motion.q, dtype=float)
     if q.ndim != 2 or q.shape[1] != nq:
         raise InvalidParameterError(f"motion.q must be (N, nq) = (N, {nq}) for this limb, got shape {q.shape}")
     solved = np.flatnonzero(np.asarray(motion.status) == Status.OK)
-    if solved.size == 0:
-        return motion
+    if solved.size == 0 or motion.closure_digest == closure_digest(limb.params, motion.r1z_m, q):
+        return motion  # solved by solve_displacement on this geometry, q untouched: its residuals hold
     kernel = limb.at_r1z(motion.r1z_m).kernel
     per_length = np.tile(np.repeat([1.0 / max(1.0, characteristic_length_m(limb)), 1.0], 3), 2)
     residual = np.array([np.abs(kernel.closure_residual(q[i]) * per_length).max() for i in solved])
