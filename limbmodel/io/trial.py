@@ -387,8 +387,9 @@ def _records(path: Path, lines: Iterable[str]) -> Iterator[tuple[int, list[str]]
                 "followed by ',' or the end of the line)", row=number,
             ) from None  # fmt: skip
         if "new-line character" in str(e):
-            what = ("lines that end in a carriage return alone (old Mac line ends): save the file with LF or CRLF "
-                    "line ends") if text.rstrip("\r\n").count("\r") > 1 else "a carriage return (CR) inside the line"
+            what = "a carriage return (CR) inside the line"
+            if text.rstrip("\r\n").count("\r") > 1:
+                what = "lines that end in a carriage return alone (old Mac line ends): save it with LF or CRLF ends"
             raise TrialFormatError(path, f"malformed CSV: {what}", row=number) from None
         raise TrialFormatError(path, f"malformed CSV: {e}", row=number) from None
 
