@@ -384,6 +384,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
     po.add_argument("--overwrite", action="store_true", help="replace model.osim / motion.mot already in DIR")
     po.add_argument("--quiet", action="store_true", help="print nothing but errors")
     po.add_argument("--subject", type=Path, default=None, help=SUBJECT_HELP)
+    po.add_argument("--debug", action="store_true", help="on an internal error, print the full traceback")
     pv.add_argument("--debug", action="store_true", help="on an internal error, print the full traceback")
     _add_batch_parser(sub, pa)
     return parser

@@ -348,3 +348,9 @@ def test_cli_export_bad_subject_exits_2_and_writes_nothing(tmp_path, capsys):
     assert cli.main(["export-opensim", "--subject", str(subject), "--out", str(out)]) == cli.EXIT_BAD_INPUT
     assert "key 'mass_kg'" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_cli_export_help_lists_subject_and_debug(capsys):
+    assert cli.main(["export-opensim", "--help"]) == cli.EXIT_OK
+    out = capsys.readouterr().out
+    assert "--subject" in out and "--debug" in out
