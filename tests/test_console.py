@@ -207,6 +207,24 @@ def test_absurd_load_under_quiet_prints_no_warning(tmp_path, capsys):
     assert code in (cli.EXIT_OK, cli.EXIT_FRAMES_FAILED)
 
 
+@pytest.mark.slow
+def test_batch_workers_inherit_quiet(tmp_path, capfd):
+    """A local pool's forked workers run under the --quiet filter too: no warning from the absurd trials (capfd:
+    the workers write to file descriptor 2)."""
+    trials = []
+    for name in ("a.csv", "b.csv"):
+        lines = _trial_file(tmp_path, rows=12, name=name).read_text().splitlines()
+        fields = lines[5].split(",")
+        fields[COLUMNS.index("Fdx_N")] = "1e200"
+        lines[5] = ",".join(fields)
+        (tmp_path / name).write_text("\n".join(lines) + "\n")
+        trials.append(str(tmp_path / name))
+    code = cli.main(["batch", *trials, "--out", str(tmp_path / "o"), "--report", "--quiet", "--jobs", "2"])
+    err = capfd.readouterr().err
+    assert "warning" not in err.lower() and "Traceback" not in err
+    assert code in (cli.EXIT_OK, cli.EXIT_FRAMES_FAILED)
+
+
 # --- to_dataframe ------------------------------------------------------------------------------
 
 
