@@ -478,6 +478,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
     po.add_argument("--subject", type=Path, default=None, help=SUBJECT_HELP)
     po.add_argument("--muscles", nargs="?", const="default", default=None, metavar="FILE",
                     help="add a muscle set TOML (default: the shipped set) as PathActuators")  # fmt: skip
+    po.add_argument("--debug", action="store_true", help="on an internal error, print the full traceback")
     pv.add_argument("--debug", action="store_true", help="on an internal error, print the full traceback")
     _add_batch_parser(sub, pa)
     return parser

@@ -45,7 +45,14 @@ from limbmodel.names import MULTI_ACTUATOR_JOINTS, PAPER_S1_M
 from limbmodel.names import QP_VARIABLES as VARIABLES
 from limbmodel.physics.kinematics import Motion
 from limbmodel.physics.results import JointWrenches, MultiActuatorResult, flag_non_finite
-from limbmodel.physics.statics import ForceAnalysisRun, OpenTree, Statics, as_one_frame, frame_chunks
+from limbmodel.physics.statics import (
+    ForceAnalysisRun,
+    OpenTree,
+    Statics,
+    as_one_frame,
+    check_motion_closes,
+    frame_chunks,
+)
 from limbmodel.status import Status
 
 N_VARIABLES = len(VARIABLES)  # 24
@@ -698,6 +705,9 @@ def multi_actuator(
     """Multi-actuator (load-sharing) analysis of a solved motion.
 
     Frames the displacement analysis did not solve keep their status.
+    The motion must close this limb's loops
+    ([`check_motion_closes`][limbmodel.physics.statics.check_motion_closes]): frames that do not get
+    ``no_convergence``, and a motion solved on another limb is refused.
 
     Parameters
     ----------
@@ -729,6 +739,7 @@ def multi_actuator(
         Joint wrenches F12 … T43 (frame 0, N and N·m), the objective, the QP's residuals and iterations, and each
         frame's status.
     """
+    motion = check_motion_closes(limb, motion)
     run = MultiActuatorRun(limb, motion, Fd_N, Td7_Nm, weights, load_scale, bounds, velocities, accelerations, solver)
     for rows, chunk_progress in frame_chunks(len(motion), progress):  # in chunks: memory bounded on long trials
         run.add(rows, run.cut_tree(rows, chunk_progress, with_jacobian=False))
