@@ -299,7 +299,7 @@ def write_results(
         from limbmodel.report.plots import has_dynamics_comparison
 
         comparison = has_dynamics_comparison(result)
-        muscles = bool(result.muscles)
+        muscles = bool(getattr(result, "muscles", None))
         names += planned_report_files(list(result.three), with_report=report, dynamics=comparison, muscles=muscles)
     with files.ResultSet(out_dir, names, overwrite) as result_set:
         files.write_results(result, result_set.stage)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -341,3 +342,50 @@ def test_dynamic_analysis_is_ok_and_differs_from_static(limb, demo_trial, short)
     ok = dyn.status == "ok"
     assert ok.sum() >= 110
     assert np.nanmax(np.abs(dyn.forces_N[ok] - short[2].forces_N[ok])) > 1e-6  # inertia changes the forces
+
+
+SOURCE_ARMS = Path(__file__).parent / "data" / "source_elbow_moment_arms.csv"
+SOURCE_TOLERANCE_MM = 6.0
+"""|ours − source| bound on the elbow-flexion moment arms over 45–105° of flexion. Justified by what moves them:
+the registration scales the forearm by 1.10–1.11 (+2.5 mm on a 25 mm arm) and turns the elbow axis by a few
+degrees; the source's moving path points (biceps) are dropped; its wrapping (triceps over the olecranon) is
+absent here. Measured: at most 3.6 mm (biceps), 4.2 mm (pronator teres), 5.4 mm (triceps, at 105°), 1.4 mm (BRA),
+0.6 mm (BRD)."""
+
+
+def _closed_loop_flexion_arms(limb, geometry, flexion_deg: float) -> np.ndarray:
+    """Flexion moment arms −dL/dφ (m; flexors positive) along the radioulnar loop's motion about the elbow axis,
+    φ = −θ7 (θ7 turns about X13 = −e, medial), humerus and θ9 fixed at the natural posture, wrist free: the
+    loop's other coordinates follow by the loop-2 closure (Newton)."""
+    from limbmodel.model.limb import NATURAL_POSTURE
+    from limbmodel.physics.closure import closure_jacobian, closure_residual
+
+    free = limb.indices(["theta4", "theta5", "theta6", "theta8", "hD", "theta10"])
+    i7 = limb.index("theta7")
+    q = limb.natural_posture(0.0, 0.0, NATURAL_POSTURE["theta11"])
+    q[i7] = -np.deg2rad(flexion_deg)
+    for _ in range(50):
+        r = closure_residual(limb, q)[6:]
+        if np.abs(r).max() < 1e-13:
+            break
+        q[free] -= np.linalg.lstsq(closure_jacobian(limb, q)[6:][:, free], r, rcond=None)[0]
+    assert np.abs(closure_residual(limb, q)[6:]).max() < 1e-12
+    J = closure_jacobian(limb, q)[6:]
+    follow = np.linalg.solve(J[:, free], -J[:, i7])  # dq_free/dθ7 on the loop
+    R = geometry.evaluate(q[None]).moment_arms[0]
+    return -(R[:, i7] + R[:, free] @ follow)  # R·(dq/dθ7) = −dL/dθ7 = dL/dφ
+
+
+def test_elbow_moment_arms_match_the_source_model(limb, muscles):
+    lines = [line for line in SOURCE_ARMS.read_text().splitlines() if not line.startswith("#")]
+    source = np.genfromtxt(lines, delimiter=",", names=True)
+    geometry = MuscleGeometry(limb, muscles)
+    worst = {}
+    for row in source:
+        if not 45 <= row["flexion_deg"] <= 105:
+            continue
+        ours = _closed_loop_flexion_arms(limb, geometry, float(row["flexion_deg"]))
+        for name in ("BIClong", "BICshort", "BRA", "BRD", "TRIlong", "TRIlat", "TRImed", "PT"):
+            diff = abs(ours[muscles.names.index(name)] * 1e3 - row[f"{name}_mm"])
+            worst[name] = max(worst.get(name, 0.0), diff)
+    assert max(worst.values()) < SOURCE_TOLERANCE_MM, worst

@@ -168,8 +168,9 @@ class _TrialWriter:
             from limbmodel.report.plots import has_dynamics_comparison
 
             comparison = has_dynamics_comparison(result)
+            muscles = bool(getattr(result, "muscles", None))
             names += planned_report_files(
-                list(result.three), with_report=self.report, dynamics=comparison, muscles=bool(result.muscles)
+                list(result.three), with_report=self.report, dynamics=comparison, muscles=muscles
             )
         before_each = lambda name: self.check()  # noqa: E731
         with files.ResultSet(self.out / planned.folder, [*names, run_record.RUN_RECORD], self.overwrite) as rs:

@@ -85,12 +85,13 @@ def _outputs(result: TrialAnalysis) -> dict[str, tuple[Callable[[Path, Any], Non
         items += [(write_velocities, rates), (write_accelerations, rates)]
     items += [(write_three_actuator, r) for r in result.three.values()]
     items += [(write_multi_actuator, r) for r in result.multi.values()]
-    if result.muscles:
+    muscles = getattr(result, "muscles", None)  # (a result from an older worker has none)
+    if muscles:
         from limbmodel.muscles.results import write_contact_forces, write_muscles
 
-        items += [(w, r) for r in result.muscles.values() for w in (write_muscles, write_contact_forces)]
+        items += [(w, r) for r in muscles.values() for w in (write_muscles, write_contact_forces)]
     # analyze() runs every force analysis at the same load scales, in the order planned_files names them.
-    names = planned_files(list(result.three), dynamics=rates is not None, muscles=bool(result.muscles))
+    names = planned_files(list(result.three), dynamics=rates is not None, muscles=bool(muscles))
     return dict(zip(names, items, strict=True))
 
 

@@ -6,8 +6,8 @@ A muscle set file is TOML (docs/muscles.md, "Muscle set file")::
     name = "BRA"                      # letters, digits and '_', unique
     max_isometric_force_N = 1177.37
     points = [                        # two or more, in path order; straight segments between them
-      { bone = "humerus", position_mm = [-4.0, 6.93, -173.03] },
-      { bone = "ulna", position_mm = [0.72, -3.41, -24.05] },
+      { bone = "humerus", position_mm = [11.372, 18.202, -179.276] },
+      { bone = "ulna", position_mm = [2.413, 3.751, -26.148] },
     ]
 
 ``bone`` is one of ``ground``, ``humerus``, ``radius``, ``ulna``; ``position_mm`` is the point in that
