@@ -37,6 +37,28 @@ def frames(demo_motion):
     return sub_motion(demo_motion, slice(0, None, 37))
 
 
+def test_a_subjects_muscles_agree_with_opensim(osim, tmp_path, demo_trial):
+    """A subject's limb: the exported muscles are carried onto its bones as the analysis carries them."""
+    from limbmodel.model.limb import load
+    from limbmodel.model.subject import subject_parameters
+    from limbmodel.physics.kinematics import solve_displacement
+
+    subject = load(subject_parameters({"upper_arm_scale": 1.08, "forearm_scale": 0.93, "mass_kg": 64.0}))
+    motion = solve_displacement(subject, demo_trial.inputs[::60], demo_trial.t_s[::60])
+    assert motion.ok.any()
+    q = motion.q[motion.ok]
+    muscles = default_muscles().for_limb(subject.params)
+    model, state = _model(osim, tmp_path, subject)
+    ours = MuscleGeometry(subject, muscles).evaluate(q).lengths_m
+    forces = model.getForceSet()
+    for t in range(len(q)):
+        _set_posture(model, state, subject, q[t])
+        theirs = [osim.PathActuator.safeDownCast(forces.get(m.name)).getLength(state) for m in muscles]
+        assert np.abs(np.array(theirs) - ours[t]).max() < 1e-9
+    optimal = [osim.PathActuator.safeDownCast(forces.get(m.name)).getOptimalForce() for m in muscles]
+    np.testing.assert_allclose(optimal, muscles.max_forces_N, rtol=1e-12)
+
+
 def _model(osim, tmp_path, limb, open_tree: bool = False):
     text = build_osim(limb=limb, muscles="default")
     if open_tree:
