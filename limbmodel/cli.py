@@ -148,6 +148,10 @@ def summarize(result: TrialAnalysis, stream=None) -> None:
         print(f"three-actuator k={k:g}: {int((r.status == 'ok').sum())}/{n} frames ok{note}", file=stream)
     for k, r in result.multi.items():
         print(f"multi-actuator k={k:g}: {int((r.status == 'ok').sum())}/{n} frames ok", file=stream)
+    for k, r in getattr(result, "muscles", {}).items():
+        dominated = int((r.status == "reserve_dominated").sum())
+        note = f", {dominated} reserve-dominated" if dominated else ""
+        print(f"muscle-driven k={k:g}: {int((r.status == 'ok').sum())}/{n} frames ok{note}", file=stream)
 
 
 class HelpFormatter(argparse.HelpFormatter):

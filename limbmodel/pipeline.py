@@ -90,6 +90,7 @@ class TrialAnalysis:
         ]
         lines += [f"  three[{k:g}]: {r!r}" for k, r in self.three.items()]
         lines += [f"  multi[{k:g}]: {r!r}" for k, r in self.multi.items()]
+        lines += [f"  muscles[{k:g}]: {r!r}" for k, r in self.muscles.items()]
         return "\n".join(lines)
 
     def to_dataframe(self):
@@ -106,7 +107,12 @@ class TrialAnalysis:
         parts = {"displacement": self.motion}
         parts |= {planned_files([k])[1].removesuffix(".csv"): r for k, r in self.three.items()}
         parts |= {planned_files([k])[2].removesuffix(".csv"): r for k, r in self.multi.items()}
-        return pd.concat([p.to_dataframe() for p in parts.values()], axis=1, keys=list(parts))
+        frames = {name: p.to_dataframe() for name, p in parts.items()}
+        for k, r in self.muscles.items():  # muscles.csv and forces_muscle_driven.csv of each load scale
+            muscles_csv, contact_csv = planned_files([k], muscles=True)[-2:]
+            frames[muscles_csv.removesuffix(".csv")] = r.to_dataframe()
+            frames[contact_csv.removesuffix(".csv")] = r.wrenches_dataframe()
+        return pd.concat(list(frames.values()), axis=1, keys=list(frames))
 
 
 def check_options(

@@ -33,3 +33,11 @@ def test_activation_figure_and_files(result, tmp_path):
     write_results(result, tmp_path / "out", figures=True)
     written = {p.name for p in (tmp_path / "out").iterdir()}
     assert {"muscle_activations.png", "muscles.csv", "forces_muscle_driven_k2.csv"} <= written
+
+
+def test_analysis_dataframe_and_repr_include_the_muscles(result):
+    df = result.to_dataframe()
+    assert "muscles" in df.columns.get_level_values(0)
+    assert "forces_muscle_driven_k2" in df.columns.get_level_values(0)
+    assert df["muscles"]["BRA_activation"].notna().all()
+    assert "muscles[2]: MuscleDrivenResult(" in repr(result)
