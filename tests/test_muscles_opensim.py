@@ -148,3 +148,13 @@ def test_cli_export_opensim_muscles(tmp_path):
     assert cli.main(["export-opensim", "--out", str(out), "--muscles", "--quiet"]) == 0
     root = ET.parse(out / "model.osim").getroot()
     assert len(root.findall(".//PathActuator")) == len(default_muscles())
+
+
+def test_cli_batch_muscles(tmp_path):
+    trial = tmp_path / "t.csv"
+    trial.write_text("\n".join(demo_trial_path().read_text().splitlines()[:41]) + "\n")
+    out = tmp_path / "batch"
+    assert cli.main(["batch", str(trial), "--out", str(out), "--muscles", "--quiet"]) in (0, 1)
+    rows = _rows(out / "t" / "muscles.csv")
+    assert len(rows) == 40 and {r["status"] for r in rows} == {"ok"}
+    assert (out / "t" / "forces_muscle_driven.csv").is_file()
