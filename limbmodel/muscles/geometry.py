@@ -111,8 +111,8 @@ class MuscleGeometry:
         dl = np.zeros((len(q), len(u[0]), self.nv))
         for ends, sign in ((self.segment_to, 1.0), (self.segment_from, -1.0)):
             bone = b[ends]
-            dl += sign * np.einsum("nsi,nsiv->nsv", u, jac[:, bone, :3])
-            dl -= sign * np.einsum("nsi,nsiv->nsv", np.cross(u, arm[:, ends]), jac[:, bone, 3:])
+            dl += sign * np.matmul(u[..., None, :], jac[:, bone, :3])[..., 0, :]
+            dl -= sign * np.matmul(np.cross(u, arm[:, ends])[..., None, :], jac[:, bone, 3:])[..., 0, :]
         lengths = seg_len @ self._sum.T
         moment_arms = -np.einsum("ms,nsv->nmv", self._sum, dl)
         return PathGeometry(lengths, moment_arms, points, u)

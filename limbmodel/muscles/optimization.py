@@ -189,12 +189,11 @@ class MuscleQP:
         z0, y0, nu0 = qp.results.x.copy(), qp.results.y.copy(), qp.results.z.copy()
         best = self._polish(A, b, z0, nu0)
         if best is None:
-            candidate = (z0, y0, nu0)
-            if kkt_ok(kkt_residuals(self.H, A, b, *candidate, nm)):
-                best = candidate
+            residuals = kkt_residuals(self.H, A, b, z0, y0, nu0, nm)
+            if kkt_ok(residuals):
+                best = (z0, y0, nu0, residuals)
         if best is not None:
-            z, y, nu = best
-            primal, dual, *_ = kkt_residuals(self.H, A, b, z, y, nu, nm)
+            z, y, nu, (primal, dual, *_) = best
             return FrameSolution(Status.OK, z, y, nu, 0.5 * float(self.h @ (z * z)), primal, dual, iterations)
         self.reset()
         status = Status.INFEASIBLE if _proven_infeasible(A, b, nm) else Status.MAX_ITERATIONS
@@ -202,7 +201,8 @@ class MuscleQP:
         return FrameSolution(status, z0, y0, nu0, np.nan, primal, dual, iterations)
 
     def _polish(self, A, b, z, nu):
-        """Primal-dual active-set corrections from ProxSuite's result; the first verified (z, y, ν) or None."""
+        """Primal-dual active-set corrections from ProxSuite's result: the first verified (z, y, ν, its
+        :func:`kkt_residuals`), or None."""
         nm = self.nm
         a = z[:nm]
         tol = 1e-7
@@ -218,8 +218,9 @@ class MuscleQP:
             if out is None:
                 return None
             zz, yy, nn = out
-            if kkt_ok(kkt_residuals(self.H, A, b, zz, yy, nn, nm)):
-                return out
+            residuals = kkt_residuals(self.H, A, b, zz, yy, nn, nm)
+            if kkt_ok(residuals):
+                return zz, yy, nn, residuals
             aa = zz[:nm]
             # release bounds whose multipliers have the wrong sign; fix variables that left their bounds
             lower = (lower & (nn <= 0)) | (~upper & (aa < 0))
