@@ -215,6 +215,10 @@ def summarize(result: TrialAnalysis, stream=None) -> None:
     for k, r in result.multi.items():
         print(f"multi-actuator k={scale_text(k)}: {int((r.status == 'ok').sum())}/{n} frames ok{counts(r.status)}",
               file=stream)  # fmt: skip
+    for k, r in getattr(result, "muscles", {}).items():
+        dominated = int((r.status == "reserve_dominated").sum())
+        note = f", {dominated} reserve-dominated" if dominated else ""
+        print(f"muscle-driven k={scale_text(k)}: {int((r.status == 'ok').sum())}/{n} frames ok{note}", file=stream)
 
 
 class HelpFormatter(argparse.HelpFormatter):

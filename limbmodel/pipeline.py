@@ -121,6 +121,7 @@ class TrialAnalysis:
         ]
         lines += [f"  three[{k:g}]: {r!r}" for k, r in self.three.items()]
         lines += [f"  multi[{k:g}]: {r!r}" for k, r in self.multi.items()]
+        lines += [f"  muscles[{k:g}]: {r!r}" for k, r in self.muscles.items()]
         return "\n".join(lines)
 
     def to_dataframe(self):
@@ -142,6 +143,10 @@ class TrialAnalysis:
                        for order, name in ((1, "velocities"), (2, "accelerations"))}  # fmt: skip
         frames |= {planned_files([k])[1].removesuffix(".csv"): r.to_dataframe() for k, r in self.three.items()}
         frames |= {planned_files([k])[2].removesuffix(".csv"): r.to_dataframe() for k, r in self.multi.items()}
+        for k, r in self.muscles.items():  # muscles.csv and forces_muscle_driven.csv of each load scale
+            muscles_csv, contact_csv = planned_files([k], muscles=True)[-2:]
+            frames[muscles_csv.removesuffix(".csv")] = r.to_dataframe()
+            frames[contact_csv.removesuffix(".csv")] = r.wrenches_dataframe()
         return pd.concat(list(frames.values()), axis=1, keys=list(frames))
 
 
@@ -477,7 +482,7 @@ def write_results(
         from limbmodel.report.plots import has_dynamics_comparison
 
         comparison = has_dynamics_comparison(result)
-        muscles = bool(result.muscles)
+        muscles = bool(getattr(result, "muscles", None))
         names += planned_report_files(list(result.three), with_report=report, dynamics=comparison, muscles=muscles)
     with files.ResultSet(out_dir, names, overwrite) as result_set:
         files.write_results(result, result_set.stage)
