@@ -195,6 +195,26 @@ def test_mkdocs_hooks_are_the_ones_tested_here():
 # --- the package as documented ------------------------------------------------------------------------------
 
 
+def test_closure_cond_is_the_conventions_infinity_norm_condition_number():
+    """docs/conventions.md: closure_cond is the ∞-norm condition number of the free columns, scaled by L."""
+    import numpy as np
+
+    import limbmodel
+    from limbmodel.physics.closure import closure_jacobian
+
+    trial = limbmodel.read_trial(demo_trial_path())
+    limb = limbmodel.load(r1z_m=trial.r1z_m)
+    motion = limbmodel.solve_displacement(limb, trial.inputs[:3], trial.t_s[:3])
+    free = limb.other_indices(limbmodel.INPUTS)
+    length = sum(limb.params.segment_lengths_m[b] for b in ("humerus", "radius"))
+    for k in range(3):
+        jf = closure_jacobian(limb, motion.q[k])[:, free]
+        jf[[0, 1, 2, 6, 7, 8], :] /= length  # the translational rows of both loops (linear, then angular)
+        jf[:, [j for j, i in enumerate(free) if i == limb.index("hD")]] *= length
+        assert motion.closure_cond[k] == pytest.approx(np.linalg.cond(jf, np.inf), rel=1e-9)
+        assert motion.closure_cond[k] != pytest.approx(np.linalg.cond(jf, 1), rel=1e-3)
+
+
 def test_package_entry_point_runs():
     run = _limbmodel("--help")
     assert run.returncode == 0 and "analyze" in run.stdout and "demo" in run.stdout

@@ -36,7 +36,7 @@ COLUMN_MEANINGS: tuple[tuple[str, str, str, int | None], ...] = (
     (r"(theta\d+)_deg", "deg", "joint coordinate {0} (continuous: never wrapped into ±180°)", 0),
     (r"hD_mm", "mm", "radioulnar slide hD along −Y17", None),
     (r"closure_residual", "m, rad", "max-abs residual of the 12 closure equations at the solution", None),
-    (r"closure_cond", "1", "unit-free 1-norm condition number of the closure's free Jacobian", None),
+    (r"closure_cond", "1", "unit-free ∞-norm condition number of the closure's free Jacobian", None),
     (r"(F\d\d)([xyz])_N", "N", "{1} (frame 0) of the force {0}", 1),
     (r"(T\d\d)([xyz])_Nm", "N·m", "{1} (frame 0) of the torque {0}, about its joint's point", 1),
     (r"tau_(\w+)_Nm", "N·m", "generalized force of the actuator along coordinate {0}", None),

@@ -262,7 +262,7 @@ class Motion(FrameSeries):
     r1z_m
         Height of the robot plane, m.
     closure_cond
-        (N,) unit-free 1-norm condition number of the closure's free Jacobian at the solution (NaN where not ok).
+        (N,) unit-free ∞-norm condition number of the closure's free Jacobian at the solution (NaN where not ok).
     """
 
     t_s: np.ndarray
