@@ -46,7 +46,19 @@ _LIBRARIES = {"pinocchio": "pin", "proxsuite": "proxsuite", "numpy": "numpy"}
 
 
 def json_value(value: Any) -> Any:
-    """``value`` as plain JSON: paths as strings, tuples as lists, enums by value, non-finite floats as strings."""
+    """A value as plain JSON.
+
+    Parameters
+    ----------
+    value
+        Any option or record value.
+
+    Returns
+    -------
+    object
+        Paths as strings, tuples as lists, sets as sorted lists, enums by value, NumPy values as lists or numbers,
+        dataclasses as dicts, non-finite floats as strings, anything else as ``str``.
+    """
     if isinstance(value, enum.Enum):
         return json_value(value.value)
     if value is None or isinstance(value, (bool, int, str)):
@@ -68,13 +80,35 @@ def json_value(value: Any) -> Any:
 
 
 def options_record(options: argparse.Namespace | Mapping[str, Any]) -> dict[str, Any]:
-    """Every option (defaults included) as JSON, sorted by name; from a parsed Namespace or a mapping."""
+    """Every option (defaults included) as JSON, sorted by name.
+
+    Parameters
+    ----------
+    options
+        A parsed Namespace or a mapping of option name -> value.
+
+    Returns
+    -------
+    dict
+        Option name -> [`json_value`][limbmodel.io.run_record.json_value] of its value.
+    """
     items = vars(options) if isinstance(options, argparse.Namespace) else dict(options)
     return {name: json_value(items[name]) for name in sorted(items)}
 
 
 def analysis_options(options: Mapping[str, Any]) -> dict[str, Any]:
-    """The options of a record that decide the numbers (everything but :data:`RUN_CONTROL_OPTIONS`)."""
+    """The options of a record that decide the numbers.
+
+    Parameters
+    ----------
+    options
+        A record's ``options``.
+
+    Returns
+    -------
+    dict
+        Every option but [`RUN_CONTROL_OPTIONS`][limbmodel.io.run_record.RUN_CONTROL_OPTIONS].
+    """
     return {k: v for k, v in options.items() if k not in RUN_CONTROL_OPTIONS}
 
 
@@ -97,7 +131,18 @@ def library_versions() -> dict[str, str | None]:
 
 
 def file_sha256(path: str | os.PathLike[str]) -> str:
-    """SHA-256 of a file's bytes, hex."""
+    """SHA-256 of a file's bytes.
+
+    Parameters
+    ----------
+    path
+        The file.
+
+    Returns
+    -------
+    str
+        The digest, hex.
+    """
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -106,8 +151,21 @@ def file_sha256(path: str | os.PathLike[str]) -> str:
 
 
 def subject_record(path: str | os.PathLike[str] | None, params: LimbParameters) -> dict[str, Any]:
-    """The subject: ``source`` 'file', 'paper' or 'parameters' (given in Python), the file's path and SHA-256,
-    the masses (kg) and lengths (m)."""
+    """The subject, as run.json records it.
+
+    Parameters
+    ----------
+    path
+        The subject file (None: the paper's subject or parameters given in Python).
+    params
+        The subject's parameters.
+
+    Returns
+    -------
+    dict
+        ``source`` ('file', 'paper' or 'parameters', given in Python), the file's ``path`` and ``sha256``,
+        ``body_mass_kg``, ``segment_masses_kg``, ``segment_lengths_m`` and ``gravity_m_s2``.
+    """
     from limbmodel.model.params import PAPER
 
     return {
@@ -122,7 +180,18 @@ def subject_record(path: str | os.PathLike[str] | None, params: LimbParameters) 
 
 
 def status_counts(statuses: Mapping[str, Sequence[str]]) -> dict[str, dict[str, Any]]:
-    """Per result CSV (file name -> its per-frame status column), keyed by file stem: frames, ok, flagged per status."""
+    """Per result file, how many frames are ok and flagged.
+
+    Parameters
+    ----------
+    statuses
+        Result file name -> its per-frame status column (the result's ``status`` array).
+
+    Returns
+    -------
+    dict
+        Keyed by file stem: ``frames``, ``ok``, ``flagged`` and ``flagged_by_status``.
+    """
     counts: dict[str, dict[str, Any]] = {}
     for name, column in statuses.items():
         flagged = Counter(str(s) for s in column)
@@ -155,9 +224,33 @@ def build_run_record(
     wall_s: float,
     versions: Mapping[str, str | None] | None = None,
 ) -> dict[str, Any]:
-    """The run record of the result files ``files``; ``statuses`` maps each result CSV to the status column it holds.
+    """The run record of a result set.
 
-    ``versions`` are those of the process that computed the results (default: this one's).
+    Parameters
+    ----------
+    files
+        The result files of the set.
+    statuses
+        Each result CSV -> the status column it holds.
+    command_line
+        The exact command line.
+    options
+        Every option after defaults (a parsed Namespace or a mapping).
+    subject
+        The [`subject_record`][limbmodel.io.run_record.subject_record].
+    trial_path, trial_sha256, frames
+        The trial's path, the SHA-256 of the exact bytes read, and its number of frames.
+    started_utc
+        Start time, ISO 8601, UTC.
+    wall_s
+        Wall time, s.
+    versions
+        Library versions of the process that computed the results (default: this one's).
+
+    Returns
+    -------
+    dict
+        The record, as run.json holds it.
     """
     return {
         "record_format": RECORD_FORMAT,
@@ -179,14 +272,38 @@ def build_run_record(
 
 
 def write_run_record(directory: str | os.PathLike[str], record: Mapping[str, Any]) -> Path:
-    """Write ``record`` as ``directory/run.json`` (atomically, UTF-8, sorted keys); return its path."""
+    """Write a record as ``directory/run.json``, atomically (UTF-8, sorted keys).
+
+    Parameters
+    ----------
+    directory
+        The result folder (or its staging directory).
+    record
+        The record, from [`build_run_record`][limbmodel.io.run_record.build_run_record].
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+    """
     path = Path(directory) / RUN_RECORD
     atomic_write_text(path, json.dumps(record, indent=2, sort_keys=True, allow_nan=False) + "\n")
     return path
 
 
 def read_run_record(directory: str | os.PathLike[str]) -> dict[str, Any] | None:
-    """The run record in ``directory``, or None if there is none or it is unreadable."""
+    """The run record in a result folder.
+
+    Parameters
+    ----------
+    directory
+        The result folder.
+
+    Returns
+    -------
+    dict or None
+        The record, or None if there is none or it is unreadable.
+    """
     try:
         with open(Path(directory) / RUN_RECORD, encoding="utf-8") as f:
             record = json.load(f)

@@ -226,7 +226,27 @@ class BranchTracker:
 
 
 def validate_coordinate_set(names: Sequence[str], what: str) -> tuple[str, str, str]:
-    """Check that ``names`` (a sequence, or one comma-separated string) are 3 distinct coordinates; return a tuple."""
+    """Check a set of 3 distinct coordinates.
+
+    Parameters
+    ----------
+    names
+        A sequence of coordinates, or one comma-separated string.
+    what
+        What they are, for the error message (e.g. 'actuators').
+
+    Returns
+    -------
+    tuple of str
+        The three names.
+
+    Raises
+    ------
+    UnknownCoordinateError
+        For a name that is not a coordinate.
+    InvalidParameterError
+        Unless there are exactly 3 distinct names.
+    """
     if isinstance(names, str):  # "theta1,theta2,theta3", as on the command line
         names = names.split(",")
     names = tuple(str(n).strip() for n in names)
@@ -299,11 +319,20 @@ class Motion(FrameSeries):
 
 
 def natural_home(limb: LimbModel) -> tuple[np.ndarray, np.ndarray]:
-    """The natural posture and the inputs (r1x m, r1y m, theta11 rad) it nearly closes at.
+    """The natural posture and the inputs it nearly closes at.
 
-    The natural posture: docs/conventions.md, "The assembly branch".
+    The natural posture: docs/conventions.md, "The assembly branch". The wrist inputs are where the natural
+    posture puts J_E = J_B + R_0_7 ⁷r_BE; theta11 is the posture's own.
 
-    The wrist inputs are where the natural posture puts J_E = J_B + R_0_7 ⁷r_BE; theta11 is the posture's own.
+    Parameters
+    ----------
+    limb
+        The model.
+
+    Returns
+    -------
+    tuple
+        (q (nq,), rad and m; the inputs (3,): r1x m, r1y m, theta11 rad).
     """
     q = limb.natural_posture(0.0, 0.0, NATURAL_POSTURE["theta11"])
     radius = limb.frame_placement(q, "radius")
