@@ -1,7 +1,5 @@
 site_name: limbmodel
 site_description: The F_R-SUCr-S upper-limb model (Chiou et al., J. CSME 2018) on Pinocchio
-repo_url: https://github.com/limbmodel/limbmodel
-edit_uri: ""
 docs_dir: docs
 strict: true
 exclude_docs: |
