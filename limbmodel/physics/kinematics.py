@@ -228,7 +228,27 @@ class BranchTracker:
 
 
 def validate_coordinate_set(names: Sequence[str], what: str) -> tuple[str, str, str]:
-    """Check that ``names`` (a sequence, or one comma-separated string) are 3 distinct coordinates; return a tuple."""
+    """Check a set of 3 distinct coordinates.
+
+    Parameters
+    ----------
+    names
+        A sequence of coordinates, or one comma-separated string.
+    what
+        What they are, for the error message (e.g. 'actuators').
+
+    Returns
+    -------
+    tuple of str
+        The three names.
+
+    Raises
+    ------
+    UnknownCoordinateError
+        For a name that is not a coordinate.
+    InvalidParameterError
+        Unless there are exactly 3 distinct names.
+    """
     if isinstance(names, str):  # "theta1,theta2,theta3", as on the command line
         names = names.split(",")
     names = tuple(str(n).strip() for n in names)
@@ -264,7 +284,7 @@ class Motion(FrameSeries):
     r1z_m
         Height of the robot plane, m.
     closure_cond
-        (N,) unit-free 1-norm condition number of the closure's free Jacobian at the solution (NaN where not ok).
+        (N,) unit-free ∞-norm condition number of the closure's free Jacobian at the solution (NaN where not ok).
     """
 
     t_s: np.ndarray
@@ -306,12 +326,25 @@ class Motion(FrameSeries):
 def natural_home(limb: LimbModel, near_theta11_rad: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The natural posture and the inputs (r1x m, r1y m, theta11 rad) it nearly closes at.
 
-    The natural posture: docs/conventions.md, "The assembly branch".
+    The natural posture: docs/conventions.md, "The assembly branch". The wrist inputs are where the natural
+    posture puts J_E = J_B + R_0_7 ⁷r_BE; theta11 is the posture's own.
 
     The wrist inputs are where the natural posture puts J_E = J_B + R_0_7 ⁷r_BE; theta11 is the posture's own,
     or with ``near_theta11_rad`` (a trial's first θ11) the posture's own plus the whole turns (2π k) that bring
     it nearest that value. θ11 is a revolute angle, so a whole turn changes no body's placement: the posture is
     the same, and a trial given at θ11 + 360° (or 720°) continues from it exactly as the unshifted trial does.
+
+    Parameters
+    ----------
+    limb
+        The model.
+    near_theta11_rad
+        A trial's first θ11, rad; None: the posture's own θ11.
+
+    Returns
+    -------
+    tuple
+        (q (nq,), rad and m; the inputs (3,): r1x m, r1y m, theta11 rad).
     """
     theta11 = NATURAL_POSTURE["theta11"]
     if near_theta11_rad is not None and math.isfinite(near_theta11_rad):
