@@ -36,11 +36,11 @@ def resampled(trial: Trial, fs_hz: float) -> Trial:
 
 
 def synthetic(fs_hz: float = 100.0, seconds: float = 6.0) -> Trial:
-    """A smooth reach (r1x, r1y ±40 mm, θ11 ±25° about the demo's start, below 1.5 Hz) with smooth loads."""
+    """A smooth reach (r1x, r1y ±40 mm, θ11 ±15° about the demo's start, below 1.5 Hz) with smooth loads."""
     t = np.arange(0.0, seconds, 1.0 / fs_hz)
     w = 2 * np.pi * t
     r1 = np.column_stack([0.279 + 0.04 * np.sin(0.4 * w), 0.301 + 0.03 * np.sin(0.7 * w + 0.5), np.zeros_like(t)])
-    theta = np.radians(-93.5 + 25.0 * np.sin(0.25 * w) + 5 * np.sin(1.3 * w))
+    theta = np.radians(-93.5 + 12.0 * np.sin(0.25 * w) + 3 * np.sin(1.3 * w))  # clear of the singular -69°
     fd = np.column_stack([2 * np.sin(0.5 * w), 1.5 + np.cos(0.3 * w), 10.791 + 3 * np.sin(0.9 * w)])
     td = np.column_stack([0.1 * np.sin(0.6 * w), 0.05 * np.cos(0.2 * w), 0.2 * np.sin(1.1 * w)])
     return Trial(None, t, r1, theta, fd, td)
