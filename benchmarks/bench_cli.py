@@ -1,6 +1,6 @@
 """Whole-pipeline and start-up timings of the ``limbmodel analyze`` command line.
 
-Run: ``python benchmarks/bench_cli.py [--repeat 5] [--tiles 5] [--json FILE]``.
+Run: ``python benchmarks/bench_cli.py [--repeat 5] [--tiles 5] [--json FILE] [--conditioning]``.
 
 Two figures, each the median of ``--repeat`` runs of a fresh ``python -m limbmodel analyze``
 (wall clock, in this session, alternating the commands so that machine load hits both alike):
@@ -11,6 +11,11 @@ Two figures, each the median of ``--repeat`` runs of a fresh ``python -m limbmod
   continuous motion, ≈ 889 frames a tile) with increasing time; both runs write their CSV files.
 * **start-up**: the 2-frame run against ``python -c "import numpy, pinocchio, proxsuite"``, the
   floor of any command that uses them.
+
+With ``--conditioning``, the per-frame cost of the signal conditioning instead: the same long and 2-frame
+runs with ``--spikes off`` (no conditioning work but the r1z and missing-value checks), with the default spike
+test, and with ``--lowpass-hz 6`` (spike test and filter), alternated; each variant's per frame and its cost
+over ``--spikes off``, in %.
 
 Python's bytecode cache is left as the environment has it (``PYTHONDONTWRITEBYTECODE`` is
 printed): without one, every run also compiles limbmodel's modules (≈ 30 ms).
@@ -111,12 +116,51 @@ def run(repeat: int, tiles: int) -> dict[str, float]:
     }
 
 
+CONDITIONING_VARIANTS = {
+    "spikes off": ["--spikes", "off"],
+    "default spike test": [],
+    "spike test + --lowpass-hz 6": ["--lowpass-hz", "6"],
+}
+"""The variants of ``--conditioning``: extra options of ``limbmodel analyze``."""
+
+
+def run_conditioning(repeat: int, tiles: int) -> dict[str, float]:
+    """Per-frame µs of each :data:`CONDITIONING_VARIANTS` (long − 2-frame run, median of ``repeat``)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        long_path, short_path, frames = _write_trials(folder, tiles)
+        analyze = [sys.executable, "-m", "limbmodel", "analyze", "--quiet", "--overwrite", "--out"]
+        commands = {}
+        for i, (name, extra) in enumerate(CONDITIONING_VARIANTS.items()):
+            commands[(name, "short")] = [*analyze, str(folder / f"s{i}"), str(short_path), *extra]
+            commands[(name, "long")] = [*analyze, str(folder / f"l{i}"), str(long_path), *extra]
+        for cmd in commands.values():
+            _run(cmd)
+        times: dict[tuple[str, str], list[float]] = {k: [] for k in commands}
+        for _ in range(repeat):
+            for key, cmd in commands.items():
+                times[key].append(_run(cmd))
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    return {name: (med[(name, "long")] - med[(name, "short")]) / (frames - 2) * 1e6 for name in CONDITIONING_VARIANTS}
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5, help="runs of each command (default 5)")
     parser.add_argument("--tiles", type=int, default=5, help="demo passes in the long trial (default 5: 4441 frames)")
     parser.add_argument("--json", help="also write the results to this JSON file")
+    parser.add_argument("--conditioning", action="store_true", help="the per-frame cost of the signal conditioning")
     args = parser.parse_args(argv)
+    if args.conditioning:
+        per_frame = run_conditioning(args.repeat, args.tiles)
+        base = per_frame["spikes off"]
+        print(f"limbmodel {limbmodel.__version__}, per frame of the CLI (long - short), median of {args.repeat} runs")
+        for name, us in per_frame.items():
+            print(f"{name:30s} {us:8.1f} µs   {100 * (us / base - 1):+6.1f} % over spikes off")
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(per_frame, f, indent=2)
+        return
     r = run(args.repeat, args.tiles)
     print(f"limbmodel {limbmodel.__version__}, pinocchio {pin.__version__}, PYTHONDONTWRITEBYTECODE="
           f"{os.environ.get('PYTHONDONTWRITEBYTECODE', '')!r}, median of {args.repeat} runs")  # fmt: skip

@@ -260,10 +260,15 @@ def condition(trial: Trial, options: ConditioningOptions | None = None) -> tuple
         inputs_hz = _resolve_cutoff(o.lowpass_hz, out, flagged, t, fs, INPUT_CHANNELS, residual, "lowpass_hz")
         loads = o.lowpass_loads_hz if o.lowpass_loads_hz is not None else inputs_hz
         loads_hz = _resolve_cutoff(loads, out, flagged, t, fs, LOAD_CHANNELS, residual, "lowpass_loads_hz")
-        for j, name in enumerate(CHANNELS):
-            cutoff[name] = inputs_hz if name in INPUT_CHANNELS else loads_hz
-            if cutoff[name] is not None:
-                out[:, j] = _filtered(t, out[:, j], flagged[:, j], cutoff[name], fs)
+        cutoff = {name: inputs_hz if name in INPUT_CHANNELS else loads_hz for name in CHANNELS}
+        for hz in {inputs_hz, loads_hz} - {None}:
+            sos, padding = lowpass_design(hz, fs)
+            columns = [j for j, name in enumerate(CHANNELS) if cutoff[name] == hz]
+            whole = [j for j in columns if not flagged[:, j].any()]  # filtered together, in one call
+            if whole:
+                out[:, whole] = filter_sos(sos, padding, out[:, whole])
+            for j in set(columns) - set(whole):
+                out[:, j] = _filtered(t, out[:, j], flagged[:, j], sos, padding)
     record = ConditioningRecord(
         frames=n, fs_hz=fs, cutoff_hz=cutoff, residual_analysis_hz=residual, spikes_tested=bool(o.spikes),
         spike_threshold=o.spike_threshold,
@@ -307,9 +312,9 @@ def _resolve_cutoff(
     return float(found.max())
 
 
-def _filtered(t: np.ndarray, x: np.ndarray, flagged: np.ndarray, cutoff_hz: float, fs: float) -> np.ndarray:
-    """One channel low-passed; flagged samples (NaN) are bridged for the filter and stay NaN (module docstring)."""
-    sos, padding = lowpass_design(cutoff_hz, fs)
+def _filtered(t: np.ndarray, x: np.ndarray, flagged: np.ndarray, sos: np.ndarray, padding: int) -> np.ndarray:
+    """One channel low-passed (second-order sections ``sos``, ``padding`` samples); flagged samples (NaN) are
+    bridged for the filter and stay NaN (module docstring)."""
     gaps = _runs(flagged)
     bridged = _bridge(t, x, ~flagged, _interior(gaps, len(x), BRIDGE_SAMPLES))
     out = np.full_like(x, np.nan)
