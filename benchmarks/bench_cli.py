@@ -117,21 +117,41 @@ def run(repeat: int, tiles: int) -> dict[str, float]:
 
 
 CONDITIONING_VARIANTS = {
-    "spikes off": ["--spikes", "off"],
-    "default spike test": [],
-    "spike test + --lowpass-hz 6": ["--lowpass-hz", "6"],
+    "spikes off": (["--spikes", "off"], {"spikes": False}),
+    "default spike test": ([], {}),
+    "spike test + --lowpass-hz 6": (["--lowpass-hz", "6"], {"lowpass_hz": 6.0}),
 }
-"""The variants of ``--conditioning``: extra options of ``limbmodel analyze``."""
+"""The variants of ``--conditioning``: extra options of ``limbmodel analyze``, and the same as
+:class:`limbmodel.signal.ConditioningOptions` keywords."""
 
 
-def run_conditioning(repeat: int, tiles: int) -> dict[str, float]:
-    """Per-frame µs of each :data:`CONDITIONING_VARIANTS` (long − 2-frame run, median of ``repeat``)."""
+def conditioning_us(trial_path: Path, repeat: int) -> dict[str, float]:
+    """Per-frame µs of :func:`limbmodel.signal.condition` alone, in this process, for each variant (median)."""
+    from limbmodel.signal import ConditioningOptions, condition
+
+    trial = limbmodel.read_trial(trial_path)
+    out = {}
+    for name, (_, options) in CONDITIONING_VARIANTS.items():
+        condition(trial, ConditioningOptions(**options))  # warm-up: SciPy's import
+        samples = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            condition(trial, ConditioningOptions(**options))
+            samples.append(time.perf_counter() - t0)
+        out[name] = float(np.median(samples)) / len(trial) * 1e6
+    return out
+
+
+def run_conditioning(repeat: int, tiles: int) -> tuple[dict[str, float], dict[str, float]]:
+    """Per-frame µs of each :data:`CONDITIONING_VARIANTS`: the CLI's (long − 2-frame run, median of ``repeat``),
+    and the conditioning stage's alone (in this process, median of 5 × ``repeat``)."""
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         long_path, short_path, frames = _write_trials(folder, tiles)
+        stage = conditioning_us(long_path, 5 * repeat)
         analyze = [sys.executable, "-m", "limbmodel", "analyze", "--quiet", "--overwrite", "--out"]
         commands = {}
-        for i, (name, extra) in enumerate(CONDITIONING_VARIANTS.items()):
+        for i, (name, (extra, _)) in enumerate(CONDITIONING_VARIANTS.items()):
             commands[(name, "short")] = [*analyze, str(folder / f"s{i}"), str(short_path), *extra]
             commands[(name, "long")] = [*analyze, str(folder / f"l{i}"), str(long_path), *extra]
         for cmd in commands.values():
@@ -141,7 +161,8 @@ def run_conditioning(repeat: int, tiles: int) -> dict[str, float]:
             for key, cmd in commands.items():
                 times[key].append(_run(cmd))
     med = {k: float(np.median(v)) for k, v in times.items()}
-    return {name: (med[(name, "long")] - med[(name, "short")]) / (frames - 2) * 1e6 for name in CONDITIONING_VARIANTS}
+    cli = {name: (med[(name, "long")] - med[(name, "short")]) / (frames - 2) * 1e6 for name in CONDITIONING_VARIANTS}
+    return cli, stage
 
 
 def main(argv=None) -> None:
@@ -152,14 +173,16 @@ def main(argv=None) -> None:
     parser.add_argument("--conditioning", action="store_true", help="the per-frame cost of the signal conditioning")
     args = parser.parse_args(argv)
     if args.conditioning:
-        per_frame = run_conditioning(args.repeat, args.tiles)
-        base = per_frame["spikes off"]
-        print(f"limbmodel {limbmodel.__version__}, per frame of the CLI (long - short), median of {args.repeat} runs")
-        for name, us in per_frame.items():
-            print(f"{name:30s} {us:8.1f} µs   {100 * (us / base - 1):+6.1f} % over spikes off")
+        cli, stage = run_conditioning(args.repeat, args.tiles)
+        base = cli["spikes off"]
+        print(f"limbmodel {limbmodel.__version__}, per frame (long - short), median of {args.repeat} runs; the "
+              "conditioning stage alone, in process, and its share of the CLI's per frame (--spikes off)")  # fmt: skip
+        for name, us in cli.items():
+            print(f"{name:30s} CLI {us:8.1f} µs ({100 * (us / base - 1):+6.1f} %)   stage {stage[name]:6.2f} µs "
+                  f"= {100 * (stage[name] - stage['spikes off']) / base:5.1f} % over spikes off")  # fmt: skip
         if args.json:
             with open(args.json, "w") as f:
-                json.dump(per_frame, f, indent=2)
+                json.dump({"cli_per_frame_us": cli, "stage_per_frame_us": stage}, f, indent=2)
         return
     r = run(args.repeat, args.tiles)
     print(f"limbmodel {limbmodel.__version__}, pinocchio {pin.__version__}, PYTHONDONTWRITEBYTECODE="

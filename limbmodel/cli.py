@@ -286,7 +286,8 @@ def conditioning_options(p: argparse.ArgumentParser) -> None:
                    help="bridge runs of up to N missing or spiked samples by cubic interpolation: status "
                    "interpolated, with numbers (default 0: none)")  # fmt: skip
     g.add_argument("--r1z-tolerance-mm", type=float, default=1.0, metavar="MM",
-                   help="largest spread of r1z over the trial accepted as jitter; the median is used (default 1)")
+                   help="largest spread of r1z over the trial accepted as jitter; the median is used "
+                   "(default 1)")  # fmt: skip
 
 
 def dynamics_options(p: argparse.ArgumentParser) -> None:
