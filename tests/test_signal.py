@@ -357,3 +357,19 @@ def test_the_kernels_status_names_are_status_values():
 def test_the_new_statuses_have_meanings():
     for s in (Status.INPUT_SPIKE, Status.MISSING_INPUT, Status.INTERPOLATED):
         assert s.meaning and str(s) == s.value
+
+
+def test_figures_mark_flagged_and_interpolated_frames(spiky):
+    from limbmodel.report.plots import analysis_figures
+
+    trial, _, r = spiky
+    bridged = analyze(trial, fill_gaps=1)
+    for result, label in ((r, "flagged input (input_spike, missing_input): left out"),
+                          (bridged, "interpolated input (--fill-gaps)")):  # fmt: skip
+        figures = analysis_figures(result)
+        path = figures["fig13_wrist_path.png"]()
+        assert label in [t.get_text() for t in path.axes[0].get_legend().get_texts()]
+        wrench = figures["fig21_multi_F12.png"]()
+        legends = [ax.get_legend() for ax in wrench.axes if ax.get_legend()] + list(wrench.legends)
+        texts = [t.get_text() for legend in legends for t in legend.get_texts()]
+        assert any("input_spike" in t or "interpolated" in t for t in texts), texts

@@ -265,11 +265,16 @@ def _figure(figsize: tuple[float, float]) -> Figure:
 # --- the figures ------------------------------------------------------------------------------------------
 
 
-def plot_wrist_path(source: Trial | Motion, three: ThreeActuatorResult | None = None, title: str = "") -> Figure:
+def plot_wrist_path(
+    source: Trial | Motion, three: ThreeActuatorResult | None = None, title: str = "",
+    input_status: np.ndarray | None = None,
+) -> Figure:  # fmt: skip
     """Fig. 13: the wrist-centre path r1y vs r1x (mm), start and end marked, direction arrows.
 
     ``source`` is the trial (its measured path) or the solved motion. With ``three``, its singular
-    frames are marked on the path.
+    frames are marked on the path. ``input_status`` (N,): the conditioning's per-frame status of the inputs
+    (:attr:`limbmodel.signal.ConditioningRecord.input_status`); flagged frames are marked where the path
+    passes (between their neighbours: their own values are not used), interpolated ones apart.
     """
     if isinstance(source, Trial):
         t, x, y = source.t_s, source.r1_m[:, 0] * 1e3, source.r1_m[:, 1] * 1e3
@@ -286,6 +291,18 @@ def plot_wrist_path(source: Trial | Motion, three: ThreeActuatorResult | None = 
         )  # fmt: skip
     ax.plot(x[0], y[0], "o", ms=9, color="tab:green", label=f"start, t = {t[0]:g} s", zorder=3)
     ax.plot(x[-1], y[-1], "s", ms=9, mfc="none", mew=2, color="black", label=f"end, t = {t[-1]:g} s", zorder=3)
+    if input_status is not None:
+        good = np.isfinite(x) & np.isfinite(y)
+        flagged = np.isin(input_status, (Status.INPUT_SPIKE.value, Status.MISSING_INPUT.value))
+        interpolated = input_status == Status.INTERPOLATED.value
+        if flagged.any() and good.any():
+            fx, fy = np.interp(t[flagged], t[good], x[good]), np.interp(t[flagged], t[good], y[good])
+            names = ", ".join(sorted(set(input_status[flagged].tolist())))
+            ax.plot(fx, fy, "o", ms=8, mfc="none", mew=1.8, color=FAILED_COLOR, zorder=4,
+                    label=f"flagged input ({names}): left out")  # fmt: skip
+        if interpolated.any():
+            ax.plot(x[interpolated], y[interpolated], ".", ms=8, color=INTERPOLATED_COLOR, zorder=4,
+                    label=INTERPOLATED_LABEL)  # fmt: skip
     if three is not None:
         singular, _ = frame_masks(three)
         if singular.any():
@@ -595,7 +612,7 @@ def analysis_figures(result) -> dict[str, Callable[[], Figure]]:
     three_ref = three[k_ref]
     multi_ref = multi[k_ref] if k_ref in multi else multi[reference_scale(multi)]
     return {
-        "fig13_wrist_path.png": lambda: plot_wrist_path(result.trial, three_ref),
+        "fig13_wrist_path.png": lambda: plot_wrist_path(result.trial, three_ref, input_status=_input_status(result)),
         "fig14_displacement.png": lambda: plot_displacement(result.motion),
         "fig15_three_F42.png": lambda: plot_wrench(three_ref, "42", "F", "Fig. 15"),
         "fig16_three_T42.png": lambda: plot_wrench(three_ref, "42", "T", "Fig. 16"),
@@ -608,6 +625,11 @@ def analysis_figures(result) -> dict[str, Callable[[], Figure]]:
         "compare_three_vs_multi.png": lambda: plot_comparison(three_ref, multi_ref),
         **(_dynamics_figures(result, k_ref) if has_dynamics_comparison(result) else {}),
     }
+
+
+def _input_status(result) -> np.ndarray | None:
+    """The conditioning's per-frame input status of an analysis (None if it was not conditioned)."""
+    return None if result.conditioning is None else result.conditioning.input_status
 
 
 def has_dynamics_comparison(result) -> bool:
