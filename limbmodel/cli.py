@@ -143,7 +143,8 @@ def summarize(result: TrialAnalysis, stream=None) -> None:
     stream = stream if stream is not None else sys.stderr
     m = result.motion
     n = len(m)
-    line = f"displacement: {int(m.ok.sum())}/{n} frames ok, max closure residual {m.closure_residual.max():.1e}"
+    worst = f", max closure residual {m.closure_residual[m.ok].max():.1e}" if m.ok.any() else ""  # of the ok frames
+    line = f"displacement: {int(m.ok.sum())}/{n} frames ok{worst}"
     print(line, file=stream)
     if result.conditioning is not None:
         print(f"conditioning: {result.conditioning.summary()}", file=stream)

@@ -294,7 +294,8 @@ def test_cli_corrupted_row_keeps_every_other_frame(tmp_path, capsys):
         w.writerow(header)
         w.writerows([r[c] for c in header] for r in rows)
     codes = [main(["analyze", str(DEMO_TRIAL), "--out", str(tmp_path / "clean")])]
-    codes.append(main(["analyze", str(corrupted), "--out", str(tmp_path / "bad")]))
+    # the spike test would flag the row (input_spike, tests/test_signal.py): off, to test the continuation
+    codes.append(main(["analyze", str(corrupted), "--out", str(tmp_path / "bad"), "--spikes", "off"]))
     capsys.readouterr()
     assert codes[0] == codes[1] != 2
 
