@@ -62,8 +62,10 @@ def test_flags_reach_the_files_they_feed(tmp_path, capsys):
     x[200, 5] = 1000.0  # Fdz
     path = st.write_csv(st.with_channels(trial, x), tmp_path / "t.csv", blank=(300, "theta11_deg"))
     out = tmp_path / "out"
-    code, err = run(["analyze", path, "--out", out, "--quiet"], capsys)
+    code, err = run(["analyze", path, "--out", out], capsys)
     assert code == 1 and "3 frames have no valid result" in err
+    assert "displacement: 598/600 frames ok, max closure residual " in err and "nan" not in err
+    assert "conditioning: unfiltered; 2 spike samples, 1 missing, 0 interpolated" in err
     disp, multi = statuses(out / "displacement.csv"), statuses(out / "forces_multi_actuator.csv")
     assert (disp[100], disp[200], disp[300]) == ("input_spike", "ok", "missing_input")
     assert (multi[100], multi[200], multi[300]) == ("input_spike", "input_spike", "missing_input")
