@@ -373,3 +373,21 @@ def test_figures_mark_flagged_and_interpolated_frames(spiky):
         legends = [ax.get_legend() for ax in wrench.axes if ax.get_legend()] + list(wrench.legends)
         texts = [t.get_text() for legend in legends for t in legend.get_texts()]
         assert any("input_spike" in t or "interpolated" in t for t in texts), texts
+
+
+def test_a_glitch_does_not_spread_through_the_filter_and_the_rates(clean_trials):
+    """Issue 17: with --dynamics --lowpass-hz 6 one glitch spread into 80 neighbouring frames, off by up to 32 N.
+    Now it is flagged, bridged for the filter only, and its neighbours stay within 0.5 N of the glitch-free run."""
+    trial = st.noisy(clean_trials["demo_200hz"], 5)
+    x = st.channels(trial)
+    x[600, 0] += 0.2
+    x[900, 5] = 1000.0
+    x[1200, 2] = 0.0
+    clean = analyze(trial, dynamics=True, lowpass_hz=6.0)
+    glitched = analyze(st.with_channels(trial, x), dynamics=True, lowpass_hz=6.0)
+    assert (glitched.multi[1.0].status[[600, 900, 1200]] == Status.INPUT_SPIKE).all()
+    others = np.ones(len(trial), bool)
+    others[[600, 900, 1200]] = False
+    for j in ("12", "32", "42"):
+        diff = glitched.multi[1.0].wrenches.force_N[j][others] - clean.multi[1.0].wrenches.force_N[j][others]
+        assert np.nanmax(np.abs(diff)) < 0.5, j  # N
