@@ -119,3 +119,20 @@ def test_one_pass_closure_terms_equal_the_separate_calls():
     np.testing.assert_array_equal(residual, closure_residual(limb, q))
     np.testing.assert_array_equal(ev.jacobian, closure_jacobian(limb, q))
     np.testing.assert_array_equal(ev.twist_jacobian, limb.kernel.twist_jacobian(q))
+
+
+def test_build_pins_supported_pythons_and_wheels_agree():
+    """nanobind and Eigen are pinned exactly; opensim, with no 3.10 wheel, is a test extra only where it has one;
+    cibuildwheel builds every Python the classifiers name, from requires-python's oldest."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
+    build = project["build-system"]["requires"]
+    assert any(re.fullmatch(r"nanobind==\d+\.\d+\.\d+", r) for r in build), build
+    assert any(re.fullmatch(r"cmeel-eigen==\d+\.\d+\.\d+", r) for r in build), build
+    (opensim,) = [r for r in project["project"]["optional-dependencies"]["test"] if r.startswith("opensim")]
+    assert "python_version >= '3.11'" in opensim
+    pythons = sorted(
+        c.rsplit(":: ", 1)[1] for c in project["project"]["classifiers"] if re.fullmatch(r".*Python :: 3\.\d+", c)
+    )
+    assert project["project"]["requires-python"] == f">={pythons[0]}"
+    wheels = project["tool"]["cibuildwheel"]["build"]
+    assert wheels == [f"cp{v.replace('.', '')}-*" for v in sorted(pythons, key=lambda v: int(v.split(".")[1]))]
