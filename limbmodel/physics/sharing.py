@@ -534,14 +534,17 @@ def _active_set(
     near = KKT_TOLERANCE * max(1.0, float(np.abs(cy).max()))
     side = np.where(side == 0, np.where(cy >= hi - near, 1, np.where(cy <= lo + near, -1, 0)), side)
     # Keep W linearly independent: equalities first, then by |z|, then by how far y misses the bound.
-    order = sorted(np.flatnonzero(side), key=lambda i: (not equality[i], -abs(z[i]), -abs(cy[i])))
-    kept: list[int] = []
-    for i in order:
-        if np.linalg.matrix_rank(C[[*kept, i]]) == len(kept) + 1:
-            kept.append(i)
+    kept = list(np.flatnonzero(side))
+    if len(kept) > 1 and np.linalg.matrix_rank(C[kept]) < len(kept):  # dependent rows: keep them one by one
+        order = sorted(kept, key=lambda i: (not equality[i], -abs(z[i]), -abs(cy[i])))
+        kept = []
+        for i in order:
+            if np.linalg.matrix_rank(C[[*kept, i]]) == len(kept) + 1:
+                kept.append(i)
     working = np.zeros(m, dtype=int)
     working[kept] = side[kept]
     changes = 0
+    row_size = np.abs(C).max(axis=1)
     for _ in range(4 * (m + 6) + 10):
         rows = np.flatnonzero(working)
         target = np.where(working[rows] > 0, hi[rows], lo[rows])
@@ -552,10 +555,11 @@ def _active_set(
         p = y_w - y
         cp, cy = C @ p, C @ y
         # Rows outside W that the step moves towards a bound (a step along a row's level set moves no bound).
-        moving = (working == 0) & (np.abs(cp) > 1e-14 * np.abs(C).max(axis=1) * max(np.abs(p).max(), 1e-300))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            reach = np.where(moving & (cp > 0), (hi - cy) / cp, np.where(moving & (cp < 0), (lo - cy) / cp, np.inf))
-        reach = np.where(np.isnan(reach), np.inf, np.maximum(reach, 0.0))
+        moving = (working == 0) & (np.abs(cp) > 1e-14 * row_size * max(np.abs(p).max(), 1e-300))
+        up, down = moving & (cp > 0), moving & (cp < 0)
+        reach = np.full(m, np.inf)  # the step fraction at which each row reaches its bound
+        reach[up], reach[down] = (hi[up] - cy[up]) / cp[up], (lo[down] - cy[down]) / cp[down]
+        reach = np.maximum(reach, 0.0)  # a row already at (or within round-off past) its bound blocks at once
         j = int(np.argmin(reach))
         if reach[j] < 1.0:
             y = y + reach[j] * p
@@ -581,7 +585,9 @@ def _equality_qp(A: np.ndarray, g: np.ndarray, Cw: np.ndarray, b: np.ndarray) ->
     d = 1.0 / np.sqrt(np.diagonal(A))
     k = len(b)
     cw = Cw * d
-    kkt = np.block([[A * d[:, None] * d[None, :], cw.T], [cw, np.zeros((k, k))]])
+    kkt = np.zeros((N_LOOP + k, N_LOOP + k))
+    kkt[:N_LOOP, :N_LOOP] = A * d[:, None] * d[None, :]
+    kkt[:N_LOOP, N_LOOP:], kkt[N_LOOP:, :N_LOOP] = cw.T, cw
     try:
         sol = np.linalg.solve(kkt, np.concatenate([-d * g, b]))
     except np.linalg.LinAlgError:
