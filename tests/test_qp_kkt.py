@@ -313,3 +313,8 @@ def test_weights_decades_apart_give_statuses_not_a_crash(limb, demo_motion, demo
     ok = r.status == "ok"
     assert np.isfinite(x_matrix(r)[ok]).all() and np.isfinite(r.objective[ok]).all()
     assert np.isnan(x_matrix(r)[~ok]).all()
+
+
+def test_bounds_that_are_not_a_mapping_are_bad_input(limb, demo_motion, demo_trial):
+    with pytest.raises(InvalidParameterError, match="mapping"):
+        multi_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, bounds=[("T32x_Nm", (-1.0, 1.0))])

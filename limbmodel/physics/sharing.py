@@ -22,8 +22,10 @@ three-actuator statics). Masses, mass centres and inertias come from the loaded 
 Without bounds the QP is a 6-variable weighted least-squares problem with an exact
 solution (the normal equations, solved for all frames at once). With bounds
 (``{'T32x_Nm': (lo, hi)}``), ProxSuite solves the 6-variable QP with the bounded rows of
-x0 + N y as inequalities, warm-started from the previous frame. Equilibrium holds to
-round-off in both cases, by construction.
+x0 + N y as inequalities, warm-started from the previous frame, and a primal active-set
+method ends at the exact optimum from its point. Equilibrium holds to round-off in both
+cases, by construction; every frame's KKT conditions are verified at its final point, and a
+frame is ``ok`` only where they hold (docs/qp.md).
 
 Build a :class:`SharingProblem` with :class:`SharingProblemBuilder`, solve it with
 :class:`LoadSharingSolver`; :func:`multi_actuator` does both for a trial.
@@ -144,11 +146,14 @@ def bounds_arrays(bounds: Mapping[str, tuple[float, float]] | None) -> tuple[np.
     """Lower and upper bounds (24,) from ``{'T32x_Nm': (-5, 5), ...}`` (SI); None if no bounds.
 
     The one check of a bound, for the API and the command line: a known variable; LOW <= HIGH, numbers
-    (not NaN), not infinite at both ends (``inf:inf`` is no range), each finite end within
-    ±:data:`MAX_BOUND`. Anything else raises :class:`~limbmodel.errors.InvalidParameterError`.
+    (not NaN), not the same infinity at both ends (``inf:inf``, ``-inf:-inf`` are no range; ``-inf:inf`` is no
+    bound), each finite end within ±:data:`MAX_BOUND`. Anything else raises
+    :class:`~limbmodel.errors.InvalidParameterError`.
     """
     if not bounds:
         return None
+    if not isinstance(bounds, Mapping):
+        raise InvalidParameterError(f"bounds must be a mapping such as {{'T32x_Nm': (-5.0, 5.0)}}, got {bounds!r}")
     lower, upper = np.full(N_VARIABLES, -np.inf), np.full(N_VARIABLES, np.inf)
     for name, rng in bounds.items():
         if name not in VARIABLES:
