@@ -57,7 +57,7 @@ from limbmodel.model.kernel import kernel_module
 from limbmodel.model.limb import LimbModel
 from limbmodel.names import COORDINATES
 from limbmodel.physics.kinematics import Motion
-from limbmodel.physics.results import FrameSeries
+from limbmodel.physics.results import FrameSeries, flag_non_finite
 from limbmodel.status import Status, status_counts
 
 MIN_SPLINE_FRAMES = 4
@@ -323,8 +323,7 @@ def solve_rates(limb: LimbModel, motion: Motion, lowpass_hz: float | None = None
         run = slice(start, stop)
         xd, xdd = input_rates(t[run], motion.q[run][:, solver.locked_idx], lowpass_hz)
         v, a, vr, ar = solver.solve_frames(motion.q[run], xd, xdd)
-        finite = np.isfinite(v).all(axis=1) & np.isfinite(a).all(axis=1) & np.isfinite(vr) & np.isfinite(ar)
-        status[start:stop][~finite] = Status.NON_FINITE
+        finite = ~flag_non_finite(status[start:stop], v, a, vr, ar)  # a run's frames are all ok so far
         keep = np.flatnonzero(finite) + start
         velocity[keep], acceleration[keep], vel_res[keep], acc_res[keep] = v[finite], a[finite], vr[finite], ar[finite]
     return Rates(
