@@ -318,3 +318,43 @@ def test_weights_decades_apart_give_statuses_not_a_crash(limb, demo_motion, demo
 def test_bounds_that_are_not_a_mapping_are_bad_input(limb, demo_motion, demo_trial):
     with pytest.raises(InvalidParameterError, match="mapping"):
         multi_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, bounds=[("T32x_Nm", (-1.0, 1.0))])
+
+
+def random_problem(rng: np.random.Generator, n: int = 4):
+    """A synthetic bounded QP of the solver's shape: F12 fixed, F43/T43 = y, 1–4 bounds of every kind."""
+    N = rng.normal(size=(n, 24, 6))
+    N[:, 18:], N[:, :3] = np.eye(6), 0.0
+    x0 = rng.normal(size=(n, 24)) * rng.choice([1.0, 10.0, 100.0])
+    x0[:, 18:] = 0.0
+    lower, upper = np.full(24, -np.inf), np.full(24, np.inf)
+    for i in rng.choice(np.arange(3, 24), size=rng.integers(1, 5), replace=False):
+        c, w, kind = 2.0 * rng.normal(), abs(rng.normal()) * rng.choice([0.0, 0.1, 1.0, 5.0]), rng.integers(4)
+        if kind == 0:
+            lower[i], upper[i] = c - w, c + w
+        elif kind == 1:
+            lower[i] = c  # one-sided: ProxSuite may leave a stray multiplier on the infinite side
+        elif kind == 2:
+            upper[i] = c
+        else:
+            lower[i] = upper[i] = c
+    return sharing.SharingProblem(x0, N, SharingWeights().hessian_diagonal(), lower, upper)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_random_bounded_qps_match_the_enumeration(seed):
+    """Random problems, ProxSuite capped or not: ok with the exact optimum where feasible, never ok where not."""
+    rng = np.random.default_rng(seed)
+    for _ in range(25):
+        problem = random_problem(rng)
+        solver = LoadSharingSolver(max_iter=int(rng.choice([1, 200])), max_iter_in=int(rng.choice([1, 50])))
+        sol = solver.solve(problem)
+        for k in range(len(problem)):
+            with np.errstate(invalid="ignore"):
+                found = exact_optimum(problem, k)
+            if found is None:
+                assert sol.status[k] != Status.OK
+                continue
+            x_exact, J_exact, _ = found
+            assert sol.status[k] == Status.OK, (sol.status[k], sol.primal_residual[k], sol.dual_residual[k])
+            assert abs(sol.objective[k] - J_exact) <= KKT * max(1.0, J_exact)
+            assert np.abs(sol.x[k] - x_exact).max() <= 1e-8 * max(1.0, np.abs(problem.x0[k]).max())

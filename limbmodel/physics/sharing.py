@@ -525,7 +525,7 @@ def _active_set(
     """The exact optimum of min ½ yᵀ A y + gᵀ y s.t. lo ≤ C y ≤ hi, by a primal active-set method from (y, z).
 
     (A (6, 6) positive definite, C (m, 6); a row with lo = hi is an equality.) The working set W starts
-    with the equalities, then the rows z marks (z > 0: at the upper bound, z < 0: the lower) or that y meets
+    with the equalities, then the rows z marks (z > 0: at a finite upper bound, z < 0: a lower one) or that y meets
     or misses within :data:`KKT_TOLERANCE`, kept linearly independent. Each step solves the KKT system of W
     exactly (:func:`_equality_qp`) and moves towards its solution as far as the other bounds allow: a bound
     that blocks joins W; at W's own optimum, the bound whose multiplier has the wrong sign leaves W, and with
@@ -535,7 +535,7 @@ def _active_set(
     m = len(lo)
     equality = lo == hi
     cy = C @ y
-    side = np.where(equality | (z > 0), 1, np.where(z < 0, -1, 0))
+    side = np.where(equality | ((z > 0) & np.isfinite(hi)), 1, np.where((z < 0) & np.isfinite(lo), -1, 0))
     near = KKT_TOLERANCE * max(1.0, float(np.abs(cy).max()))
     side = np.where(side == 0, np.where(cy >= hi - near, 1, np.where(cy <= lo + near, -1, 0)), side)
     # Keep W linearly independent: equalities first, then by |z|, then by how far y misses the bound.
