@@ -320,14 +320,15 @@ def test_bounds_that_are_not_a_mapping_are_bad_input(limb, demo_motion, demo_tri
         multi_actuator(limb, demo_motion, demo_trial.Fd_N, demo_trial.Td7_Nm, bounds=[("T32x_Nm", (-1.0, 1.0))])
 
 
-def random_problem(rng: np.random.Generator, n: int = 4):
-    """A synthetic bounded QP of the solver's shape: F12 fixed, F43/T43 = y, 1–4 bounds of every kind."""
+def random_problem(rng: np.random.Generator, n: int = 4, bounded: int | None = None):
+    """A synthetic bounded QP of the solver's shape: F12 fixed, F43/T43 = y, ``bounded`` (default 1–4) bounds
+    of every kind."""
     N = rng.normal(size=(n, 24, 6))
     N[:, 18:], N[:, :3] = np.eye(6), 0.0
     x0 = rng.normal(size=(n, 24)) * rng.choice([1.0, 10.0, 100.0])
     x0[:, 18:] = 0.0
     lower, upper = np.full(24, -np.inf), np.full(24, np.inf)
-    for i in rng.choice(np.arange(3, 24), size=rng.integers(1, 5), replace=False):
+    for i in rng.choice(np.arange(3, 24), size=bounded or rng.integers(1, 5), replace=False):
         c, w, kind = 2.0 * rng.normal(), abs(rng.normal()) * rng.choice([0.0, 0.1, 1.0, 5.0]), rng.integers(4)
         if kind == 0:
             lower[i], upper[i] = c - w, c + w
@@ -340,12 +341,17 @@ def random_problem(rng: np.random.Generator, n: int = 4):
     return sharing.SharingProblem(x0, N, SharingWeights().hessian_diagonal(), lower, upper)
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_random_bounded_qps_match_the_enumeration(seed):
-    """Random problems, ProxSuite capped or not: ok with the exact optimum where feasible, never ok where not."""
+@pytest.mark.parametrize(("seed", "bounded", "count"), [(0, None, 25), (1, None, 25), (2, None, 25), (3, None, 25),
+                                                     (8, 7, 8), (9, 7, 8)])  # fmt: skip
+def test_random_bounded_qps_match_the_enumeration(seed, bounded, count):
+    """Random problems, ProxSuite capped or not: ok with the exact optimum where feasible, never ok where not.
+
+    With 7 bounds the feasible set is often thin or empty: ProxSuite's infeasibility verdict is then
+    sometimes wrong, and its multipliers mark rows away from their bounds.
+    """
     rng = np.random.default_rng(seed)
-    for _ in range(25):
-        problem = random_problem(rng)
+    for _ in range(count):
+        problem = random_problem(rng, bounded=bounded)
         solver = LoadSharingSolver(max_iter=int(rng.choice([1, 200])), max_iter_in=int(rng.choice([1, 50])))
         sol = solver.solve(problem)
         for k in range(len(problem)):

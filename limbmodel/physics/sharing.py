@@ -313,8 +313,9 @@ max(1, |x0|∞) (N, N·m), stationarity and complementarity to KKT_TOLERANCE tim
 stationarity sums: the largest of ||N|ᵀ|H x0|||∞, ||N|ᵀ|H x|||∞ and ||N|ᵀ|ν|||∞ (:func:`kkt_residuals`)."""
 
 START_SLACK = 1e-6
-"""How far (scaled units: |x0|∞) ProxSuite's point may miss a bound and still start the active-set method;
-farther, a linear program finds a feasible start (or proves there is none)."""
+"""How far (scaled units: |x0|∞) ProxSuite's point may miss a bound and still start the active-set method
+(farther, a linear program finds a feasible start, or proves there is none); the bounds the start meets or
+nears within it form the method's first working set."""
 
 
 @dataclass
@@ -382,11 +383,12 @@ class LoadSharingSolver:
 
     Every frame's KKT conditions are then verified at its final point (:func:`kkt_residuals`);
     a frame is ``ok`` only where they hold to :data:`KKT_TOLERANCE` and all its numbers are
-    finite. Otherwise: ``infeasible`` only for a proven infeasibility: ProxSuite's
-    PRIMAL_INFEASIBLE (or closest feasible), a bound on a variable that no y moves (e.g. F12,
-    fixed by gravity and the load) and that x0 violates, or a linear program proving the bounds
-    cannot be met; ``non_finite`` for a frame with a non-finite x0, N, solution, objective or
-    residual; ``max_iterations`` where the KKT conditions do not hold (the solvers stopped short).
+    finite. Otherwise: ``infeasible`` only for a proven infeasibility: a bound on a variable that
+    no y moves (e.g. F12, fixed by gravity and the load) and that x0 violates, or a linear program
+    (HiGHS) proving the bounds cannot be met, run wherever ProxSuite did not report SOLVED (its
+    PRIMAL_INFEASIBLE verdict alone is not taken as proof: on a thin feasible set it can be wrong);
+    ``non_finite`` for a frame with a non-finite x0, N, solution, objective or residual;
+    ``max_iterations`` where the KKT conditions do not hold (the solvers stopped short).
     ProxSuite's DUAL_INFEASIBLE (an objective unbounded below) cannot hold for this strictly convex
     objective and can only come from numerical failure: the active-set method starts from a
     feasible point then.
@@ -487,10 +489,7 @@ class LoadSharingSolver:
         info = qp.results.info
         iterations = int(info.iter)
         start, z = np.array(qp.results.x), np.array(qp.results.z)
-        if info.status in _PROVEN_INFEASIBLE:
-            self.reset()
-            return Status.INFEASIBLE, scale * start, nu, iterations
-        if info.status != proxqp.QPSolverOutput.PROXQP_SOLVED:
+        if info.status != proxqp.QPSolverOutput.PROXQP_SOLVED:  # capped, or (maybe wrongly) infeasible
             self.reset()  # not a point to warm-start from
             proven, point = _phase_one(C, lo, hi)
             if proven:
@@ -507,12 +506,6 @@ class LoadSharingSolver:
         return Status.OK, scale * y, nu, iterations + changes
 
 
-_PROVEN_INFEASIBLE = (
-    proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE,
-    proxqp.QPSolverOutput.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE,
-)
-
-
 def _violation(C: np.ndarray, lo: np.ndarray, hi: np.ndarray, y: np.ndarray) -> float:
     """The largest amount by which C y misses lo ≤ C y ≤ hi (0 if it meets them)."""
     cy = C @ y
@@ -525,8 +518,9 @@ def _active_set(
     """The exact optimum of min ½ yᵀ A y + gᵀ y s.t. lo ≤ C y ≤ hi, by a primal active-set method from (y, z).
 
     (A (6, 6) positive definite, C (m, 6); a row with lo = hi is an equality.) The working set W starts
-    with the equalities, then the rows z marks (z > 0: at a finite upper bound, z < 0: a lower one) or that y meets
-    or misses within :data:`KKT_TOLERANCE`, kept linearly independent. Each step solves the KKT system of W
+    with the equalities and the rows whose bound y meets, misses or nears within :data:`START_SLACK` (a
+    multiplier of ProxSuite's on a row away from its bound is no evidence: a bound is active only where it
+    is met), kept linearly independent, the largest |z| first. Each step solves the KKT system of W
     exactly (:func:`_equality_qp`) and moves towards its solution as far as the other bounds allow: a bound
     that blocks joins W; at W's own optimum, the bound whose multiplier has the wrong sign leaves W, and with
     none the point is the optimum. Returns (y, z, number of changes of W), z the multipliers (m,) of the rows,
@@ -535,9 +529,9 @@ def _active_set(
     m = len(lo)
     equality = lo == hi
     cy = C @ y
-    side = np.where(equality | ((z > 0) & np.isfinite(hi)), 1, np.where((z < 0) & np.isfinite(lo), -1, 0))
-    near = KKT_TOLERANCE * max(1.0, float(np.abs(cy).max()))
-    side = np.where(side == 0, np.where(cy >= hi - near, 1, np.where(cy <= lo + near, -1, 0)), side)
+    to_hi, to_lo = hi - cy, cy - lo  # how far y is from each bound (negative: past it)
+    at_hi = (to_hi <= START_SLACK) & (to_hi <= to_lo)
+    side = np.where(equality | at_hi, 1, np.where(to_lo <= START_SLACK, -1, 0))
     # Keep W linearly independent: equalities first, then by |z|, then by how far y misses the bound.
     kept = list(np.flatnonzero(side))
     if len(kept) > 1 and np.linalg.matrix_rank(C[kept]) < len(kept):  # dependent rows: keep them one by one
