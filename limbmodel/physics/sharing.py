@@ -22,8 +22,10 @@ three-actuator statics). Masses, mass centres and inertias come from the loaded 
 Without bounds the QP is a 6-variable weighted least-squares problem with an exact
 solution (the normal equations, solved for all frames at once). With bounds
 (``{'T32x_Nm': (lo, hi)}``), ProxSuite solves the 6-variable QP with the bounded rows of
-x0 + N y as inequalities, warm-started from the previous frame. Equilibrium holds to
-round-off in both cases, by construction.
+x0 + N y as inequalities, warm-started from the previous frame, and a primal active-set
+method ends at the exact optimum from its point. Equilibrium holds to round-off in both
+cases, by construction; every frame's KKT conditions are verified at its final point, and a
+frame is ``ok`` only where they hold (docs/qp.md).
 
 Build a :class:`SharingProblem` with :class:`SharingProblemBuilder`, solve it with
 :class:`LoadSharingSolver`; :func:`multi_actuator` does both for a trial.
@@ -158,11 +160,14 @@ def bounds_arrays(bounds: Mapping[str, tuple[float, float]] | None) -> tuple[np.
     """Lower and upper bounds (24,) from ``{'T32x_Nm': (-5, 5), ...}`` (SI); None if no bounds.
 
     The one check of a bound, for the API and the command line: a known variable; LOW <= HIGH, numbers
-    (not NaN), not infinite at both ends (``inf:inf`` is no range), each finite end within
-    ±:data:`MAX_BOUND`. Anything else raises :class:`~limbmodel.errors.InvalidParameterError`.
+    (not NaN), not the same infinity at both ends (``inf:inf``, ``-inf:-inf`` are no range; ``-inf:inf`` is no
+    bound), each finite end within ±:data:`MAX_BOUND`. Anything else raises
+    :class:`~limbmodel.errors.InvalidParameterError`.
     """
     if not bounds:
         return None
+    if not isinstance(bounds, Mapping):
+        raise InvalidParameterError(f"bounds must be a mapping such as {{'T32x_Nm': (-5.0, 5.0)}}, got {bounds!r}")
     lower, upper = np.full(N_VARIABLES, -np.inf), np.full(N_VARIABLES, np.inf)
     for name, rng in bounds.items():
         if name not in VARIABLES:
@@ -322,8 +327,9 @@ max(1, |x0|∞) (N, N·m), stationarity and complementarity to KKT_TOLERANCE tim
 stationarity sums: the largest of ||N|ᵀ|H x0|||∞, ||N|ᵀ|H x|||∞ and ||N|ᵀ|ν|||∞ (:func:`kkt_residuals`)."""
 
 START_SLACK = 1e-6
-"""How far (scaled units: |x0|∞) ProxSuite's point may miss a bound and still start the active-set method;
-farther, a linear program finds a feasible start (or proves there is none)."""
+"""How far (scaled units: |x0|∞) ProxSuite's point may miss a bound and still start the active-set method
+(farther, a linear program finds a feasible start, or proves there is none); the bounds the start meets or
+nears within it form the method's first working set."""
 
 
 @dataclass
@@ -391,11 +397,12 @@ class LoadSharingSolver:
 
     Every frame's KKT conditions are then verified at its final point (:func:`kkt_residuals`);
     a frame is ``ok`` only where they hold to :data:`KKT_TOLERANCE` and all its numbers are
-    finite. Otherwise: ``infeasible`` only for a proven infeasibility: ProxSuite's
-    PRIMAL_INFEASIBLE (or closest feasible), a bound on a variable that no y moves (e.g. F12,
-    fixed by gravity and the load) and that x0 violates, or a linear program proving the bounds
-    cannot be met; ``non_finite`` for a frame with a non-finite x0, N, solution, objective or
-    residual; ``max_iterations`` where the KKT conditions do not hold (the solvers stopped short).
+    finite. Otherwise: ``infeasible`` only for a proven infeasibility: a bound on a variable that
+    no y moves (e.g. F12, fixed by gravity and the load) and that x0 violates, or a linear program
+    (HiGHS) proving the bounds cannot be met, run wherever ProxSuite did not report SOLVED (its
+    PRIMAL_INFEASIBLE verdict alone is not taken as proof: on a thin feasible set it can be wrong);
+    ``non_finite`` for a frame with a non-finite x0, N, solution, objective or residual;
+    ``max_iterations`` where the KKT conditions do not hold (the solvers stopped short).
     ProxSuite's DUAL_INFEASIBLE (an objective unbounded below) cannot hold for this strictly convex
     objective and can only come from numerical failure: the active-set method starts from a
     feasible point then.
@@ -496,10 +503,7 @@ class LoadSharingSolver:
         info = qp.results.info
         iterations = int(info.iter)
         start, z = np.array(qp.results.x), np.array(qp.results.z)
-        if info.status in _PROVEN_INFEASIBLE:
-            self.reset()
-            return Status.INFEASIBLE, scale * start, nu, iterations
-        if info.status != proxqp.QPSolverOutput.PROXQP_SOLVED:
+        if info.status != proxqp.QPSolverOutput.PROXQP_SOLVED:  # capped, or (maybe wrongly) infeasible
             self.reset()  # not a point to warm-start from
             proven, point = _phase_one(C, lo, hi)
             if proven:
@@ -516,12 +520,6 @@ class LoadSharingSolver:
         return Status.OK, scale * y, nu, iterations + changes
 
 
-_PROVEN_INFEASIBLE = (
-    proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE,
-    proxqp.QPSolverOutput.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE,
-)
-
-
 def _violation(C: np.ndarray, lo: np.ndarray, hi: np.ndarray, y: np.ndarray) -> float:
     """The largest amount by which C y misses lo ≤ C y ≤ hi (0 if it meets them)."""
     cy = C @ y
@@ -534,8 +532,9 @@ def _active_set(
     """The exact optimum of min ½ yᵀ A y + gᵀ y s.t. lo ≤ C y ≤ hi, by a primal active-set method from (y, z).
 
     (A (6, 6) positive definite, C (m, 6); a row with lo = hi is an equality.) The working set W starts
-    with the equalities, then the rows z marks (z > 0: at the upper bound, z < 0: the lower) or that y meets
-    or misses within :data:`KKT_TOLERANCE`, kept linearly independent. Each step solves the KKT system of W
+    with the equalities and the rows whose bound y meets, misses or nears within :data:`START_SLACK` (a
+    multiplier of ProxSuite's on a row away from its bound is no evidence: a bound is active only where it
+    is met), kept linearly independent, the largest |z| first. Each step solves the KKT system of W
     exactly (:func:`_equality_qp`) and moves towards its solution as far as the other bounds allow: a bound
     that blocks joins W; at W's own optimum, the bound whose multiplier has the wrong sign leaves W, and with
     none the point is the optimum. Returns (y, z, number of changes of W), z the multipliers (m,) of the rows,
@@ -544,18 +543,21 @@ def _active_set(
     m = len(lo)
     equality = lo == hi
     cy = C @ y
-    side = np.where(equality | (z > 0), 1, np.where(z < 0, -1, 0))
-    near = KKT_TOLERANCE * max(1.0, float(np.abs(cy).max()))
-    side = np.where(side == 0, np.where(cy >= hi - near, 1, np.where(cy <= lo + near, -1, 0)), side)
+    to_hi, to_lo = hi - cy, cy - lo  # how far y is from each bound (negative: past it)
+    at_hi = (to_hi <= START_SLACK) & (to_hi <= to_lo)
+    side = np.where(equality | at_hi, 1, np.where(to_lo <= START_SLACK, -1, 0))
     # Keep W linearly independent: equalities first, then by |z|, then by how far y misses the bound.
-    order = sorted(np.flatnonzero(side), key=lambda i: (not equality[i], -abs(z[i]), -abs(cy[i])))
-    kept: list[int] = []
-    for i in order:
-        if np.linalg.matrix_rank(C[[*kept, i]]) == len(kept) + 1:
-            kept.append(i)
+    kept = list(np.flatnonzero(side))
+    if len(kept) > 1 and np.linalg.matrix_rank(C[kept]) < len(kept):  # dependent rows: keep them one by one
+        order = sorted(kept, key=lambda i: (not equality[i], -abs(z[i]), -abs(cy[i])))
+        kept = []
+        for i in order:
+            if np.linalg.matrix_rank(C[[*kept, i]]) == len(kept) + 1:
+                kept.append(i)
     working = np.zeros(m, dtype=int)
     working[kept] = side[kept]
     changes = 0
+    row_size = np.abs(C).max(axis=1)
     for _ in range(4 * (m + 6) + 10):
         rows = np.flatnonzero(working)
         target = np.where(working[rows] > 0, hi[rows], lo[rows])
@@ -566,10 +568,11 @@ def _active_set(
         p = y_w - y
         cp, cy = C @ p, C @ y
         # Rows outside W that the step moves towards a bound (a step along a row's level set moves no bound).
-        moving = (working == 0) & (np.abs(cp) > 1e-14 * np.abs(C).max(axis=1) * max(np.abs(p).max(), 1e-300))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            reach = np.where(moving & (cp > 0), (hi - cy) / cp, np.where(moving & (cp < 0), (lo - cy) / cp, np.inf))
-        reach = np.where(np.isnan(reach), np.inf, np.maximum(reach, 0.0))
+        moving = (working == 0) & (np.abs(cp) > 1e-14 * row_size * max(np.abs(p).max(), 1e-300))
+        up, down = moving & (cp > 0), moving & (cp < 0)
+        reach = np.full(m, np.inf)  # the step fraction at which each row reaches its bound
+        reach[up], reach[down] = (hi[up] - cy[up]) / cp[up], (lo[down] - cy[down]) / cp[down]
+        reach = np.maximum(reach, 0.0)  # a row already at (or within round-off past) its bound blocks at once
         j = int(np.argmin(reach))
         if reach[j] < 1.0:
             y = y + reach[j] * p
@@ -595,7 +598,9 @@ def _equality_qp(A: np.ndarray, g: np.ndarray, Cw: np.ndarray, b: np.ndarray) ->
     d = 1.0 / np.sqrt(np.diagonal(A))
     k = len(b)
     cw = Cw * d
-    kkt = np.block([[A * d[:, None] * d[None, :], cw.T], [cw, np.zeros((k, k))]])
+    kkt = np.zeros((N_LOOP + k, N_LOOP + k))
+    kkt[:N_LOOP, :N_LOOP] = A * d[:, None] * d[None, :]
+    kkt[:N_LOOP, N_LOOP:], kkt[N_LOOP:, :N_LOOP] = cw.T, cw
     try:
         sol = np.linalg.solve(kkt, np.concatenate([-d * g, b]))
     except np.linalg.LinAlgError:
