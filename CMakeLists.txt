@@ -27,6 +27,8 @@ execute_process(
   OUTPUT_VARIABLE cmeel_prefixes OUTPUT_STRIP_TRAILING_WHITESPACE ERROR_QUIET COMMAND_ERROR_IS_FATAL ANY)
 string(REPLACE ":" ";" cmeel_prefixes "${cmeel_prefixes}")
 list(PREPEND CMAKE_PREFIX_PATH ${cmeel_prefixes})
+# pinocchioConfig finds Boost with CMake's FindBoost module, which warns about any Boost newer than it knows.
+set(Boost_NO_WARN_NEW_VERSIONS ON)
 find_package(pinocchio CONFIG REQUIRED)
 message(STATUS "Pinocchio ${pinocchio_VERSION}: ${pinocchio_DIR}")
 
