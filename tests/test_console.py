@@ -118,9 +118,11 @@ def test_summary_of_unreachable_wrists_counts_them(tmp_path, capsys):
 
 
 def test_dynamic_summary_counts_rates_statuses(tmp_path, capsys):
-    """Frame 2 unreachable: frames 0-1 are too short a run to differentiate."""
+    """Frame 2 unreachable: frames 0-1 are too short a run to differentiate. (The spike test is off: it would
+    flag the 2 m jump of r1x as a spike before the displacement could call the wrist unreachable.)"""
     path = _trial_file(tmp_path, rows=14, unreachable=(2,))
-    assert cli.main(["analyze", str(path), "--out", str(tmp_path / "o"), "--dynamics"]) == cli.EXIT_FRAMES_FAILED
+    argv = ["analyze", str(path), "--out", str(tmp_path / "o"), "--dynamics", "--spikes", "off"]
+    assert cli.main(argv) == cli.EXIT_FRAMES_FAILED
     err = capsys.readouterr().err
     assert "rates: 11/14 frames ok (short_run 2, unreachable 1); force analyses are dynamic" in err
 

@@ -498,7 +498,7 @@ def test_batch_interrupted_after_a_trial_s_commit_says_that_folder_is_new(tmp_pa
     res = run(["batch", *trials, "--out", root, "--quiet", "--jobs", "1"], capsys)
     assert res.code == 128 + signal.SIGTERM, res
     assert "previous results untouched" not in res.err
-    assert "trial folders finished before it hold their new sets" in res.err
+    assert "1 trial folders written before it stay (complete): a" in res.err
     assert_new_set(root / "a")
     assert not (root / "summary.csv").exists()
 

@@ -264,14 +264,44 @@ def short_trial(tmp_path: Path, demo_trial_path: Path, big_fdx_row: int | None =
     return path
 
 
-@pytest.mark.parametrize("case", ["Fdx_N", "mass_kg", "gravity_m_s2", "load_scale"])
+@pytest.mark.parametrize(("key", "value"), [("mass_kg", "1e200"), ("gravity_m_s2", "1e300")])
+def test_an_absurd_subject_is_bad_input_before_any_number(tmp_path, capsys, key, value):
+    """A subject file's mass or gravity far beyond its valid range is refused (exit 2, naming the key): it
+    cannot reach the analyses and overflow there."""
+    trial = short_trial(tmp_path, demo_trial_path())
+    subject = tmp_path / "s.toml"
+    subject.write_text(f"{key} = {value}\n")
+    out = tmp_path / "out"
+    assert main(["analyze", str(trial), "--out", str(out), "--subject", str(subject)]) == 2
+    err = capsys.readouterr().err
+    assert f"key '{key}'" in err and "valid range" in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("scale", [1e200, 1e300])
+def test_a_subject_given_in_python_that_overflows_gives_non_finite_rows(scale):
+    """The same absurd numbers through the API (no subject file to refuse them): no row is 'ok' with inf."""
+    import dataclasses
+
+    from limbmodel import analyze, read_trial
+    from limbmodel.model.params import PAPER
+
+    trial = read_trial(demo_trial_path())
+    params = dataclasses.replace(PAPER, gravity_m_s2=scale)
+    result = analyze(trial, params=params, load_scales=(1.0,))
+    for r in (*result.three.values(), *result.multi.values()):
+        ok = r.status == "ok"
+        for joint in r.wrenches.joints:
+            assert np.isfinite(r.wrenches.force_N[joint][ok]).all() and np.isfinite(r.wrenches.torque_Nm[joint][ok]).all()
+    multi = result.multi[1.0]
+    assert np.isfinite(multi.objective[multi.status == "ok"]).all()
+    assert (multi.status == "non_finite").any()
+
+
+@pytest.mark.parametrize("case", ["Fdx_N", "load_scale"])
 def test_no_ok_row_carries_a_non_finite_number(tmp_path, capsys, case):
     trial = short_trial(tmp_path, demo_trial_path(), 3 if case == "Fdx_N" else None)
     extra: list[str] = []
-    if case in ("mass_kg", "gravity_m_s2"):
-        subject = tmp_path / "s.toml"
-        subject.write_text(f"{case} = {'1e200' if case == 'mass_kg' else '1e300'}\n")
-        extra = ["--subject", str(subject)]
     if case == "load_scale":
         extra = ["--load-scale", "1e300"]
     out = tmp_path / "out"

@@ -64,7 +64,8 @@ def test_flags_reach_the_files_they_feed(tmp_path, capsys):
     out = tmp_path / "out"
     code, err = run(["analyze", path, "--out", out], capsys)
     assert code == 1 and "3 frames have no valid result" in err
-    assert "displacement: 598/600 frames ok, max closure residual " in err and "nan" not in err
+    assert "displacement: 598/600 frames ok (input_spike 1, missing_input 1), max closure residual " in err
+    assert "nan" not in err
     assert "conditioning: unfiltered; 2 spike samples, 1 missing, 0 interpolated" in err
     disp, multi = statuses(out / "displacement.csv"), statuses(out / "forces_multi_actuator.csv")
     assert (disp[100], disp[200], disp[300]) == ("input_spike", "ok", "missing_input")

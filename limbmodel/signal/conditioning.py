@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from limbmodel.errors import InvalidParameterError
+from limbmodel.errors import InvalidParameterError, ShapeError
 from limbmodel.io.trial import DEFAULT_R1Z_TOLERANCE_M, Trial, check_r1z
 from limbmodel.signal.filters import (
     filter_sos,
@@ -188,6 +188,21 @@ class ConditioningRecord:
         }
 
 
+def _check_shapes(trial: Trial) -> None:
+    """Every array of ``trial`` holds one row per time: t_s (N,), r1_m (N, 3), theta11_rad (N,), Fd_N (N, 3),
+    Td7_Nm (N, 3), of real numbers; anything else is a :class:`~limbmodel.errors.ShapeError` naming the array."""
+    t = np.asarray(trial.t_s)
+    n = len(t) if t.ndim == 1 else None
+    for name, shape in (("t_s", ()), ("r1_m", (3,)), ("theta11_rad", ()), ("Fd_N", (3,)), ("Td7_Nm", (3,))):
+        a = np.asarray(getattr(trial, name))
+        wanted = "(" + ", ".join(["N", *map(str, shape)]) + ("," if not shape else "") + ")"
+        if a.dtype.kind not in "iuf":
+            raise ShapeError(f"trial.{name} must be an array of real numbers of shape {wanted}, got dtype {a.dtype}")
+        if n is None or a.shape != (n, *shape):
+            got = f"{a.shape}" if n is None else f"{a.shape} for N = {n} times"
+            raise ShapeError(f"trial.{name} must be an array of shape {wanted}, one row per time, got {got}")
+
+
 def _channels(trial: Trial) -> np.ndarray:
     """(N, 9) the trial's channels in :data:`CHANNELS` order, SI."""
     return np.column_stack([trial.r1_m[:, 0], trial.r1_m[:, 1], trial.theta11_rad, trial.Fd_N, trial.Td7_Nm])
@@ -227,6 +242,7 @@ def condition(trial: Trial, options: ConditioningOptions | None = None) -> tuple
     tolerance, an input or load channel without a single value, or a cut-off at or above Nyquist.
     """
     o = options or ConditioningOptions()
+    _check_shapes(trial)
     n = len(trial)
     t = np.asarray(trial.t_s, dtype=float)
     r1z_m, spread = check_r1z(trial, o.r1z_tolerance_m)
