@@ -47,15 +47,23 @@ validation:
     unrecognized_links: warn
 nav:
   - Home: index.md
+  - Installing: install.md
   - User guide:
       - Trials: guide/trials.md
+      - Hostile and unusual inputs: inputs.md
+      - Signal conditioning (noise, spikes, gaps): conditioning.md
       - Subjects: guide/subjects.md
       - Command line: guide/cli.md
       - Results and statuses: guide/results.md
+      - Output folders and their safety: output-folders.md
       - Figures and report: guide/report.md
       - Singularities and conditioning: guide/singularities.md
       - Dynamics: guide/dynamics.md
+      - The bounded load-sharing QP: qp.md
+      - Muscles and joint contact forces: muscles.md
       - Many trials and clusters: guide/many-trials.md
+      - Batch runs in detail: batch.md
+      - Threads: threads.md
       - OpenSim: guide/opensim.md
       - The viewer: guide/viewer.md
       - Python API: guide/python.md
@@ -66,6 +74,8 @@ nav:
   - API reference:
       - Overview: api/index.md
       - Analyses: api/analyses.md
+      - Signal conditioning: api/signal.md
+      - Muscles: api/muscles.md
       - Model and subjects: api/model.md
       - Files: api/io.md
       - Batch: api/batch.md
