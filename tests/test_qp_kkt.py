@@ -292,7 +292,8 @@ def test_a_subject_given_in_python_that_overflows_gives_non_finite_rows(scale):
     for r in (*result.three.values(), *result.multi.values()):
         ok = r.status == "ok"
         for joint in r.wrenches.joints:
-            assert np.isfinite(r.wrenches.force_N[joint][ok]).all() and np.isfinite(r.wrenches.torque_Nm[joint][ok]).all()
+            assert np.isfinite(r.wrenches.force_N[joint][ok]).all()
+            assert np.isfinite(r.wrenches.torque_Nm[joint][ok]).all()
     multi = result.multi[1.0]
     assert np.isfinite(multi.objective[multi.status == "ok"]).all()
     assert (multi.status == "non_finite").any()
