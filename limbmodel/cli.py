@@ -376,6 +376,14 @@ def conditioning_options(p: argparse.ArgumentParser) -> None:
                    "(default 1)")  # fmt: skip
 
 
+def inputs_option(p: argparse.ArgumentParser) -> None:
+    """--inputs: which 3 coordinate columns of the trial are the displacement's inputs."""
+    p.add_argument("--inputs", default=None, metavar="A,B,C",
+                   help="the 3 coordinates the trial carries as its inputs, e.g. theta7,r1x,r1y; needed only when "
+                   "the file has more than 3 coordinate columns (default: its 3 coordinate columns, e.g. the "
+                   "robot's r1x, r1y, theta11; docs/guide/trials.md)")  # fmt: skip
+
+
 def dynamics_options(p: argparse.ArgumentParser) -> None:
     """--dynamics and --damping: the dynamic analysis along the measured motion."""
     g = p.add_argument_group("dynamics (Newton–Euler along the measured motion)")
@@ -427,6 +435,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
         p.add_argument("--debug", action="store_true", help="on an internal error, print the full traceback")
         dynamics_options(p)
         conditioning_options(p)
+        inputs_option(p)
 
     epilog = f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}"
     pa = sub.add_parser(
@@ -463,6 +472,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
     pv.add_argument("--overwrite", action="store_true", help="replace an existing --html file")
     pv.add_argument("--quiet", action="store_true", help="print nothing but errors (no progress)")
     pv.add_argument("--subject", type=Path, default=None, help=SUBJECT_HELP)
+    inputs_option(pv)
     pm = sub.add_parser("model", help="a subject's limb: print its masses and bone lengths, write its URDF",
                         epilog=EXIT_CODES_HELP)  # fmt: skip
     pm.add_argument("--subject", type=Path, default=None, help=SUBJECT_HELP)
@@ -612,7 +622,7 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard, comman
     kwargs = _analysis_kwargs(args, scales)
     interrupt.check()
     digest = hashlib.sha256()
-    trial = read_trial(trial_path, digest=digest, r1z_tolerance_m=kwargs["r1z_tolerance_m"])
+    trial = read_trial(trial_path, digest=digest, r1z_tolerance_m=kwargs["r1z_tolerance_m"], inputs=args.inputs)
     with_report = args.command == "demo" or args.report
     figures = with_report or args.plots
     names = files.planned_files(scales, dynamics=args.dynamics, muscles="muscles" in kwargs)
@@ -764,6 +774,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             failed = view_trial(
                 args.trial, args.html, args.fps, args.forces, args.overwrite, args.quiet, progress,
                 params=_subject_params(args.subject), max_frames=args.max_frames, muscles=args.muscles,
+                inputs=args.inputs,
             )  # fmt: skip
             return EXIT_FRAMES_FAILED if failed and args.html is not None else EXIT_OK
         if args.command == "export-opensim":

@@ -23,9 +23,15 @@ from limbmodel.errors import InvalidParameterError
 from limbmodel.io.trial import DEFAULT_R1Z_TOLERANCE_M, Trial
 from limbmodel.model.limb import LimbModel, load
 from limbmodel.model.params import PAPER, LimbParameters
-from limbmodel.names import COORDINATES, DEFAULT_ACTUATORS, DEFAULT_SINGULAR_COND, INPUTS
+from limbmodel.names import COORDINATES, DEFAULT_ACTUATORS, DEFAULT_SINGULAR_COND
 from limbmodel.physics.damping import DampingCoefficients, damping_torque
-from limbmodel.physics.kinematics import Motion, SolverSettings, solve_displacement, validate_coordinate_set
+from limbmodel.physics.kinematics import (
+    Motion,
+    SolverSettings,
+    check_determines,
+    solve_displacement,
+    validate_coordinate_set,
+)
 from limbmodel.physics.rates import Rates, solve_rates
 from limbmodel.physics.results import MultiActuatorResult, ThreeActuatorResult
 from limbmodel.physics.sharing import MultiActuatorRun, SharingWeights, bounds_arrays
@@ -298,6 +304,8 @@ def analyze(
     options = ConditioningOptions(lowpass_hz, lowpass_loads_hz, spikes, spike_threshold, fill_gaps, r1z_tolerance_m)
     trial, record = condition(trial, options)
     limb = (limb or load(params)).at_r1z(record.r1z_m)
+    if trial.input_values is not None:  # other inputs than the robot's: do they determine the mechanism?
+        check_determines(limb, trial.input_names)
 
     def stage(name: str):
         if progress is None:
@@ -318,7 +326,7 @@ def analyze(
         out.muscles = _muscle_analyses(limb, trial, loads, muscles, load_scales, stage)
     else:
         rates = solve_rates(limb, motion)  # the inputs are filtered already (if asked): not a second time
-        cutoff = record.cutoff_hz["r1x"]
+        cutoff = record.cutoff_hz[trial.input_names[0]]
         rates = dataclasses.replace(rates, lowpass_hz=cutoff)
         moving = _with_flags(dataclasses.replace(motion, status=rates.status), record.load_status)
         friction = damping_torque(limb, coefficients, rates.velocity) if coefficients else None
@@ -338,15 +346,17 @@ def _displacement(
     """The displacement of the frames whose inputs hold numbers, solved in one call (the continuation steps
     over the others), scattered back: flagged frames have NaN numbers and their conditioning status."""
     valid = record.input_valid
+    locked = trial.input_names  # the robot's r1x, r1y, theta11, or the 3 coordinates the trial carries
     if valid.all():
-        return solve_displacement(limb, trial.inputs, trial.t_s, settings=settings, progress=progress)
+        return solve_displacement(limb, trial.inputs, trial.t_s, locked, settings=settings, progress=progress)
     n = len(trial)
     if not valid.any():
         q = np.full((n, limb.nq), np.nan)
         nan = np.full(n, np.nan)
-        return Motion(trial.t_s, q, nan, record.input_status.astype(str), np.zeros(n, dtype=int), INPUTS,
+        return Motion(trial.t_s, q, nan, record.input_status.astype(str), np.zeros(n, dtype=int), locked,
                       limb.r1z_m, {c: limb.index(c) for c in COORDINATES}, nan.copy())  # fmt: skip
-    part = solve_displacement(limb, trial.inputs[valid], trial.t_s[valid], settings=settings, progress=progress)
+    part = solve_displacement(limb, trial.inputs[valid], trial.t_s[valid], locked, settings=settings,
+                              progress=progress)  # fmt: skip
 
     def scatter(values: np.ndarray, fill: float | int) -> np.ndarray:
         full = np.full((n, *values.shape[1:]), fill, dtype=values.dtype)

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, BinaryIO
 import numpy as np
 
 from limbmodel.errors import TrialFormatError
+from limbmodel.names import COORDINATES, INPUTS, TRANSLATIONS
 
 if TYPE_CHECKING:
     from hashlib import _Hash
@@ -44,12 +45,20 @@ TRIAL_QUANTITIES: dict[str, dict[str, float]] = {
     **{f"Fd{a}": {"N": 1.0} for a in "xyz"},
     **{f"Td{a}": {"Nm": 1.0} for a in "xyz"},
 }
-"""Required trial columns: quantity -> {accepted unit suffix: factor to SI}."""
+"""Required trial columns of a robot trial: quantity -> {accepted unit suffix: factor to SI}."""
+
+COORDINATE_UNITS: dict[str, dict[str, float]] = {c: _LENGTH if c in TRANSLATIONS else _ANGLE for c in COORDINATES}
+"""Each of the 15 coordinates an input column may carry -> {accepted unit suffix: factor to SI}: named as in
+displacement.csv (``theta7_deg``, ``hD_mm``, ``r1x_mm``), or in SI (``theta7_rad``, ``hD_m``)."""
+
+_QUANTITIES = TRIAL_QUANTITIES | COORDINATE_UNITS
+_NOT_INPUTS = tuple(q for q in TRIAL_QUANTITIES if q not in INPUTS)
+"""The columns every trial needs whatever its inputs: t, r1z (the plane height) and the loads."""
 
 
 def _spelled(quantity: str) -> str:
     """The accepted column names of a quantity, e.g. 'r1x_mm|r1x_m'."""
-    return "|".join(f"{quantity}_{unit}" for unit in TRIAL_QUANTITIES[quantity])
+    return "|".join(f"{quantity}_{unit}" for unit in _QUANTITIES[quantity])
 
 
 _EXPECTED = ", ".join(_spelled(q) for q in TRIAL_QUANTITIES)
@@ -76,6 +85,12 @@ class Trial:
     units
         Each quantity -> the unit its column had in the file (``{'r1x': 'mm', 'theta11': 'deg', ...}``; empty for a
         trial built in memory).
+    input_names
+        The 3 coordinates the trial carries as its displacement inputs (default the robot's r1x, r1y, θ11).
+    input_values
+        (N, 3) their values, m or rad, for a trial with other inputs than the robot's (None: the robot's, taken
+        from ``r1_m`` and ``theta11_rad``). There ``r1_m`` still holds r1z; its r1x, r1y and ``theta11_rad``
+        are NaN unless among the inputs.
     """
 
     path: Path | None
@@ -85,6 +100,8 @@ class Trial:
     Fd_N: np.ndarray
     Td7_Nm: np.ndarray
     units: Mapping[str, str] = field(default_factory=dict)
+    input_names: tuple[str, str, str] = INPUTS
+    input_values: np.ndarray | None = None
 
     def __repr__(self) -> str:
         name = self.path.name if self.path is not None else "in memory"
@@ -93,7 +110,9 @@ class Trial:
 
     @property
     def inputs(self) -> np.ndarray:
-        """(N, 3) displacement inputs [r1x m, r1y m, theta11 rad]."""
+        """(N, 3) displacement inputs, the coordinates ``input_names`` (m or rad): by default [r1x, r1y, theta11]."""
+        if self.input_values is not None:
+            return self.input_values
         return np.column_stack([self.r1_m[:, 0], self.r1_m[:, 1], self.theta11_rad])
 
     @property
@@ -114,7 +133,8 @@ MAX_LINE_BYTES = 1 << 20
 """Longest line of a trial file, bytes (1 MiB): a longer one is not a trial row."""
 
 THETA11_LIMIT_RAD = 4.0 * math.pi
-"""Largest |theta11| accepted, rad (720 deg: two turns of the forearm either way)."""
+"""Largest |theta11| accepted, rad (720 deg: two turns of the forearm either way); the same bound holds for any
+angle input (theta7_rad ...)."""
 
 R1_LIMIT_M = 10.0
 """Largest |r1x|, |r1y|, |r1z| accepted from a column in metres, m: no wrist is 10 m from the shoulder, so such
@@ -200,8 +220,15 @@ def _text_lines(path: Path, f: BinaryIO, digest: _Hash | None = None) -> Iterato
         yield text
 
 
-def _parse_header(path: Path, names: list[str], line: int) -> dict[str, tuple[int, str, float]]:
-    """Map each required quantity, in TRIAL_QUANTITIES order, to (field index, column name, factor to SI)."""
+def _parse_header(
+    path: Path, names: list[str], line: int, inputs: Iterable[str] | str | None = None
+) -> tuple[dict[str, tuple[int, str, float]], tuple[str, str, str]]:
+    """(each column read -> (field index, column name, factor to SI), the 3 input coordinates).
+
+    The columns are in the row layout of :func:`_read_values`: TRIAL_QUANTITIES order for the robot's inputs,
+    else t, the 3 inputs, r1z, the loads. The inputs are ``inputs`` if given, else the file's coordinate
+    columns, which must then be exactly 3 (:func:`_choose_inputs`).
+    """
     _check_layout(path, names, line)
     if all(_is_number(n) for n in names):
         raise TrialFormatError(path, f"no header: the first row holds numbers; expected columns {_EXPECTED}", row=line)
@@ -216,21 +243,67 @@ def _parse_header(path: Path, names: list[str], line: int) -> dict[str, tuple[in
             raise TrialFormatError(path, "duplicate column", row=line, column=name)
         seen.add(name)
         quantity, _, unit = name.rpartition("_")
-        if name in TRIAL_QUANTITIES:
+        if name in _QUANTITIES:
             quantity, unit = name, ""
-        if quantity not in TRIAL_QUANTITIES:
+        if quantity not in _QUANTITIES:
             continue  # an extra column: ignored
-        units = TRIAL_QUANTITIES[quantity]
+        units = _QUANTITIES[quantity]
         if unit not in units:
             what = f"unknown unit '{unit}'" if unit else "no unit"
             raise TrialFormatError(path, f"{what}; accepted: {_spelled(quantity).replace('|', ', ')}", line, name)
         if quantity in found:
             raise TrialFormatError(path, f"duplicate column: {found[quantity][1]} is already there", line, name)
         found[quantity] = (i, name, units[unit])
-    missing = [_spelled(q) for q in TRIAL_QUANTITIES if q not in found]
+    chosen = _choose_inputs(path, found, line, inputs)
+    missing = [_spelled(q) for q in TRIAL_QUANTITIES if q not in found and (q in _NOT_INPUTS or chosen is None)]
     if missing:
         raise TrialFormatError(path, f"missing column {', '.join(missing)}; expected columns {_EXPECTED}", row=line)
-    return {q: found[q] for q in TRIAL_QUANTITIES}
+    assert chosen is not None
+    if chosen == INPUTS:
+        return {q: found[q] for q in TRIAL_QUANTITIES}, chosen
+    return {q: found[q] for q in ("t", *chosen, *_NOT_INPUTS[1:])}, chosen
+
+
+def _choose_inputs(
+    path: Path, found: Mapping[str, object], line: int, inputs: Iterable[str] | str | None
+) -> tuple[str, str, str] | None:
+    """The trial's 3 input coordinates among the coordinate columns ``found`` (None: the robot's inputs are
+    incomplete, for the missing-column error), in the robot's order r1x, r1y, θ11 for those, else in the
+    paper's order (or in the order of ``inputs`` if given); a TrialFormatError for a file whose inputs are
+    ambiguous (more than 3 coordinate columns and no ``inputs``), too few or a set that is not 3 coordinates."""
+    candidates = [c for c in COORDINATES if c in found]
+    spelled = ", ".join(str(found[c][1]) for c in candidates) or "none"  # type: ignore[index]
+    hint = ("name any 3 of the 15 coordinates, unit-suffixed like displacement.csv's columns (theta7_deg, hD_mm, "
+            "r1x_mm), or the robot's r1x, r1y, theta11")  # fmt: skip
+    if inputs is not None:
+        from limbmodel.errors import LimbModelError
+        from limbmodel.physics.kinematics import validate_coordinate_set  # loaded only for a set named here
+
+        try:
+            chosen = validate_coordinate_set(inputs, "the inputs (--inputs)")
+        except LimbModelError as e:
+            raise TrialFormatError(path, f"{e}; {hint}", row=line) from None
+        absent = [_spelled(c) for c in chosen if c not in found]
+        if absent:
+            raise TrialFormatError(
+                path, f"missing input column {', '.join(absent)} (--inputs {','.join(chosen)}); the file's "
+                f"coordinate columns: {spelled}", row=line,
+            )  # fmt: skip
+        return INPUTS if set(chosen) == set(INPUTS) else chosen
+    if len(candidates) > 3:
+        raise TrialFormatError(
+            path, f"ambiguous inputs: {len(candidates)} coordinate columns ({spelled}); name the 3 that are the "
+            "displacement's inputs with --inputs a,b,c (e.g. --inputs " + ",".join(candidates[:3]) + "; in Python "
+            "read_trial(path, inputs=(...)))", row=line,
+        )  # fmt: skip
+    if len(candidates) < 3 and set(candidates) <= set(INPUTS):
+        return None  # the robot's inputs, incomplete: the missing-column error names them
+    if len(candidates) < 3:
+        raise TrialFormatError(
+            path, f"too few input columns: {len(candidates)} coordinate column(s) ({spelled}); a trial needs 3 "
+            f"inputs: {hint}", row=line,
+        )  # fmt: skip
+    return INPUTS if set(candidates) == set(INPUTS) else tuple(candidates)  # type: ignore[return-value]
 
 
 def _check_layout(path: Path, names: list[str], line: int) -> None:
@@ -299,7 +372,10 @@ def _parse_value(path: Path, text: str, line: int, column: str, missing_ok: bool
 
 
 def read_trial(
-    path: str | os.PathLike[str], digest: _Hash | None = None, r1z_tolerance_m: float | None = None
+    path: str | os.PathLike[str],
+    digest: _Hash | None = None,
+    r1z_tolerance_m: float | None = None,
+    inputs: Iterable[str] | str | None = None,
 ) -> Trial:
     """Read a trial CSV (docs/guide/trials.md) and convert it to SI.
 
@@ -318,6 +394,10 @@ def read_trial(
     r1z_tolerance_m
         If given, an r1z whose spread exceeds it (m) is refused here ([`check_r1z`][limbmodel.io.trial.check_r1z];
         the analysis checks it anyway, with its own tolerance).
+    inputs
+        The 3 coordinates that are the displacement's inputs (a tuple or ``"theta7,r1x,r1y"``; command line:
+        ``--inputs``), needed only where the file has more than 3 coordinate columns. None: the file's 3
+        coordinate columns (docs/guide/trials.md, "Other inputs than the robot's").
 
     Returns
     -------
@@ -333,25 +413,39 @@ def read_trial(
     """
     path = Path(path)
     with _open_regular(path) as f:
-        values, units = _read_values(path, _records(path, _text_lines(path, f, digest)))
+        values, units, chosen = _read_values(path, _records(path, _text_lines(path, f, digest)), inputs)
     a = np.frombuffer(values, dtype=float).reshape(-1, len(TRIAL_QUANTITIES))
     a.setflags(write=False)
-    trial = Trial(path, a[:, 0], a[:, 1:4], a[:, 4], a[:, 5:8], a[:, 8:11], units=units)
+    if chosen == INPUTS:
+        trial = Trial(path, a[:, 0], a[:, 1:4], a[:, 4], a[:, 5:8], a[:, 8:11], units=units)
+    else:  # layout t, the 3 inputs, r1z, the loads; r1x, r1y, theta11 copied from the inputs if among them
+        nan = np.full(len(a), np.nan)
+        column = {c: a[:, 1 + k] for k, c in enumerate(chosen)}
+        r1 = np.column_stack([column.get("r1x", nan), column.get("r1y", nan), a[:, 4]])
+        theta11 = column.get("theta11", nan).copy()
+        for b in (r1, theta11):
+            b.setflags(write=False)
+        trial = Trial(path, a[:, 0], r1, theta11, a[:, 5:8], a[:, 8:11], units=units, input_names=chosen,
+                      input_values=a[:, 1:4])  # fmt: skip
     if r1z_tolerance_m is not None:
         check_r1z(trial, r1z_tolerance_m)
     return trial
 
 
-def _read_values(path: Path, lines: Iterator[tuple[int, list[str]]]) -> tuple[array, dict[str, str]]:
-    """The data rows in SI, TRIAL_QUANTITIES order, as one flat array of doubles (8 bytes a value)."""
+def _read_values(
+    path: Path, lines: Iterator[tuple[int, list[str]]], inputs: Iterable[str] | str | None = None
+) -> tuple[array, dict[str, str], tuple[str, str, str]]:
+    """The data rows in SI, in the layout of :func:`_parse_header`, as one flat array of doubles (8 bytes a
+    value); the columns' units; the 3 input coordinates."""
     first = next(lines, None)
     if first is None:
         raise TrialFormatError(path, "empty file: no header, no data")
     header_line, header = first
-    columns = _parse_header(path, header, header_line)
+    columns, chosen = _parse_header(path, header, header_line, inputs)
     names = [name for _, name, _ in columns.values()]
     units = {q: name[len(q) + 1 :] for q, (_, name, _) in columns.items()}
-    metres = [i for i, q in enumerate(TRIAL_QUANTITIES) if q.startswith("r1") and units[q] == "m"]
+    metres = [i for i, q in enumerate(columns) if q.startswith("r1") and units[q] == "m"]
+    angles = [(i, q) for i, q in enumerate(columns) if q in COORDINATE_UNITS and q not in TRANSLATIONS]
     fast = [(i, factor) for i, _, factor in columns.values()]
     values = array("d")
     previous: list[float] = []
@@ -369,11 +463,12 @@ def _read_values(path: Path, lines: Iterator[tuple[int, list[str]]]) -> tuple[ar
                 _parse_value(path, fields[i], line, name, missing_ok=k > 0) * factor
                 for k, (i, name, factor) in enumerate(columns.values())
             ]
-        if abs(row[4]) > THETA11_LIMIT_RAD:
-            message = f"|theta11| = {math.degrees(abs(row[4])):.6g} deg is beyond the 720 deg bound"
-            if units["theta11"] == "rad":
-                message += f" ({abs(row[4]):.6g} rad): theta11_rad values look like degrees; did you mean theta11_deg?"
-            raise TrialFormatError(path, message, line, names[4])
+        for i, q in angles:
+            if abs(row[i]) > THETA11_LIMIT_RAD:
+                message = f"|{q}| = {math.degrees(abs(row[i])):.6g} deg is beyond the 720 deg bound"
+                if units[q] == "rad":
+                    message += f" ({abs(row[i]):.6g} rad): {q}_rad values look like degrees; did you mean {q}_deg?"
+                raise TrialFormatError(path, message, line, names[i])
         for i in metres:
             if abs(row[i]) > R1_LIMIT_M:
                 q = names[i][:-2]
@@ -391,7 +486,7 @@ def _read_values(path: Path, lines: Iterator[tuple[int, list[str]]]) -> tuple[ar
     a = np.frombuffer(values, dtype=float).reshape(-1, len(TRIAL_QUANTITIES))
     for j in np.flatnonzero(np.isnan(a).all(axis=0)):
         raise TrialFormatError(path, "every value of the column is missing", column=names[j])
-    return values, units
+    return values, units, chosen
 
 
 def _records(path: Path, lines: Iterable[str]) -> Iterator[tuple[int, list[str]]]:
@@ -513,28 +608,40 @@ def unit_hints(trial: Trial, most_failed: bool = False) -> list[str]:
     """Likely unit mistakes in a trial that still solves (values plausible in another unit), naming the column.
 
     The unambiguous cases (``_m`` values beyond :data:`R1_LIMIT_M`, ``_rad`` values beyond
-    :data:`THETA11_LIMIT_RAD`) are already refused by :func:`read_trial`. Hinted, whatever the frames' status:
-    r1x, r1y under ``_mm`` all within :data:`METRES_UNDER_MM` of the shoulder (metres); theta11 under ``_rad``
-    beyond 2π (degrees); theta11 under ``_deg`` all within ±2π deg while the wrist moves by more than
-    :data:`WRIST_MOVES_M`, or with a still wrist when ``most_failed`` (most frames' displacement failed):
-    radians. Missing values (NaN) are ignored.
+    :data:`THETA11_LIMIT_RAD`) are already refused by :func:`read_trial`. Hinted, whatever the frames' status,
+    for the trial's inputs (:attr:`Trial.input_names`): r1x, r1y under ``_mm`` all within
+    :data:`METRES_UNDER_MM` of the shoulder (metres); an angle (theta11, theta7, ...) under ``_rad`` beyond 2π
+    (degrees); an angle under ``_deg`` all within ±2π deg while the wrist moves by more than
+    :data:`WRIST_MOVES_M` (r1x, r1y among the inputs), or when ``most_failed`` (most frames' displacement
+    failed): radians. Missing values (NaN) are ignored.
     """
     hints: list[str] = []
     u = trial.units
-    r1 = trial.r1_m[:, :2]
-    th = np.abs(trial.theta11_rad)
-    if not u or not np.isfinite(r1).any() or not np.isfinite(th).any():
+    x = np.asarray(trial.inputs, dtype=float)
+    names = trial.input_names
+    if not u:
         return hints
-    r_mm = float(np.nanmax(np.abs(r1))) * 1e3
-    if u.get("r1x") == "mm" and u.get("r1y") == "mm" and r_mm < METRES_UNDER_MM * 1e3:
-        hints.append(f"r1x_mm, r1y_mm values look like metres (all within {r_mm:.3g} mm); did you mean r1x_m, r1y_m?")
-    th_max = float(np.nanmax(th))
-    if u.get("theta11") == "rad" and th_max > 2.0 * math.pi:
-        hints.append(f"theta11_rad values look like degrees (up to {th_max:.4g}); did you mean theta11_deg?")
-    finite = np.isfinite(r1).all(axis=1)
-    path_m = float(np.linalg.norm(np.ptp(r1[finite], axis=0))) if finite.any() else 0.0
-    if u.get("theta11") == "deg" and math.degrees(th_max) <= 2.0 * math.pi and (path_m > WRIST_MOVES_M or most_failed):
-        moving = f" while the wrist moves by {path_m * 1e3:.0f} mm" if path_m > WRIST_MOVES_M else ""
-        hints.append(f"theta11_deg values look like radians (all within {math.degrees(th_max):.3g}{moving}); did you "
-                     "mean theta11_rad?")  # fmt: skip
+    wrist = [k for k, c in enumerate(names) if c in ("r1x", "r1y")]
+    mm = [k for k in wrist if u.get(names[k]) == "mm" and np.isfinite(x[:, k]).any()]
+    if mm and len(mm) == len(wrist):
+        r_mm = float(np.nanmax(np.abs(x[:, mm]))) * 1e3
+        if r_mm < METRES_UNDER_MM * 1e3:
+            given = ", ".join(f"{names[k]}_mm" for k in mm)
+            meant = ", ".join(f"{names[k]}_m" for k in mm)
+            hints.append(f"{given} values look like metres (all within {r_mm:.3g} mm); did you mean {meant}?")
+    path_m = 0.0
+    if len(wrist) == 2:
+        r1 = x[:, wrist]
+        finite = np.isfinite(r1).all(axis=1)
+        path_m = float(np.linalg.norm(np.ptp(r1[finite], axis=0))) if finite.any() else 0.0
+    for k, c in enumerate(names):
+        if c in TRANSLATIONS or not np.isfinite(x[:, k]).any():
+            continue
+        th_max = float(np.nanmax(np.abs(x[:, k])))
+        if u.get(c) == "rad" and th_max > 2.0 * math.pi:
+            hints.append(f"{c}_rad values look like degrees (up to {th_max:.4g}); did you mean {c}_deg?")
+        if u.get(c) == "deg" and math.degrees(th_max) <= 2.0 * math.pi and (path_m > WRIST_MOVES_M or most_failed):
+            moving = f" while the wrist moves by {path_m * 1e3:.0f} mm" if path_m > WRIST_MOVES_M else ""
+            hints.append(f"{c}_deg values look like radians (all within {math.degrees(th_max):.3g}{moving}); did "
+                         f"you mean {c}_rad?")  # fmt: skip
     return hints

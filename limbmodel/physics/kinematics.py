@@ -260,6 +260,41 @@ def validate_coordinate_set(names: Sequence[str], what: str) -> tuple[str, str, 
     return names  # type: ignore[return-value]
 
 
+DETERMINING_COND = 1e12
+"""A set of 3 locked coordinates whose free closure Jacobian at the closed natural posture has a unit-free
+condition number above this leaves the closure a free motion: it does not determine the mechanism. Such sets
+are singular structurally (cond 1e16 and more); a determining set's posture-dependent peaks stay far below."""
+
+
+def check_determines(limb: LimbModel, locked: Sequence[str], what: str = "the inputs") -> tuple[str, str, str]:
+    """``locked`` (3 coordinates, checked) if locking them determines the mechanism, else an
+    :class:`~limbmodel.errors.InvalidParameterError` naming the determining sets that share two of them.
+
+    The test: the free columns of the closure Jacobian at the closed natural posture have full rank
+    (unit-free cond below :data:`DETERMINING_COND`).
+    """
+    names = validate_coordinate_set(locked, what)
+    q_home, inputs = natural_home(limb)
+    home = DisplacementSolver(limb, INPUTS).solve(q_home, inputs)
+    q = home.q if home.status == "ok" else q_home
+
+    def determines(s: Sequence[str]) -> bool:
+        solver = DisplacementSolver(limb, s)
+        return bool(solver.conditioning(solver.closed_jacobian(q)[0]) < DETERMINING_COND)
+
+    if determines(names):
+        return names
+    alternatives = [
+        ",".join(s) for k in range(3) for c in COORDINATES
+        if c not in names and determines(s := tuple(c if j == k else n for j, n in enumerate(names)))
+    ]  # fmt: skip
+    shown = "; ".join(alternatives[:12]) + (" ..." if len(alternatives) > 12 else "")
+    raise InvalidParameterError(
+        f"{what} {', '.join(names)} do not determine the mechanism (with them locked the closure keeps a free "
+        f"motion); sets that do and share two of them: {shown or 'none'}; the robot's: {','.join(INPUTS)}"
+    )
+
+
 @dataclass(repr=False)
 class Motion(FrameSeries):
     """The displacement analysis of a trial: per-frame coordinates in SI.

@@ -359,14 +359,17 @@ def _conditioning_section(result: TrialAnalysis) -> list[str]:
         return []
     from limbmodel.signal.conditioning import INPUT_CHANNELS, LOAD_CHANNELS
 
+    inputs = tuple(c.input_channels)
+    named = "r1x, r1y, θ11" if inputs == INPUT_CHANNELS else ", ".join(inputs)
+
     def cutoffs(channels: tuple[str, ...]) -> str:
         values = sorted({c.cutoff_hz[ch] for ch in channels}, key=lambda v: (v is None, v))
         return ", ".join("unfiltered" if v is None else f"{v:.4g} Hz" for v in values)
 
     L = ["## Signal conditioning", ""]
-    L.append(f"- low-pass (zero-lag 4th-order Butterworth, -3 dB at the cut-off): inputs r1x, r1y, θ11 "
-             f"{cutoffs(INPUT_CHANNELS)}; loads F_d, T_d {cutoffs(LOAD_CHANNELS)}")  # fmt: skip
-    if {c.cutoff_hz[ch] for ch in INPUT_CHANNELS} != {c.cutoff_hz[ch] for ch in LOAD_CHANNELS}:
+    L.append(f"- low-pass (zero-lag 4th-order Butterworth, -3 dB at the cut-off): inputs {named} "
+             f"{cutoffs(inputs)}; loads F_d, T_d {cutoffs(LOAD_CHANNELS)}")  # fmt: skip
+    if {c.cutoff_hz[ch] for ch in inputs} != {c.cutoff_hz[ch] for ch in LOAD_CHANNELS}:
         L.append("- **the inputs and the loads are filtered at different cut-offs**: the inertial terms and the "
                  "measured loads then differ in bandwidth, which makes artefacts in the joint loads")  # fmt: skip
     if c.residual_analysis_hz:
@@ -482,7 +485,8 @@ def render_report(result: TrialAnalysis, subject_path: str | os.PathLike[str] | 
         L.append(f"- frames without a solution: {n - ok} ({', '.join(failed)})")
     L.append("")
 
-    runs_by_k = {k: singular_runs(r, trial.theta11_rad) for k, r in result.three.items()}
+    theta11 = trial.theta11_rad if trial.input_values is None else result.motion["theta11"]  # other inputs
+    runs_by_k = {k: singular_runs(r, theta11) for k, r in result.three.items()}
     L += ["## Three-actuator analysis", ""]
     first = result.three[scales[0]]
     act = ", ".join(_symbol(a) for a in first.actuators)

@@ -776,7 +776,9 @@ def analysis_figures(result) -> dict[str, Callable[[], Figure]]:
     three_ref = three[k_ref]
     multi_ref = multi[k_ref] if k_ref in multi else multi[reference_scale(multi)]
     return {
-        "fig13_wrist_path.png": lambda: plot_wrist_path(result.trial, three_ref, input_status=_input_status(result)),
+        "fig13_wrist_path.png": lambda: plot_wrist_path(result.trial if result.trial.input_values is None
+                                                        else result.motion, three_ref,
+                                                        input_status=_input_status(result)),  # fmt: skip
         "fig14_displacement.png": lambda: plot_displacement(result.motion),
         "fig15_three_F42.png": lambda: plot_wrench(three_ref, "42", "F", "Fig. 15"),
         "fig16_three_T42.png": lambda: plot_wrench(three_ref, "42", "T", "Fig. 16"),

@@ -7,7 +7,8 @@
    accepted and the median is used on every row; beyond it the trial is refused.
 2. **Missing values** (NaN: an empty cell in the file) are flagged sample by sample.
 3. **Spikes**: the Hampel test of :mod:`limbmodel.signal.spikes`, on by default, on the 3 inputs
-   (r1x, r1y, θ11) and the 6 loads (F_d, T_d).
+   (r1x, r1y, θ11, or whichever 3 coordinates the trial carries: ``Trial.input_names``) and the 6 loads
+   (F_d, T_d).
 4. **Gaps** (``fill_gaps`` N > 0): runs of up to N flagged samples inside a channel are bridged by a
    not-a-knot cubic spline through the channel's other samples; those samples become 'interpolated'.
 5. **Low-pass** (optional): the zero-lag Butterworth of :mod:`limbmodel.signal.filters` on the inputs and
@@ -32,6 +33,7 @@ import numpy as np
 
 from limbmodel.errors import InvalidParameterError, ShapeError
 from limbmodel.io.trial import DEFAULT_R1Z_TOLERANCE_M, Trial, check_r1z
+from limbmodel.names import INPUTS
 from limbmodel.signal.filters import (
     filter_sos,
     lowpass_design,
@@ -42,13 +44,15 @@ from limbmodel.signal.filters import (
 from limbmodel.signal.spikes import DEFAULT_SPIKE_THRESHOLD, hampel
 from limbmodel.status import Status
 
-INPUT_CHANNELS: tuple[str, ...] = ("r1x", "r1y", "theta11")
-"""The displacement's input channels (m, m, rad)."""
+INPUT_CHANNELS: tuple[str, ...] = INPUTS
+"""The displacement's input channels of a robot trial (m, m, rad); a trial with other inputs has its own
+(``Trial.input_names``, named so in the record)."""
 
 LOAD_CHANNELS: tuple[str, ...] = ("Fdx", "Fdy", "Fdz", "Tdx", "Tdy", "Tdz")
 """The robot load's channels (N in frame 0, N·m in frame 7)."""
 
 CHANNELS = INPUT_CHANNELS + LOAD_CHANNELS
+"""The channels of a robot trial, in the order of :func:`condition`'s columns."""
 
 BRIDGE_SAMPLES = 10
 """Longest run of flagged samples the filter bridges with the cubic spline; a longer one splits the channel."""
@@ -138,6 +142,8 @@ class ConditioningRecord:
     r1z_spread_m: float
     fill_gaps: int = 0
     options: ConditioningOptions = field(default_factory=ConditioningOptions)
+    input_channels: tuple[str, ...] = INPUT_CHANNELS
+    """The trial's 3 input coordinates, the names of its input channels (the loads' are :data:`LOAD_CHANNELS`)."""
 
     def __repr__(self) -> str:
         return f"ConditioningRecord({self.summary()})"
@@ -170,10 +176,11 @@ class ConditioningRecord:
 
         o = self.options
         return {
+            "inputs": list(self.input_channels),
             "lowpass_hz": o.lowpass_hz,
             "lowpass_loads_hz": o.lowpass_loads_hz,
             "cutoff_hz": dict(self.cutoff_hz),
-            "cutoffs_differ": len({self.cutoff_hz[c] for c in CHANNELS}) > 1,
+            "cutoffs_differ": len(set(self.cutoff_hz.values())) > 1,
             "residual_analysis_hz": dict(self.residual_analysis_hz),
             "sampling_hz": self.fs_hz,
             "spike_test": {"on": self.spikes_tested, "threshold": self.spike_threshold},
@@ -201,11 +208,16 @@ def _check_shapes(trial: Trial) -> None:
         if n is None or a.shape != (n, *shape):
             got = f"{a.shape}" if n is None else f"{a.shape} for N = {n} times"
             raise ShapeError(f"trial.{name} must be an array of shape {wanted}, one row per time, got {got}")
+    if trial.input_values is not None:
+        a = np.asarray(trial.input_values)
+        if a.dtype.kind not in "iuf" or n is None or a.shape != (n, 3):
+            raise ShapeError(f"trial.input_values must be an array of real numbers of shape (N, 3), one row per time "
+                             f"(N = {n}), got {a.shape} of dtype {a.dtype}")  # fmt: skip
 
 
 def _channels(trial: Trial) -> np.ndarray:
-    """(N, 9) the trial's channels in :data:`CHANNELS` order, SI."""
-    return np.column_stack([trial.r1_m[:, 0], trial.r1_m[:, 1], trial.theta11_rad, trial.Fd_N, trial.Td7_Nm])
+    """(N, 9) the trial's channels, SI: its 3 inputs (``trial.input_names``), then the loads (:data:`LOAD_CHANNELS`)."""
+    return np.column_stack([trial.inputs, trial.Fd_N, trial.Td7_Nm])
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -247,9 +259,10 @@ def condition(trial: Trial, options: ConditioningOptions | None = None) -> tuple
     t = np.asarray(trial.t_s, dtype=float)
     r1z_m, spread = check_r1z(trial, o.r1z_tolerance_m)
     x = _channels(trial)
+    channels = (*trial.input_names, *LOAD_CHANNELS)
     missing = ~np.isfinite(x)
     for j in np.flatnonzero(missing.all(axis=0)):
-        raise InvalidParameterError(f"the trial has no value of {CHANNELS[j]}: every sample is missing")
+        raise InvalidParameterError(f"the trial has no value of {channels[j]}: every sample is missing")
     spikes = np.zeros_like(missing)
     if o.spikes and n:
         filled = x.copy()
@@ -268,18 +281,18 @@ def condition(trial: Trial, options: ConditioningOptions | None = None) -> tuple
             for a, b in runs:
                 interpolated[a:b, j] = True
     flagged &= ~interpolated
-    cutoff: dict[str, float | None] = dict.fromkeys(CHANNELS)
+    cutoff: dict[str, float | None] = dict.fromkeys(channels)
     residual: dict[str, float] = {}
     fs = None
     if o.lowpass_hz is not None or o.lowpass_loads_hz is not None:
         fs = sampling_frequency(t)
-        inputs_hz = _resolve_cutoff(o.lowpass_hz, out, flagged, t, fs, INPUT_CHANNELS, residual, "lowpass_hz")
+        inputs_hz = _resolve_cutoff(o.lowpass_hz, out, flagged, t, fs, channels, range(3), residual, "lowpass_hz")
         loads = o.lowpass_loads_hz if o.lowpass_loads_hz is not None else inputs_hz
-        loads_hz = _resolve_cutoff(loads, out, flagged, t, fs, LOAD_CHANNELS, residual, "lowpass_loads_hz")
-        cutoff = {name: inputs_hz if name in INPUT_CHANNELS else loads_hz for name in CHANNELS}
+        loads_hz = _resolve_cutoff(loads, out, flagged, t, fs, channels, range(3, 9), residual, "lowpass_loads_hz")
+        cutoff = {name: inputs_hz if j < 3 else loads_hz for j, name in enumerate(channels)}
         for hz in {inputs_hz, loads_hz} - {None}:
             sos, padding = lowpass_design(hz, fs)
-            columns = [j for j, name in enumerate(CHANNELS) if cutoff[name] == hz]
+            columns = [j for j, name in enumerate(channels) if cutoff[name] == hz]
             whole = [j for j in columns if not flagged[:, j].any()]  # filtered together, in one call
             if whole:
                 out[:, whole] = filter_sos(sos, padding, out[:, whole])
@@ -288,31 +301,39 @@ def condition(trial: Trial, options: ConditioningOptions | None = None) -> tuple
     record = ConditioningRecord(
         frames=n, fs_hz=fs, cutoff_hz=cutoff, residual_analysis_hz=residual, spikes_tested=bool(o.spikes),
         spike_threshold=o.spike_threshold,
-        spikes={c: np.flatnonzero(spikes[:, j]) for j, c in enumerate(CHANNELS)},
-        missing={c: np.flatnonzero(missing[:, j]) for j, c in enumerate(CHANNELS)},
-        interpolated={c: np.flatnonzero(interpolated[:, j]) for j, c in enumerate(CHANNELS)},
+        spikes={c: np.flatnonzero(spikes[:, j]) for j, c in enumerate(channels)},
+        missing={c: np.flatnonzero(missing[:, j]) for j, c in enumerate(channels)},
+        interpolated={c: np.flatnonzero(interpolated[:, j]) for j, c in enumerate(channels)},
         input_status=_group_status(missing[:, :3], spikes[:, :3], interpolated[:, :3]),
         load_status=_group_status(missing[:, 3:], spikes[:, 3:], interpolated[:, 3:]),
         r1z_m=r1z_m, r1z_spread_m=spread, fill_gaps=int(o.fill_gaps), options=o,
+        input_channels=tuple(trial.input_names),
     )  # fmt: skip
-    r1 = np.column_stack([out[:, 0], out[:, 1], np.full(n, r1z_m)])
-    conditioned = dataclasses.replace(trial, r1_m=r1, theta11_rad=out[:, 2], Fd_N=out[:, 3:6], Td7_Nm=out[:, 6:9])
+    if trial.input_values is None:  # the robot's inputs
+        r1 = np.column_stack([out[:, 0], out[:, 1], np.full(n, r1z_m)])
+        conditioned = dataclasses.replace(trial, r1_m=r1, theta11_rad=out[:, 2], Fd_N=out[:, 3:6],
+                                          Td7_Nm=out[:, 6:9])  # fmt: skip
+        return conditioned, record
+    column = {c: out[:, k] for k, c in enumerate(trial.input_names)}
+    nan = np.full(n, np.nan)
+    r1 = np.column_stack([column.get("r1x", nan), column.get("r1y", nan), np.full(n, r1z_m)])
+    conditioned = dataclasses.replace(trial, r1_m=r1, theta11_rad=column.get("theta11", nan).copy(), Fd_N=out[:, 3:6],
+                                      Td7_Nm=out[:, 6:9], input_values=out[:, :3].copy())  # fmt: skip
     return conditioned, record
 
 
 def _resolve_cutoff(
     option: float | str | None, x: np.ndarray, flagged: np.ndarray, t: np.ndarray, fs: float,
-    channels: tuple[str, ...], residual: dict[str, float], name: str,
+    channels: tuple[str, ...], columns: range, residual: dict[str, float], name: str,
 ) -> float | None:  # fmt: skip
-    """A cut-off option as Hz (checked against Nyquist) or None; 'auto' runs the residual analysis on
-    ``channels`` (writing each result into ``residual``) and takes the highest."""
+    """A cut-off option as Hz (checked against Nyquist) or None; 'auto' runs the residual analysis on the
+    ``columns`` of ``x`` (named ``channels[j]``; writing each result into ``residual``) and takes the highest."""
     if option is None:
         return None
     if option != "auto":
         return validate_cutoff(float(option), fs, name, "--" + name.replace("_", "-"))
     varying = []
-    for c in channels:
-        j = CHANNELS.index(c)
+    for j in columns:
         good = ~flagged[:, j]
         if np.ptp(x[good, j]) > 0:  # a constant channel carries nothing to choose a cut-off by
             varying.append(j)
@@ -324,7 +345,7 @@ def _resolve_cutoff(
     )
     start, stop = max(_runs(np.isfinite(bridged).all(axis=1)), key=lambda r: r[1] - r[0])
     found = residual_cutoff(bridged[start:stop], fs)
-    residual.update({CHANNELS[j]: float(f) for j, f in zip(varying, found, strict=True)})
+    residual.update({channels[j]: float(f) for j, f in zip(varying, found, strict=True)})
     return float(found.max())
 
 

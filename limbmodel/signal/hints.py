@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from limbmodel.names import TRANSLATIONS
 from limbmodel.signal.spikes import noise_level
 
 if TYPE_CHECKING:
@@ -24,7 +25,8 @@ SPLINE_ACCELERATION_GAIN = 6.0
 NOISE_SHARE_HINTED = 0.05
 """The hint fires when the noise of an input's acceleration is above this share of the acceleration's RMS."""
 
-_UNITS = {"r1x": ("mm", "m/s²", 1e3), "r1y": ("mm", "m/s²", 1e3), "theta11": ("deg", "rad/s²", np.degrees(1.0))}
+_LENGTH_UNITS = ("mm", "m/s²", 1e3)
+_ANGLE_UNITS = ("deg", "rad/s²", np.degrees(1.0))
 
 
 def acceleration_noise(t_s: np.ndarray, x: np.ndarray) -> tuple[float, float]:
@@ -46,13 +48,13 @@ def rates_noise_hint(result: TrialAnalysis) -> list[str]:
         return []
     trial = result.trial
     parts = []
-    for j, name in enumerate(("r1x", "r1y", "theta11")):
+    for j, name in enumerate(trial.input_names):
         sigma, noise = acceleration_noise(trial.t_s, trial.inputs[:, j])
         accel = rates[name][1]
         accel = accel[np.isfinite(accel)]
         rms = float(np.sqrt(np.mean(accel**2))) if accel.size else 0.0
         if noise > NOISE_SHARE_HINTED * rms and noise > 0:
-            unit, per_s2, scale = _UNITS[name]
+            unit, per_s2, scale = _LENGTH_UNITS if name in TRANSLATIONS else _ANGLE_UNITS
             parts.append(f"{name} (noise {sigma * scale:.2g} {unit}: ±{noise:.2g} {per_s2}, RMS {rms:.2g})")
     if not parts:
         return []

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import dataclasses
 import html as html_lib
 import io
 import subprocess
@@ -605,7 +606,7 @@ def solve_trial(
     def stage(name: str) -> Callable[[int, int], None] | None:
         return None if progress is None else (lambda k, n: progress(name, k, n))
 
-    motion = solve_displacement(limb, trial.inputs, trial.t_s, progress=stage("displacement"))
+    motion = solve_displacement(limb, trial.inputs, trial.t_s, trial.input_names, progress=stage("displacement"))
     forces = None
     if with_forces:
         forces = multi_actuator(limb, motion, trial.Fd_N, trial.Td7_Nm, progress=stage("multi-actuator k=1"))
@@ -668,6 +669,7 @@ def view_trial(
     params: LimbParameters = PAPER,
     max_frames: int | None = None,
     muscles=None,
+    inputs: str | None = None,
 ) -> int:
     """Animate a trial's solved motion, live in MeshCat or exported to a self-contained ``html`` file.
 
@@ -676,7 +678,8 @@ def view_trial(
     decimated to every step-th sample (:func:`decimation_step`; None: :data:`DEFAULT_MAX_FRAMES`);
     ``fps`` (frames/s) defaults to real time. ``forces`` adds the multi-actuator joint-force arrows;
     ``muscles`` (a muscle set, a file's path or ``"default"``) the muscle paths coloured by the activations
-    of the muscle-driven analysis (k = 1).
+    of the muscle-driven analysis (k = 1). ``inputs`` names the trial's 3 input coordinates where its file
+    is ambiguous (:func:`~limbmodel.io.trial.read_trial`).
     The bones are example-robot-data's human meshes, or primitives with a notice when those are not
     installed. The HTML export carries a time readout and a colour legend. Returns the number of
     frames shown without a result (held pose or no arrows), counted over all samples. The live
@@ -685,12 +688,15 @@ def view_trial(
     meshcat = import_meshcat()
     if html is not None:
         _check_html_target(html, overwrite)
-    trial = read_trial(trial_path if trial_path is not None else demo_trial_path())
+    trial = read_trial(trial_path if trial_path is not None else demo_trial_path(), inputs=inputs)
     max_frames = DEFAULT_MAX_FRAMES if max_frames is None else max_frames
     step = decimation_step(len(trial.t_s), max_frames)
     fps = animation_fps(trial, fps, step)
     mesh_dir = human_mesh_dir()
     limb, motion, force_result = solve_trial(trial, forces, progress, params)
+    if trial.input_values is not None:  # other inputs than the robot's: the wrist path drawn is the solved one
+        wrist = np.column_stack([motion["r1x"], motion["r1y"], np.full(len(trial), trial.r1z_m)])
+        trial = dataclasses.replace(trial, r1_m=wrist)
     failed = _frames_without_result(motion, force_result)
     paths = None
     if muscles is not None:
