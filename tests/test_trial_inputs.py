@@ -133,3 +133,17 @@ def test_an_angle_input_in_radians_under_deg_is_hinted(robot, tmp_path):
     metres["r1x_mm"], metres["r1y_mm"] = metres["r1x_mm"] * 1e-3, metres["r1y_mm"] * 1e-3
     hints = unit_hints(read_trial(_write(tmp_path / "metres.csv", metres)))
     assert any("did you mean r1x_m, r1y_m?" in h for h in hints)
+
+
+@pytest.mark.parametrize("jobs", ["1", pytest.param("2", marks=pytest.mark.slow)])
+def test_batch_reads_its_trials_with_inputs(robot, tmp_path, jobs):
+    m = robot[1].motion
+    columns = _goniometer(robot, theta11_deg=np.degrees(m["theta11"]))
+    trials = [str(_write(tmp_path / f"{name}.csv", columns)) for name in ("a", "b")]
+    out = tmp_path / "batch"
+    assert main(["batch", *trials, "--out", str(out), "--jobs", jobs, "--quiet"]) == 2  # each file is ambiguous
+    out = tmp_path / "batch_inputs"
+    assert main(["batch", *trials, "--out", str(out), "--jobs", jobs, "--quiet", "--inputs", "theta7,r1x,r1y"]) == 1
+    for name in ("a", "b"):
+        record = json.loads((out / name / "run.json").read_text())
+        assert record["conditioning"]["inputs"] == ["theta7", "r1x", "r1y"]

@@ -146,7 +146,7 @@ def plan_batch(
         p = PlannedTrial(Path(path), name)
         digest = hashlib.sha256()
         try:
-            p.trial = read_trial(p.path, digest=digest)
+            p.trial = read_trial(p.path, digest=digest, inputs=options.get("inputs"))  # --inputs
         except LimbModelError as e:
             p.state, p.message = BAD_INPUT, str(e)
             planned.append(p)

@@ -244,7 +244,8 @@ def run_batch(
     in_pool = scheduler is None and n > 1 and len(todo) > 1
     # A pool worker reads its own trial (a few hundred bytes down the pipe, not the arrays); elsewhere the arrays go.
     job_list = [
-        TrialJob(p.folder, None, analysis, p.path, p.sha256) if in_pool else TrialJob(p.folder, p.trial, analysis)
+        TrialJob(p.folder, None, analysis, p.path, p.sha256, options_json.get("inputs")) if in_pool
+        else TrialJob(p.folder, p.trial, analysis)
         for p in todo
     ]
     writer = _TrialWriter(out, plots, report, overwrite, command_line or [], options, subject_json, check)

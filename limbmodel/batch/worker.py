@@ -34,13 +34,15 @@ TEST_EXIT_WAIT_S = 120.0
 @dataclass(frozen=True)
 class TrialJob:
     """One trial to analyse: its output folder's name, ``analyze``'s keyword arguments, and the trial:
-    its arrays, or (``trial`` None) its file and the SHA-256 its bytes must still have."""
+    its arrays, or (``trial`` None) its file and the SHA-256 its bytes must still have, and the 3 input
+    coordinates to read from it where it is ambiguous (``--inputs``; None: its own)."""
 
     folder: str
     trial: Trial | None
     analysis: Mapping[str, Any] = field(default_factory=dict)
     path: Path | None = None
     sha256: str | None = None
+    inputs: str | None = None
 
     def load(self) -> Trial:
         """The trial: its arrays, or the file read again (a TrialFormatError if its bytes changed since)."""
@@ -54,7 +56,7 @@ class TrialJob:
         if self.path is None:
             raise InvalidParameterError("a TrialJob needs the trial's arrays or its path")
         digest = hashlib.sha256()
-        trial = read_trial(self.path, digest=digest)
+        trial = read_trial(self.path, digest=digest, inputs=self.inputs)
         if self.sha256 is not None and digest.hexdigest() != self.sha256:
             raise TrialFormatError(
                 str(self.path), "the file changed after the batch checked it (its SHA-256 differs); run the batch again"
