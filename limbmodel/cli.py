@@ -48,7 +48,8 @@ EXIT_INTERRUPTED = 128 + signal.SIGINT
 HANDLED_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
 TRIAL_COLUMNS_HELP = (
     "Trial CSV columns (units in the names): t_s, r1x_mm|r1x_m, r1y_mm|r1y_m, r1z_mm|r1z_m (constant), "
-    "theta11_deg|theta11_rad, Fdx_N, Fdy_N, Fdz_N (frame 0), Tdx_Nm, Tdy_Nm, Tdz_Nm (frame 7)."
+    "theta11_deg|theta11_rad, Fdx_N, Fdy_N, Fdz_N (frame 0), Tdx_Nm, Tdy_Nm, Tdz_Nm (frame 7). Instead of "
+    "r1x, r1y, theta11, any 3 of the 15 coordinates may be the inputs (theta7_deg, hD_mm, ...; see --inputs)."
 )
 EXIT_CODES_HELP = (
     "Exit codes: 0 all frames solved; 1 some frames failed or singular (written with per-frame status); "

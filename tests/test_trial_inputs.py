@@ -147,3 +147,13 @@ def test_batch_reads_its_trials_with_inputs(robot, tmp_path, jobs):
     for name in ("a", "b"):
         record = json.loads((out / name / "run.json").read_text())
         assert record["conditioning"]["inputs"] == ["theta7", "r1x", "r1y"]
+
+
+def test_view_reads_other_inputs(robot, tmp_path):
+    pytest.importorskip("meshcat")
+    m = robot[1].motion
+    path = _write(tmp_path / "both.csv", _goniometer(robot, theta11_deg=np.degrees(m["theta11"])))
+    html = tmp_path / "view.html"
+    argv = ["view", str(path), "--html", str(html), "--max-frames", "50", "--quiet"]
+    assert main(argv) == 2 and not html.exists()  # ambiguous without --inputs
+    assert main([*argv, "--inputs", "theta7,r1x,r1y"]) == 0 and html.stat().st_size > 0
