@@ -488,6 +488,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
         "subject's. OpenSim is not needed to export.", epilog=f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}",
     )  # fmt: skip
     po.add_argument("trial", type=Path, nargs="?", default=None, help="trial CSV file (optional)")
+    inputs_option(po)
     po.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created if missing)")
     po.add_argument("--overwrite", action="store_true", help="replace model.osim / motion.mot already in DIR")
     po.add_argument("--quiet", action="store_true", help="print nothing but errors")
@@ -703,7 +704,7 @@ def _export_opensim_command(args: argparse.Namespace, interrupt: InterruptGuard)
 
     params = _subject_params(args.subject)
     interrupt.check()
-    trial = read_trial(args.trial) if args.trial is not None else None
+    trial = read_trial(args.trial, inputs=args.inputs) if args.trial is not None else None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the omitted frames are reported below
         muscles = None

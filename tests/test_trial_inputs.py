@@ -157,3 +157,17 @@ def test_view_reads_other_inputs(robot, tmp_path):
     argv = ["view", str(path), "--html", str(html), "--max-frames", "50", "--quiet"]
     assert main(argv) == 2 and not html.exists()  # ambiguous without --inputs
     assert main([*argv, "--inputs", "theta7,r1x,r1y"]) == 0 and html.stat().st_size > 0
+
+
+def test_other_inputs_filtered_dynamic_report_and_opensim(robot, tmp_path):
+    path = _write(tmp_path / "elbow.csv", _goniometer(robot))
+    res = analyze(read_trial(path), dynamics=True, lowpass_hz=6.0)
+    assert res.rates.lowpass_hz == 6.0 and res.conditioning.cutoff_hz["theta7"] == 6.0
+    assert res.motion.ok.all() and (res.rates.status[5:-5] == "ok").all()
+    out = tmp_path / "out"
+    assert main(["analyze", str(path), "--out", str(out), "--quiet", "--report", "--lowpass-hz", "6"]) == 1
+    assert "inputs theta7, r1x, r1y 6 Hz" in (out / "report.md").read_text()
+    assert main(["export-opensim", str(path), "--out", str(tmp_path / "osim")]) == 0
+    with open(tmp_path / "osim" / "motion.mot") as f:
+        lines = f.read().splitlines()
+    assert len(lines) > len(robot[0])  # every frame solved and written, after the header

@@ -373,7 +373,7 @@ def export_opensim(
         motion_text, omitted = None, 0
         if trial is not None:
             limb = limb.at_r1z(trial.r1z_m)
-            motion = solve_displacement(limb, trial.inputs, trial.t_s)
+            motion = solve_displacement(limb, trial.inputs, trial.t_s, trial.input_names)
             motion_text, omitted = motion_table(motion)
             if motion.ok.any():
                 first = motion.q[np.flatnonzero(motion.ok)[0]]
