@@ -4,6 +4,7 @@ as the input columns, found by the reader, named with ``--inputs`` where the fil
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 from pathlib import Path
 
@@ -11,9 +12,9 @@ import numpy as np
 import pytest
 
 from limbmodel.cli import main
-from limbmodel.errors import InvalidParameterError, TrialFormatError
+from limbmodel.errors import InvalidParameterError, ShapeError, TrialFormatError
 from limbmodel.io.demo import demo_trial_path
-from limbmodel.io.trial import read_trial, unit_hints
+from limbmodel.io.trial import Trial, read_trial, unit_hints
 from limbmodel.pipeline import analyze
 
 
@@ -171,3 +172,19 @@ def test_other_inputs_filtered_dynamic_report_and_opensim(robot, tmp_path):
     with open(tmp_path / "osim" / "motion.mot") as f:
         lines = f.read().splitlines()
     assert len(lines) > len(robot[0])  # every frame solved and written, after the header
+
+
+def test_an_in_memory_trial_with_other_inputs(robot):
+    trial, ref = robot
+    m = ref.motion
+    values = np.column_stack([m["theta7"], m["r1x"], m["r1y"]])
+    nan = np.full(len(trial), np.nan)
+    r1 = np.column_stack([nan, nan, trial.r1_m[:, 2]])
+    other = Trial(None, trial.t_s, r1, nan, trial.Fd_N, trial.Td7_Nm, input_names=("theta7", "r1x", "r1y"),
+                  input_values=values)  # fmt: skip
+    assert "inputs theta7, r1x, r1y" in repr(other)
+    assert np.abs(analyze(other).motion.q - m.q).max() < 1e-7
+    with pytest.raises(ShapeError, match="input_values"):  # names without their values
+        analyze(dataclasses.replace(other, input_values=None))
+    with pytest.raises(ShapeError, match="input_values"):
+        analyze(dataclasses.replace(other, input_values=values[:, :2]))

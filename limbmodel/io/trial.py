@@ -106,7 +106,8 @@ class Trial:
     def __repr__(self) -> str:
         name = self.path.name if self.path is not None else "in memory"
         span = f", t = {self.t_s[0]:g}..{self.t_s[-1]:g} s" if len(self) else ""
-        return f"Trial({name!r}, {len(self)} frames{span}, r1z = {self.r1z_m * 1e3:g} mm)"
+        inputs = f", inputs {', '.join(self.input_names)}" if self.input_values is not None else ""
+        return f"Trial({name!r}, {len(self)} frames{span}, r1z = {self.r1z_m * 1e3:g} mm{inputs})"
 
     @property
     def inputs(self) -> np.ndarray:

@@ -208,6 +208,9 @@ def _check_shapes(trial: Trial) -> None:
         if n is None or a.shape != (n, *shape):
             got = f"{a.shape}" if n is None else f"{a.shape} for N = {n} times"
             raise ShapeError(f"trial.{name} must be an array of shape {wanted}, one row per time, got {got}")
+    if trial.input_values is None and tuple(trial.input_names) != INPUTS:
+        raise ShapeError(f"trial.input_names {', '.join(trial.input_names)} need their values: trial.input_values "
+                         "must be an array of shape (N, 3), one row per time")  # fmt: skip
     if trial.input_values is not None:
         a = np.asarray(trial.input_values)
         if a.dtype.kind not in "iuf" or n is None or a.shape != (n, 3):
