@@ -188,3 +188,13 @@ def test_an_in_memory_trial_with_other_inputs(robot):
         analyze(dataclasses.replace(other, input_values=None))
     with pytest.raises(ShapeError, match="input_values"):
         analyze(dataclasses.replace(other, input_values=values[:, :2]))
+
+
+def test_view_draws_the_solved_wrist_path_when_frames_fail(robot, tmp_path):
+    pytest.importorskip("meshcat")
+    columns = _goniometer(robot)
+    columns["theta7_deg"] = columns["theta7_deg"].copy()
+    columns["theta7_deg"][100:103] = 150.0  # an impossible elbow: those frames do not solve
+    html = tmp_path / "view.html"
+    argv = ["view", str(_write(tmp_path / "bad.csv", columns)), "--html", str(html), "--max-frames", "50", "--quiet"]
+    assert main(argv) == 1 and html.stat().st_size > 0

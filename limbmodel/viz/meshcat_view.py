@@ -696,6 +696,10 @@ def view_trial(
     limb, motion, force_result = solve_trial(trial, forces, progress, params)
     if trial.input_values is not None:  # other inputs than the robot's: the wrist path drawn is the solved one
         wrist = np.column_stack([motion["r1x"], motion["r1y"], np.full(len(trial), trial.r1z_m)])
+        solved = np.isfinite(wrist).all(axis=1)
+        if solved.any():  # frames without a solution: on the path between their neighbours
+            for j in (0, 1):
+                wrist[~solved, j] = np.interp(trial.t_s[~solved], trial.t_s[solved], wrist[solved, j])
         trial = dataclasses.replace(trial, r1_m=wrist)
     failed = _frames_without_result(motion, force_result)
     paths = None
