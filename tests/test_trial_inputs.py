@@ -69,15 +69,28 @@ def test_other_inputs_give_the_robot_input_motion_and_forces(robot, tmp_path):
     assert set(res.conditioning.cutoff_hz) == {"theta7", "r1x", "r1y", "Fdx", "Fdy", "Fdz", "Tdx", "Tdy", "Tdz"}
 
 
-def test_an_ambiguous_file_names_inputs_and_reads_with_it(robot, tmp_path):
+def test_a_robot_file_with_other_coordinate_columns_is_still_the_robot_s(robot, tmp_path):
+    """r1x, r1y and θ11 all there: the robot's inputs, the other coordinate columns ignored (as before 0.4);
+    --inputs picks another set."""
     m = robot[1].motion
     path = _write(tmp_path / "both.csv", _goniometer(robot, theta11_deg=np.degrees(m["theta11"])))
+    robot_trial = read_trial(path)
+    assert robot_trial.input_names == ("r1x", "r1y", "theta11") and robot_trial.input_values is None
+    assert read_trial(path, inputs="r1x,r1y,theta11").input_names == ("r1x", "r1y", "theta11")  # in any order
+    assert read_trial(path, inputs=("theta7", "r1x", "r1y")).input_names == ("theta7", "r1x", "r1y")
+
+
+def _ambiguous(robot, tmp_path: Path, name: str = "both.csv") -> Path:
+    """theta7, r1x, r1y and hD: more than 3 coordinate columns, not the robot's."""
+    return _write(tmp_path / name, _goniometer(robot, hD_mm=robot[1].motion["hD"] * 1e3))
+
+
+def test_an_ambiguous_file_names_inputs_and_reads_with_it(robot, tmp_path):
+    path = _ambiguous(robot, tmp_path)
     with pytest.raises(TrialFormatError, match="ambiguous inputs") as e:
         read_trial(path)
-    assert "--inputs" in str(e.value) and "theta7_deg" in str(e.value) and "theta11_deg" in str(e.value)
+    assert "--inputs" in str(e.value) and "theta7_deg" in str(e.value) and "hD_mm" in str(e.value)
     assert read_trial(path, inputs=("theta7", "r1x", "r1y")).input_names == ("theta7", "r1x", "r1y")
-    robot_trial = read_trial(path, inputs="r1x,r1y,theta11")  # the robot's, in any order
-    assert robot_trial.input_names == ("r1x", "r1y", "theta11") and robot_trial.input_values is None
     out = tmp_path / "out"
     assert main(["analyze", str(path), "--out", str(out), "--quiet"]) == 2
     # exit 1: the demo's 14 three-actuator singular frames, as with the robot's inputs
@@ -138,9 +151,7 @@ def test_an_angle_input_in_radians_under_deg_is_hinted(robot, tmp_path):
 
 @pytest.mark.parametrize("jobs", ["1", pytest.param("2", marks=pytest.mark.slow)])
 def test_batch_reads_its_trials_with_inputs(robot, tmp_path, jobs):
-    m = robot[1].motion
-    columns = _goniometer(robot, theta11_deg=np.degrees(m["theta11"]))
-    trials = [str(_write(tmp_path / f"{name}.csv", columns)) for name in ("a", "b")]
+    trials = [str(_ambiguous(robot, tmp_path, f"{name}.csv")) for name in ("a", "b")]
     out = tmp_path / "batch"
     assert main(["batch", *trials, "--out", str(out), "--jobs", jobs, "--quiet"]) == 2  # each file is ambiguous
     out = tmp_path / "batch_inputs"
@@ -152,8 +163,7 @@ def test_batch_reads_its_trials_with_inputs(robot, tmp_path, jobs):
 
 def test_view_reads_other_inputs(robot, tmp_path):
     pytest.importorskip("meshcat")
-    m = robot[1].motion
-    path = _write(tmp_path / "both.csv", _goniometer(robot, theta11_deg=np.degrees(m["theta11"])))
+    path = _ambiguous(robot, tmp_path)
     html = tmp_path / "view.html"
     argv = ["view", str(path), "--html", str(html), "--max-frames", "50", "--quiet"]
     assert main(argv) == 2 and not html.exists()  # ambiguous without --inputs

@@ -271,7 +271,9 @@ def _choose_inputs(
     """The trial's 3 input coordinates among the coordinate columns ``found`` (None: the robot's inputs are
     incomplete, for the missing-column error), in the robot's order r1x, r1y, θ11 for those, else in the
     paper's order (or in the order of ``inputs`` if given); a TrialFormatError for a file whose inputs are
-    ambiguous (more than 3 coordinate columns and no ``inputs``), too few or a set that is not 3 coordinates."""
+    ambiguous (more than 3 coordinate columns, not all of the robot's, and no ``inputs``), too few or a set that
+    is not 3 coordinates. A file with all of the robot's inputs is the robot's trial, as before other inputs
+    were read: its other coordinate columns are ignored unless ``inputs`` names another set."""
     candidates = [c for c in COORDINATES if c in found]
     spelled = ", ".join(str(found[c][1]) for c in candidates) or "none"  # type: ignore[index]
     hint = ("name any 3 of the 15 coordinates, unit-suffixed like displacement.csv's columns (theta7_deg, hD_mm, "
@@ -291,6 +293,8 @@ def _choose_inputs(
                 f"coordinate columns: {spelled}", row=line,
             )  # fmt: skip
         return INPUTS if set(chosen) == set(INPUTS) else chosen
+    if len(candidates) > 3 and set(INPUTS) <= set(candidates):
+        return INPUTS  # the robot's trial, with output-like columns beside (ignored, as they always were)
     if len(candidates) > 3:
         raise TrialFormatError(
             path, f"ambiguous inputs: {len(candidates)} coordinate columns ({spelled}); name the 3 that are the "
