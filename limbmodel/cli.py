@@ -48,7 +48,8 @@ EXIT_INTERRUPTED = 128 + signal.SIGINT
 HANDLED_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
 TRIAL_COLUMNS_HELP = (
     "Trial CSV columns (units in the names): t_s, r1x_mm|r1x_m, r1y_mm|r1y_m, r1z_mm|r1z_m (constant), "
-    "theta11_deg|theta11_rad, Fdx_N, Fdy_N, Fdz_N (frame 0), Tdx_Nm, Tdy_Nm, Tdz_Nm (frame 7)."
+    "theta11_deg|theta11_rad, Fdx_N, Fdy_N, Fdz_N (frame 0), Tdx_Nm, Tdy_Nm, Tdz_Nm (frame 7). Instead of "
+    "r1x, r1y, theta11, any 3 of the 15 coordinates may be the inputs (theta7_deg, hD_mm, ...; see --inputs)."
 )
 EXIT_CODES_HELP = (
     "Exit codes: 0 all frames solved; 1 some frames failed or singular (written with per-frame status); "
@@ -376,6 +377,14 @@ def conditioning_options(p: argparse.ArgumentParser) -> None:
                    "(default 1)")  # fmt: skip
 
 
+def inputs_option(p: argparse.ArgumentParser) -> None:
+    """--inputs: which 3 coordinate columns of the trial are the displacement's inputs."""
+    p.add_argument("--inputs", default=None, metavar="A,B,C",
+                   help="the 3 coordinates the trial carries as its inputs, e.g. theta7,r1x,r1y; needed only when "
+                   "the file has more than 3 coordinate columns (default: its 3 coordinate columns, e.g. the "
+                   "robot's r1x, r1y, theta11; docs/guide/trials.md)")  # fmt: skip
+
+
 def dynamics_options(p: argparse.ArgumentParser) -> None:
     """--dynamics and --damping: the dynamic analysis along the measured motion."""
     g = p.add_argument_group("dynamics (Newton–Euler along the measured motion)")
@@ -427,6 +436,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
         p.add_argument("--debug", action="store_true", help="on an internal error, print the full traceback")
         dynamics_options(p)
         conditioning_options(p)
+        inputs_option(p)
 
     epilog = f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}"
     pa = sub.add_parser(
@@ -463,6 +473,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
     pv.add_argument("--overwrite", action="store_true", help="replace an existing --html file")
     pv.add_argument("--quiet", action="store_true", help="print nothing but errors (no progress)")
     pv.add_argument("--subject", type=Path, default=None, help=SUBJECT_HELP)
+    inputs_option(pv)
     pm = sub.add_parser("model", help="a subject's limb: print its masses and bone lengths, write its URDF",
                         epilog=EXIT_CODES_HELP)  # fmt: skip
     pm.add_argument("--subject", type=Path, default=None, help=SUBJECT_HELP)
@@ -477,6 +488,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
         "subject's. OpenSim is not needed to export.", epilog=f"{TRIAL_COLUMNS_HELP} {EXIT_CODES_HELP}",
     )  # fmt: skip
     po.add_argument("trial", type=Path, nargs="?", default=None, help="trial CSV file (optional)")
+    inputs_option(po)
     po.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created if missing)")
     po.add_argument("--overwrite", action="store_true", help="replace model.osim / motion.mot already in DIR")
     po.add_argument("--quiet", action="store_true", help="print nothing but errors")
@@ -612,7 +624,7 @@ def _analyze_command(args: argparse.Namespace, interrupt: InterruptGuard, comman
     kwargs = _analysis_kwargs(args, scales)
     interrupt.check()
     digest = hashlib.sha256()
-    trial = read_trial(trial_path, digest=digest, r1z_tolerance_m=kwargs["r1z_tolerance_m"])
+    trial = read_trial(trial_path, digest=digest, r1z_tolerance_m=kwargs["r1z_tolerance_m"], inputs=args.inputs)
     with_report = args.command == "demo" or args.report
     figures = with_report or args.plots
     names = files.planned_files(scales, dynamics=args.dynamics, muscles="muscles" in kwargs)
@@ -692,7 +704,7 @@ def _export_opensim_command(args: argparse.Namespace, interrupt: InterruptGuard)
 
     params = _subject_params(args.subject)
     interrupt.check()
-    trial = read_trial(args.trial) if args.trial is not None else None
+    trial = read_trial(args.trial, inputs=args.inputs) if args.trial is not None else None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the omitted frames are reported below
         muscles = None
@@ -764,6 +776,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             failed = view_trial(
                 args.trial, args.html, args.fps, args.forces, args.overwrite, args.quiet, progress,
                 params=_subject_params(args.subject), max_frames=args.max_frames, muscles=args.muscles,
+                inputs=args.inputs,
             )  # fmt: skip
             return EXIT_FRAMES_FAILED if failed and args.html is not None else EXIT_OK
         if args.command == "export-opensim":
