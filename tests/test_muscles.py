@@ -20,7 +20,7 @@ from limbmodel.physics.statics import frame_chunks
 from limbmodel.status import Status
 
 REQUIRED = (
-    "BIClong", "BICshort", "BRA", "BRD", "TRIlong", "TRIlat", "TRImed", "PT", "PQ", "SUP",
+    "BIClong", "BICshort", "BRA", "BRD", "TRIlong", "TRIlat", "TRImed", "ANC", "PT", "PQ", "SUP",
     "DELT1", "DELT2", "DELT3", "PECM1", "PECM2", "PECM3", "LAT1", "LAT2", "LAT3", "TMAJ",
     "SUPSP", "INFSP", "SUBSC", "TMIN", "CORB",
 )  # fmt: skip
@@ -58,6 +58,7 @@ def test_default_set_has_the_issue_muscles_on_the_right_bones(muscles):
     assert by_name["BRA"].bones[-1] == "ulna" and by_name["BRD"].bones[-1] == "radius"
     for head in ("TRIlong", "TRIlat", "TRImed"):
         assert by_name[head].bones[-1] == "ulna"
+    assert by_name["ANC"].bones == ("humerus", "ulna")
     for shoulder in ("DELT1", "PECM1", "LAT1", "TMAJ", "SUPSP", "INFSP", "SUBSC", "TMIN", "CORB"):
         assert set(by_name[shoulder].bones) == {"ground", "humerus"}
     assert set(by_name["PQ"].bones) == {"radius", "ulna"}
@@ -389,3 +390,21 @@ def test_elbow_moment_arms_match_the_source_model(limb, muscles):
             diff = abs(ours[muscles.names.index(name)] * 1e3 - row[f"{name}_mm"])
             worst[name] = max(worst.get(name, 0.0), diff)
     assert max(worst.values()) < SOURCE_TOLERANCE_MM, worst
+
+
+SOURCE_ANC = Path(__file__).parent / "data" / "source_anconeus_moment_arms.csv"
+
+
+def test_anconeus_is_a_small_elbow_extensor(limb, muscles):
+    """ANC's flexion moment arm along the loop is an extensor's, a few mm to about 1 cm over 0–120° (measured
+    −2.3 mm at 0°, −10.1 mm at 60°, −6.7 mm at 120°), and within SOURCE_TOLERANCE_MM of its source's straight
+    line over 45–105° (measured 3.2 mm at 45°: the registered path reaches its peak arm ~20° later)."""
+    lines = [line for line in SOURCE_ANC.read_text().splitlines() if not line.startswith("#")]
+    source = np.genfromtxt(lines, delimiter=",", names=True)
+    geometry = MuscleGeometry(limb, muscles)
+    i = muscles.names.index("ANC")
+    for row in source:
+        ours_mm = _closed_loop_flexion_arms(limb, geometry, float(row["flexion_deg"]))[i] * 1e3
+        assert -15.0 < ours_mm < -1.0, (row["flexion_deg"], ours_mm)
+        if 45 <= row["flexion_deg"] <= 105:
+            assert abs(ours_mm - row["ANC_mm"]) < SOURCE_TOLERANCE_MM, (row["flexion_deg"], ours_mm)
