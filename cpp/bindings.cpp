@@ -267,7 +267,6 @@ NB_MODULE(_kernel, m) {
             return exclusive(self, [&] { return self.start_at(q, v); });
           },
           "q_guess"_a, "values"_a, "Make the closed posture near q_guess at values the anchor; False if it fails.")
-      .def("has_anchor", [](Displacement& self) { return exclusive(self, [&] { return self.has_anchor(); }); })
       .def(
           "reachable", [](const Displacement& self, In values) { return self.reachable(vec3_arg("values", values)); },
           "values"_a, "False only when r1x and r1y are locked and put the wrist beyond humerus + radius.")

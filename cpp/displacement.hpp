@@ -104,8 +104,6 @@ class Displacement {
     return first_anchor(q_guess, values).status == OK;
   }
 
-  bool has_anchor() const { return anchor_.has_value(); }
-
   int nq() const { return ws_.nq(); }
 
   /// The next frame; on OK it becomes the anchor of the frames that follow.

@@ -30,11 +30,6 @@ class Status(str, Enum):
     def __str__(self) -> str:
         return self.value
 
-    @property
-    def meaning(self) -> str:
-        """One-line explanation of the status, as in docs/conventions.md."""
-        return STATUS_MEANINGS[self]
-
 
 STATUS_MEANINGS: dict[Status, str] = {
     Status.OK: "the frame was solved; its numbers are valid",

@@ -21,7 +21,7 @@ from limbmodel.signal.conditioning import CHANNELS
 from limbmodel.signal.filters import residual_cutoff, validate_cutoff
 from limbmodel.signal.hints import SPLINE_ACCELERATION_GAIN, acceleration_noise
 from limbmodel.signal.spikes import hampel, noise_level
-from limbmodel.status import Status
+from limbmodel.status import STATUS_MEANINGS, Status
 
 CPP = Path(__file__).resolve().parents[1] / "cpp"
 
@@ -356,7 +356,7 @@ def test_the_kernels_status_names_are_status_values():
 
 def test_the_new_statuses_have_meanings():
     for s in (Status.INPUT_SPIKE, Status.MISSING_INPUT, Status.INTERPOLATED):
-        assert s.meaning and str(s) == s.value
+        assert STATUS_MEANINGS[s] and str(s) == s.value
 
 
 def test_figures_mark_flagged_and_interpolated_frames(spiky):

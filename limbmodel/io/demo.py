@@ -19,7 +19,3 @@ def demo_trial_path() -> Path:
     """
     return Path(str(resources.files("limbmodel").joinpath("data", "paper_like_trial.csv")))
 
-
-def reference_dir() -> Path:
-    """The independent implementation's results for the demo trial at k = 1 (three CSVs)."""
-    return Path(str(resources.files("limbmodel").joinpath("data", "paper_like_reference")))
