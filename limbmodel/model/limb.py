@@ -305,5 +305,5 @@ def load(params: LimbParameters | str | os.PathLike[str] = PAPER, r1z_m: float =
         raise InvalidParameterError(
             f"params must be LimbParameters or the path of a subject TOML file, got {type(params).__name__}"
         )
-    text = shipped_urdf_text() if params is PAPER else build_urdf(params)
+    text = shipped_urdf_text() if params == PAPER else build_urdf(params)
     return LimbModel(params, urdf_text=text, r1z_m=r1z_m)

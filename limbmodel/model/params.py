@@ -6,7 +6,7 @@ body frame named by their prefix: ``r3_AB`` is ³r_AB, in the humerus frame 3.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -20,7 +20,7 @@ def _mm(x: float, y: float, z: float) -> np.ndarray:
     return v
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # __eq__ below: the generated one cannot compare arrays
 class LimbParameters:
     """Geometry and masses of the F_R-SUCr-S limb (Garner & Pandy 1999 bone data).
 
@@ -66,6 +66,14 @@ class LimbParameters:
     forearm_fraction: float = 0.016
     radius_mass_share: float = 0.5
     gravity_m_s2: float = GRAVITY_M_S2
+
+    def __eq__(self, other: object) -> bool:
+        """Equal numbers, field by field (the vectors compared element by element with ``np.array_equal``)."""
+        if other.__class__ is not self.__class__:
+            return NotImplemented
+        return all(np.array_equal(getattr(self, f.name), getattr(other, f.name)) for f in fields(self))
+
+    __hash__ = None  # type: ignore[assignment]  # unhashable, as before: its vectors are mutable arrays
 
     @property
     def m2_kg(self) -> float:

@@ -7,7 +7,6 @@ without a valid result (NaN): singular three-actuator frames and failed frames.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -16,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from limbmodel.io.atomic import atomic_write_text
-from limbmodel.model.params import PAPER, LimbParameters
+from limbmodel.model.params import PAPER
 from limbmodel.names import DEFAULT_ACTUATORS, THREE_ACTUATOR_JOINTS
 from limbmodel.physics.results import MOMENT_POINTS, ThreeActuatorResult
 from limbmodel.physics.sharing import SharingWeights
@@ -399,18 +398,13 @@ def _subject_lines(result: TrialAnalysis, subject_path: str | os.PathLike[str] |
     if subject_path is not None:
         source = f"file `{Path(subject_path).name}` (SHA-256 {s['sha256'][:12]}…)"
     else:
-        source = "the paper's subject" if _same_parameters(result.params, PAPER) else "parameters given in Python"
+        source = "the paper's subject" if result.params == PAPER else "parameters given in Python"
     masses = ", ".join(f"{name} {m:.4g} kg" for name, m in s["segment_masses_kg"].items())
     lengths = ", ".join(f"{name} {v * 1e3:.1f} mm" for name, v in s["segment_lengths_m"].items())
     return [
         f"- subject: {source}; body mass {s['body_mass_kg']:g} kg, segment masses {masses}; bone lengths {lengths}; "
         f"gravity {s['gravity_m_s2']:g} m/s²"
     ]
-
-
-def _same_parameters(a: LimbParameters, b: LimbParameters) -> bool:
-    """Whether two subjects have equal numbers (field by field; the vectors are arrays, so not ``==``)."""
-    return all(np.array_equal(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(LimbParameters))
 
 
 def _qp_options(result: TrialAnalysis) -> str:
