@@ -246,12 +246,10 @@ def closed_default_posture(limb: LimbModel) -> dict[str, float] | None:
 
     The inputs are the natural posture's own: θ11, and r1x, r1y of its wrist J_E.
     """
-    from limbmodel.model.limb import NATURAL_POSTURE
-    from limbmodel.physics.kinematics import solve_displacement
+    from limbmodel.physics.kinematics import natural_home, solve_displacement
 
-    theta11 = NATURAL_POSTURE["theta11"]
-    wrist = limb.frame_placement(limb.natural_posture(0.0, 0.0, theta11), "wrist_z_link").translation
-    motion = solve_displacement(limb, np.array([[wrist[0], wrist[1], theta11]]))
+    _, inputs = natural_home(limb)
+    motion = solve_displacement(limb, inputs[np.newaxis, :])
     if not motion.ok[0]:
         return None
     return {c: float(motion[c][0]) for c in COORDINATES}
