@@ -17,6 +17,7 @@ from limbmodel.errors import OutputError
 from limbmodel.io.demo import demo_trial_path
 from limbmodel.io.files import planned_files
 from limbmodel.io.trial import Trial, read_trial
+from limbmodel.masks import contiguous_runs
 from limbmodel.names import DEFAULT_SINGULAR_COND
 from limbmodel.physics.results import JointWrenches, ThreeActuatorResult
 from limbmodel.pipeline import analyze
@@ -25,7 +26,6 @@ from limbmodel.report.plots import (
     FIGURE_FILES,
     SINGULAR_LABEL,
     analysis_figures,
-    contiguous_runs,
     near_singular,
     plot_comparison,
     plot_displacement,

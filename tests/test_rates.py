@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 from limbmodel.errors import InvalidParameterError, UnknownCoordinateError
 from limbmodel.io.writers import write_accelerations, write_velocities
+from limbmodel.masks import contiguous_runs
 from limbmodel.names import COORDINATES, TRANSLATIONS
 from limbmodel.physics.closure import ClosureEvaluator
 from limbmodel.physics.damping import DampingCoefficients, damping_torque
@@ -23,7 +24,6 @@ from limbmodel.physics.rates import (
     MIN_SPLINE_FRAMES,
     RatesSolver,
     input_rates,
-    ok_runs,
     solve_rates,
 )
 from limbmodel.signal.filters import lowpass, lowpass_gain, lowpass_padding
@@ -426,7 +426,7 @@ def test_any_pattern_of_failed_frames_gives_consistent_statuses(limb, demo_motio
     out = solve_rates(limb, motion)
     good = np.ones(n, bool)
     good[bad] = False
-    for start, stop in ok_runs(good):
+    for start, stop in contiguous_runs(good):
         expected = Status.OK if stop - start >= MIN_SPLINE_FRAMES else Status.SHORT_RUN
         assert out.status[start:stop].tolist() == [expected] * (stop - start)
     assert out.status[bad].tolist() == [Status.NO_CONVERGENCE] * len(bad)

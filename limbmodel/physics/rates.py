@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from limbmodel.errors import InvalidParameterError, UnknownCoordinateError
+from limbmodel.masks import contiguous_runs
 from limbmodel.model.kernel import kernel_array, kernel_module
 from limbmodel.model.limb import LimbModel
 from limbmodel.names import COORDINATES
@@ -185,13 +186,6 @@ class Rates(FrameSeries):
         return columns_to_dataframe(velocity + [c for c in acceleration if c[0] not in ("t_s", "status")])
 
 
-def ok_runs(ok: np.ndarray) -> list[tuple[int, int]]:
-    """(start, stop) of each run of consecutive True values, stop exclusive."""
-    padded = np.concatenate([[False], np.asarray(ok, bool), [False]])
-    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
-    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
-
-
 def solve_rates(limb: LimbModel, motion: Motion, lowpass_hz: float | None = None) -> Rates:
     """Velocities and accelerations of every coordinate along a solved motion (see the module docstring).
 
@@ -240,7 +234,7 @@ def solve_rates(limb: LimbModel, motion: Motion, lowpass_hz: float | None = None
     velocity, acceleration = np.full((n, limb.nq), np.nan), np.full((n, limb.nq), np.nan)
     vel_res, acc_res = np.full(n, np.nan), np.full(n, np.nan)
     status = np.asarray(motion.status, dtype=object).copy()
-    for start, stop in ok_runs(motion.ok):
+    for start, stop in contiguous_runs(motion.ok):
         if stop - start < shortest:
             status[start:stop] = Status.SHORT_RUN
             continue

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from limbmodel.io.atomic import atomic_write_text
+from limbmodel.masks import contiguous_runs
 from limbmodel.model.params import PAPER
 from limbmodel.names import DEFAULT_ACTUATORS, THREE_ACTUATOR_JOINTS
 from limbmodel.physics.results import MOMENT_POINTS, ThreeActuatorResult
@@ -28,7 +29,6 @@ from limbmodel.report.plots import (
     NEAR_SINGULAR_FRACTION,
     ZERO_TOLERANCE,
     analysis_figures,
-    contiguous_runs,
     frame_masks,
     has_dynamics_comparison,
     near_singular,

@@ -25,6 +25,7 @@ from matplotlib.patches import Patch
 
 from limbmodel.io.atomic import atomic_write_bytes
 from limbmodel.io.trial import Trial
+from limbmodel.masks import contiguous_runs
 from limbmodel.names import TRANSLATIONS
 from limbmodel.physics.kinematics import Motion
 from limbmodel.physics.results import MultiActuatorResult, ThreeActuatorResult
@@ -122,24 +123,6 @@ def _symbol(name: str) -> str:
 
 def _scales_text(scales: Sequence[float]) -> str:
     return "k = " + ", ".join(f"{k:g}" for k in scales)
-
-
-def contiguous_runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """The index ranges of the runs of True in a 1-D boolean mask.
-
-    Parameters
-    ----------
-    mask
-        (N,) boolean mask.
-
-    Returns
-    -------
-    list of tuple
-        (start, stop) of each run, stop exclusive, in order.
-    """
-    m = np.asarray(mask, dtype=bool).astype(np.int8)
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], m, [0]])))
-    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
 def run_time_span(t_s: np.ndarray, start: int, stop: int) -> tuple[float, float]:

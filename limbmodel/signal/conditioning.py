@@ -33,6 +33,7 @@ import numpy as np
 
 from limbmodel.errors import InvalidParameterError, ShapeError
 from limbmodel.io.trial import DEFAULT_R1Z_TOLERANCE_M, Trial, check_r1z
+from limbmodel.masks import contiguous_runs
 from limbmodel.names import INPUTS
 from limbmodel.signal.filters import (
     filter_sos,
@@ -223,13 +224,6 @@ def _channels(trial: Trial) -> np.ndarray:
     return np.column_stack([trial.inputs, trial.Fd_N, trial.Td7_Nm])
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """(start, stop) of each run of True in ``mask``, stop exclusive."""
-    padded = np.concatenate([[False], mask, [False]]).astype(np.int8)
-    edges = np.flatnonzero(np.diff(padded))
-    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
-
-
 def _bridge(t: np.ndarray, x: np.ndarray, good: np.ndarray, runs: list[tuple[int, int]]) -> np.ndarray:
     """``x`` with the samples of ``runs`` (inside the good samples) replaced by the cubic spline through ``good``."""
     out = x.copy()
@@ -279,7 +273,7 @@ def condition(trial: Trial, options: ConditioningOptions | None = None) -> tuple
     out[flagged] = np.nan
     if o.fill_gaps:
         for j in np.flatnonzero(flagged.any(axis=0)):
-            runs = _interior(_runs(flagged[:, j]), n, o.fill_gaps)
+            runs = _interior(contiguous_runs(flagged[:, j]), n, o.fill_gaps)
             out[:, j] = _bridge(t, out[:, j], ~flagged[:, j], runs)
             for a, b in runs:
                 interpolated[a:b, j] = True
@@ -344,9 +338,9 @@ def _resolve_cutoff(
         return None
     n = len(t)
     bridged = np.column_stack(
-        [_bridge(t, x[:, j], ~flagged[:, j], _interior(_runs(flagged[:, j]), n, n)) for j in varying]
+        [_bridge(t, x[:, j], ~flagged[:, j], _interior(contiguous_runs(flagged[:, j]), n, n)) for j in varying]
     )
-    start, stop = max(_runs(np.isfinite(bridged).all(axis=1)), key=lambda r: r[1] - r[0])
+    start, stop = max(contiguous_runs(np.isfinite(bridged).all(axis=1)), key=lambda r: r[1] - r[0])
     found = residual_cutoff(bridged[start:stop], fs)
     residual.update({channels[j]: float(f) for j, f in zip(varying, found, strict=True)})
     return float(found.max())
@@ -355,10 +349,10 @@ def _resolve_cutoff(
 def _filtered(t: np.ndarray, x: np.ndarray, flagged: np.ndarray, sos: np.ndarray, padding: int) -> np.ndarray:
     """One channel low-passed (second-order sections ``sos``, ``padding`` samples); flagged samples (NaN) are
     bridged for the filter and stay NaN (module docstring)."""
-    gaps = _runs(flagged)
+    gaps = contiguous_runs(flagged)
     bridged = _bridge(t, x, ~flagged, _interior(gaps, len(x), BRIDGE_SAMPLES))
     out = np.full_like(x, np.nan)
-    for start, stop in _runs(np.isfinite(bridged)):
+    for start, stop in contiguous_runs(np.isfinite(bridged)):
         out[start:stop] = filter_sos(sos, padding, bridged[start:stop])
     out[flagged] = np.nan
     return out
