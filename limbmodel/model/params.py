@@ -20,7 +20,7 @@ def _mm(x: float, y: float, z: float) -> np.ndarray:
     return v
 
 
-@dataclass(frozen=True, eq=False)  # __eq__ below: the generated one cannot compare arrays
+@dataclass(frozen=True)  # keeps the __eq__ below (the generated one cannot compare arrays)
 class LimbParameters:
     """Geometry and masses of the F_R-SUCr-S limb (Garner & Pandy 1999 bone data).
 
@@ -72,8 +72,6 @@ class LimbParameters:
         if other.__class__ is not self.__class__:
             return NotImplemented
         return all(np.array_equal(getattr(self, f.name), getattr(other, f.name)) for f in fields(self))
-
-    __hash__ = None  # type: ignore[assignment]  # unhashable, as before: its vectors are mutable arrays
 
     @property
     def m2_kg(self) -> float:
