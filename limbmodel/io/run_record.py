@@ -6,7 +6,7 @@ the files: the package and library versions, the command line, every option afte
 (taken generically from the parsed options: paths as strings, tuples as lists), the subject,
 the trial's path and the SHA-256 of the exact bytes read, what the signal conditioning did
 (``conditioning``: the cut-off per channel, the spikes, gaps and r1z spread), the per-file counts of ok and
-flagged frames (from the ``status`` array of each result written, :func:`status_counts`), each result file's
+flagged frames (from the ``status`` array of each result written, :func:`result_file_counts`), each result file's
 size and SHA-256 (``file_digests``: what ``batch --resume`` checks a folder's files against), the start
 time (UTC, ISO 8601) and the wall time in seconds. Keys carry units where the value has one.
 
@@ -190,8 +190,10 @@ def file_digests(directory: str | os.PathLike[str], names: Sequence[str]) -> dic
     }
 
 
-def status_counts(statuses: Mapping[str, Sequence[str]]) -> dict[str, dict[str, Any]]:
-    """Per result file, how many frames are ok and flagged.
+def result_file_counts(statuses: Mapping[str, Sequence[str]]) -> dict[str, dict[str, Any]]:
+    """Per result file, how many frames are ok and flagged (run.json's ``results``).
+
+    Not :func:`limbmodel.status.status_counts`, the one-line text of the counts that reprs show.
 
     Parameters
     ----------
@@ -285,7 +287,7 @@ def build_run_record(
             "sha256": trial_sha256,
             "frames": frames,
         },
-        "results": status_counts(statuses),
+        "results": result_file_counts(statuses),
         "files": sorted([*files, RUN_RECORD]),
         "started_utc": started_utc,
         "wall_s": round(wall_s, 6),
