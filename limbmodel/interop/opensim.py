@@ -34,7 +34,6 @@ from __future__ import annotations
 import math
 import warnings
 import xml.etree.ElementTree as ET
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -44,6 +43,7 @@ import numpy as np
 from limbmodel.errors import InvalidParameterError
 from limbmodel.io.atomic import atomic_write_text
 from limbmodel.model.params import PAPER, LimbParameters
+from limbmodel.model.urdf import xml_number, xml_vector
 from limbmodel.names import COORDINATES, TRANSLATIONS
 
 if TYPE_CHECKING:
@@ -107,15 +107,6 @@ class OpenSimExport:
     frames_omitted: int
 
 
-def _num(x: float) -> str:
-    x = float(x)
-    return "0" if x == 0.0 else repr(x)
-
-
-def _vec(v: Sequence[float]) -> str:
-    return " ".join(_num(x) for x in v)
-
-
 def body_fixed_xyz(rot: np.ndarray) -> np.ndarray:
     """Angles (a, b, c) with rot = Rx(a) Ry(b) Rz(c), rad: OpenSim's frame orientation."""
     r = np.asarray(rot, dtype=float)
@@ -135,8 +126,8 @@ def _sub(parent: ET.Element, tag: str, text: str | None = None, **attrib: str) -
 def _offset_frame(parent: ET.Element, name: str, socket_parent: str, translation, rotation) -> None:
     f = _sub(parent, "PhysicalOffsetFrame", name=name)
     _sub(f, "socket_parent", socket_parent)
-    _sub(f, "translation", _vec(translation))
-    _sub(f, "orientation", _vec(body_fixed_xyz(rotation)))
+    _sub(f, "translation", xml_vector(translation))
+    _sub(f, "orientation", xml_vector(body_fixed_xyz(rotation)))
 
 
 def _frame_path(body: str) -> str:
@@ -145,10 +136,10 @@ def _frame_path(body: str) -> str:
 
 def _coordinate(parent: ET.Element, name: str, default: float) -> None:
     c = _sub(parent, "Coordinate", name=name)
-    _sub(c, "default_value", _num(default))
+    _sub(c, "default_value", xml_number(default))
     _sub(c, "default_speed_value", "0")
     lim = TRANSLATION_RANGE_M[name] if name in TRANSLATIONS else ANGLE_RANGE_RAD
-    _sub(c, "range", _vec((-lim, lim)))
+    _sub(c, "range", xml_vector((-lim, lim)))
     _sub(c, "clamped", "false")
     _sub(c, "locked", "false")
     _sub(c, "prescribed", "false")
@@ -157,7 +148,7 @@ def _coordinate(parent: ET.Element, name: str, default: float) -> None:
 def _transform_axis(parent: ET.Element, name: str, ax: _Axis) -> None:
     t = _sub(parent, "TransformAxis", name=name)
     _sub(t, "coordinates", ax.coordinate or "")
-    _sub(t, "axis", _vec(ax.axis))
+    _sub(t, "axis", xml_vector(ax.axis))
     if ax.coordinate is None:
         f = _sub(t, "Constant", name="function")
         _sub(f, "value", "0")
@@ -224,10 +215,10 @@ def _bone_inertias(limb: LimbModel) -> dict[str, tuple[float, np.ndarray, np.nda
 
 def _body(parent: ET.Element, name: str, mass: float, com: np.ndarray, inertia: np.ndarray) -> None:
     b = _sub(parent, "Body", name=name)
-    _sub(b, "mass", _num(mass))
-    _sub(b, "mass_center", _vec(com))
+    _sub(b, "mass", xml_number(mass))
+    _sub(b, "mass_center", xml_vector(com))
     i = inertia
-    _sub(b, "inertia", _vec((i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2])))
+    _sub(b, "inertia", xml_vector((i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2])))
 
 
 def _weld(parent: ET.Element, name: str, frame1: str, body1: str, offset1: np.ndarray, body2: str) -> None:
@@ -288,7 +279,7 @@ def build_osim(
     _sub(model, "publications", _PUBLICATION)
     _sub(model, "length_units", "meters")
     _sub(model, "force_units", "N")
-    _sub(model, "gravity", _vec(p.gravity))
+    _sub(model, "gravity", xml_vector(p.gravity))
     _sub(model, "Ground", name="ground")
     bodies = _sub(_sub(model, "BodySet", name="bodyset"), "objects")
     for bone, (mass, com, inertia) in _bone_inertias(limb).items():
@@ -319,8 +310,8 @@ def _path_actuators(model: ET.Element, muscles, limb: LimbModel) -> None:
         for k, point in enumerate(m.points, start=1):
             pp = _sub(points, "PathPoint", name=f"{m.name}-P{k}")
             _sub(pp, "socket_parent_frame", _frame_path(point.bone))
-            _sub(pp, "location", _vec(point.position_m))
-        _sub(actuator, "optimal_force", _num(m.max_isometric_force_N))
+            _sub(pp, "location", xml_vector(point.position_m))
+        _sub(actuator, "optimal_force", xml_number(m.max_isometric_force_N))
         _sub(actuator, "min_control", "0")
         _sub(actuator, "max_control", "1")
 

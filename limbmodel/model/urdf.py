@@ -24,12 +24,14 @@ _BONE_RADIUS_M = 0.012
 _JOINT_RADIUS_M = 0.018
 
 
-def _num(x: float) -> str:
+def xml_number(x: float) -> str:
+    """A number as the URDF and the OpenSim model write it: its shortest exact repr, '0' for ±0."""
     return repr(float(x)) if x != 0.0 else "0"
 
 
-def _vec(v) -> str:
-    return " ".join(_num(x) for x in v)
+def xml_vector(v) -> str:
+    """Numbers separated by spaces, each as :func:`xml_number` writes it."""
+    return " ".join(xml_number(x) for x in v)
 
 
 def _rpy(rot: np.ndarray) -> np.ndarray:
@@ -49,16 +51,16 @@ def _cylinder_visual(p0: np.ndarray, p1: np.ndarray, radius: float, material: st
     yaw = np.arctan2(z[1], z[0])
     mid = 0.5 * (np.asarray(p0, float) + p1)
     return (
-        f'    <visual>\n      <origin xyz="{_vec(mid)}" rpy="0 {_num(pitch)} {_num(yaw)}"/>\n'
-        f'      <geometry><cylinder radius="{_num(radius)}" length="{_num(length)}"/></geometry>\n'
+        f'    <visual>\n      <origin xyz="{xml_vector(mid)}" rpy="0 {xml_number(pitch)} {xml_number(yaw)}"/>\n'
+        f'      <geometry><cylinder radius="{xml_number(radius)}" length="{xml_number(length)}"/></geometry>\n'
         f'      <material name="{material}"/>\n    </visual>\n'
     )
 
 
 def _sphere_visual(p: np.ndarray, radius: float, material: str) -> str:
     return (
-        f'    <visual>\n      <origin xyz="{_vec(p)}" rpy="0 0 0"/>\n'
-        f'      <geometry><sphere radius="{_num(radius)}"/></geometry>\n'
+        f'    <visual>\n      <origin xyz="{xml_vector(p)}" rpy="0 0 0"/>\n'
+        f'      <geometry><sphere radius="{xml_number(radius)}"/></geometry>\n'
         f'      <material name="{material}"/>\n    </visual>\n'
     )
 
@@ -66,9 +68,10 @@ def _sphere_visual(p: np.ndarray, radius: float, material: str) -> str:
 def _inertial(mass: float, com: np.ndarray, length: float, gyration: tuple) -> str:
     ixx, iyy, izz = (mass * (k * length) ** 2 for k in gyration)
     return (
-        f'    <inertial>\n      <origin xyz="{_vec(com)}" rpy="0 0 0"/>\n'
-        f'      <mass value="{_num(mass)}"/>\n'
-        f'      <inertia ixx="{_num(ixx)}" ixy="0" ixz="0" iyy="{_num(iyy)}" iyz="0" izz="{_num(izz)}"/>\n'
+        f'    <inertial>\n      <origin xyz="{xml_vector(com)}" rpy="0 0 0"/>\n'
+        f'      <mass value="{xml_number(mass)}"/>\n'
+        f'      <inertia ixx="{xml_number(ixx)}" ixy="0" ixz="0" '
+        f'iyy="{xml_number(iyy)}" iyz="0" izz="{xml_number(izz)}"/>\n'
         f"    </inertial>\n"
     )
 
@@ -87,12 +90,12 @@ def _joint(
     out = f"  <!-- {comment} -->\n" if comment else ""
     out += (
         f'  <joint name="{name}" type="{kind}">\n'
-        f'    <origin xyz="{_vec(xyz)}" rpy="{_vec(rpy)}"/>\n'
+        f'    <origin xyz="{xml_vector(xyz)}" rpy="{xml_vector(rpy)}"/>\n'
         f'    <parent link="{parent}"/>\n    <child link="{child}"/>\n'
     )
     if axis is not None:
-        out += f'    <axis xyz="{_vec(axis)}"/>\n'
-        out += f'    <limit lower="{_num(-limit)}" upper="{_num(limit)}" effort="1000" velocity="10"/>\n'
+        out += f'    <axis xyz="{xml_vector(axis)}"/>\n'
+        out += f'    <limit lower="{xml_number(-limit)}" upper="{xml_number(limit)}" effort="1000" velocity="10"/>\n'
     return out + "  </joint>\n"
 
 
