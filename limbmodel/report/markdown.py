@@ -29,6 +29,7 @@ from limbmodel.report.plots import (
     NEAR_SINGULAR_FRACTION,
     ZERO_TOLERANCE,
     analysis_figures,
+    coordinate_symbol,
     frame_masks,
     has_dynamics_comparison,
     near_singular,
@@ -212,10 +213,6 @@ def _nanmin(a: np.ndarray) -> float:
     return float(np.nanmin(a)) if np.isfinite(a).any() else float("nan")
 
 
-def _symbol(name: str) -> str:
-    return name.replace("theta", "θ")
-
-
 def _k(k: float) -> str:
     return f"{k:g}"
 
@@ -239,7 +236,7 @@ def figure_captions(result: TrialAnalysis) -> dict[str, str]:
     scales = ", ".join(_k(k) for k in sorted(result.three))
     k3 = reference_scale(result.three)
     km = k3 if k3 in result.multi else reference_scale(result.multi)
-    act = ", ".join(_symbol(a) for a in result.three[k3].actuators)
+    act = ", ".join(coordinate_symbol(a) for a in result.three[k3].actuators)
     return {
         "fig13_wrist_path.png": "Fig. 13 — path of the wrist centre J_E (r1x, r1y, mm); three-actuator singular "
         "frames marked.",
@@ -429,8 +426,8 @@ def _t32_line(result: TrialAnalysis) -> str:
     zero = all(v < ZERO_TOLERANCE for v in t32.values())
     return (
         f"- T32 ≡ 0 ({'yes' if zero else 'no'}): the paper's finding for its actuators "
-        f"{', '.join(map(_symbol, DEFAULT_ACTUATORS))} — the humeroradial joint J_B, spherical, frictionless and "
-        f"not actuated, carries no torque; max |T32| = {values}"
+        f"{', '.join(map(coordinate_symbol, DEFAULT_ACTUATORS))} — the humeroradial joint J_B, spherical, "
+        f"frictionless and not actuated, carries no torque; max |T32| = {values}"
     )
 
 
@@ -483,7 +480,7 @@ def render_report(result: TrialAnalysis, subject_path: str | os.PathLike[str] | 
     runs_by_k = {k: singular_runs(r, theta11) for k, r in result.three.items()}
     L += ["## Three-actuator analysis", ""]
     first = result.three[scales[0]]
-    act = ", ".join(_symbol(a) for a in first.actuators)
+    act = ", ".join(coordinate_symbol(a) for a in first.actuators)
     L.append(f"- actuator set: {act}; a frame is singular where the condition number of the 12×12 "
              "frictionless-closure matrix, measured in humerus lengths, exceeds "
              f"**{first.singular_cond:g}** (its wrenches are then not reported, NaN)")  # fmt: skip
@@ -556,7 +553,7 @@ def muscle_report_lines(result: TrialAnalysis) -> list[str]:
         return []
     n = len(result.motion)
     first = next(iter(muscles.values()))
-    reserves = ", ".join(_symbol(c) for c in first.reserve_coordinates) or "none"
+    reserves = ", ".join(coordinate_symbol(c) for c in first.reserve_coordinates) or "none"
     L = ["## Muscle-driven analysis (static optimization)", ""]
     L.append(f"- {len(first.muscle_names)} muscles; reserve actuators on: {reserves}; objective Σa² + w Σ(r/r_opt)², "
              "KKT-verified to 1e-9 relative (docs/muscles.md)")  # fmt: skip

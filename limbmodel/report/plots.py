@@ -116,8 +116,8 @@ STATIC_STYLE = {"ls": "-", "lw": 2.6, "alpha": 0.45}
 # --- helpers ----------------------------------------------------------------------------------------------
 
 
-def _symbol(name: str) -> str:
-    """'θ4' for theta4, 'hD' for hD."""
+def coordinate_symbol(name: str) -> str:
+    """A coordinate's name as figures and the report print it: 'θ4' for theta4, 'hD' for hD."""
     return name.replace("theta", "θ")
 
 
@@ -255,7 +255,7 @@ def _shade_invalid(axes: Sequence[Axes], t_s: np.ndarray, objs: Sequence[Motion 
         failed |= f
         if isinstance(o, ThreeActuatorResult) and s.any():
             actuators = o.actuators
-    sing_label = SINGULAR_LABEL + (f" ({', '.join(map(_symbol, actuators))})" if actuators else "")
+    sing_label = SINGULAR_LABEL + (f" ({', '.join(map(coordinate_symbol, actuators))})" if actuators else "")
     failed_label = f"no valid result ({', '.join(_failed_statuses(objs))})"
     interpolated = np.zeros(n, bool)
     for o in objs:
@@ -300,7 +300,7 @@ def _as_by_scale(results: ResultsByScale) -> dict[float, Result]:
 
 def _analysis_name(result: Result) -> str:
     if isinstance(result, ThreeActuatorResult):
-        return f"three-actuator analysis (actuators {', '.join(map(_symbol, result.actuators))})"
+        return f"three-actuator analysis (actuators {', '.join(map(coordinate_symbol, result.actuators))})"
     return "multi-actuator analysis (load-sharing QP)"
 
 
@@ -398,7 +398,7 @@ def plot_wrist_path(
         if singular.any():
             ax.plot(
                 x[singular], y[singular], "x", ms=7, mew=2, color=SINGULAR_COLOR, zorder=4,
-                label=f"{SINGULAR_LABEL} ({', '.join(map(_symbol, three.actuators))})",
+                label=f"{SINGULAR_LABEL} ({', '.join(map(coordinate_symbol, three.actuators))})",
             )  # fmt: skip
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("r1x (mm)", fontsize=FONT_SIZE)
@@ -438,7 +438,7 @@ def plot_displacement(motion: Motion, title: str = "") -> Figure:
             is_length = name in TRANSLATIONS
             values = motion[name] * 1e3 if is_length else np.rad2deg(motion[name])
             ax.plot(t, values, color=f"C{r}", lw=1.6, label=COORDINATE_LABELS[name])
-            ax.set_ylabel(f"{_symbol(name)} ({'mm' if is_length else 'deg'})", fontsize=FONT_SIZE)
+            ax.set_ylabel(f"{coordinate_symbol(name)} ({'mm' if is_length else 'deg'})", fontsize=FONT_SIZE)
             _no_offset(ax, values, 0.01 if is_length else 0.1)
             _style(ax)
             handles = _shade_invalid([ax], t, [motion])
@@ -587,7 +587,10 @@ def plot_comparison(
         ax.set_xlabel("time t (s)", fontsize=FONT_SIZE)
     handles = _shade_invalid(axes.ravel(), t, [three, multi])
     lines = [
-        Line2D([], [], color=THREE_COLOR, lw=1.6, label=f"three-actuator ({', '.join(map(_symbol, three.actuators))})"),
+        Line2D(
+            [], [], color=THREE_COLOR, lw=1.6,
+            label=f"three-actuator ({', '.join(map(coordinate_symbol, three.actuators))})",
+        ),  # fmt: skip
         Line2D([], [], color="tab:blue", ls="--", lw=1.6, label="multi-actuator (load-sharing QP)"),
     ]
     fig.legend(handles=lines + handles, loc="outside lower center", ncols=len(lines) + len(handles),
@@ -661,7 +664,7 @@ def plot_static_vs_dynamic(
     for ax in axes[-1]:
         ax.set_xlabel("time t (s)", fontsize=FONT_SIZE)
     handles = _shade_invalid(axes.ravel(), t, [static_three, dynamic_three, static_multi, dynamic_multi])
-    acts = ", ".join(map(_symbol, dynamic_three.actuators))
+    acts = ", ".join(map(coordinate_symbol, dynamic_three.actuators))
     lines = [
         Line2D([], [], color=THREE_COLOR, **STATIC_STYLE, label=f"three-actuator ({acts}), static"),
         Line2D([], [], color=THREE_COLOR, **DYNAMIC_STYLE, label="three-actuator, dynamic"),
