@@ -467,7 +467,8 @@ def solve_displacement(
     if q0 is None:
         guess_inputs = dict(zip(solver.locked, values[0], strict=True))
         q0 = limb.natural_posture(
-            guess_inputs.get("r1x", 0.0), guess_inputs.get("r1y", 0.0), guess_inputs.get("theta11", np.deg2rad(-93.5))
+            guess_inputs.get("r1x", 0.0), guess_inputs.get("r1y", 0.0),
+            guess_inputs.get("theta11", NATURAL_POSTURE["theta11"]),
         )
         if solver.locked == INPUTS:
             home = natural_home(limb, near_theta11_rad=_opening_theta11(values[:, 2]))
