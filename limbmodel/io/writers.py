@@ -188,15 +188,20 @@ def multi_actuator_columns(result: MultiActuatorResult) -> list[Column]:
     list of Column
         (name, values, %-format) per column.
     """
-    cols = [("t_s", result.t_s, "%.9f"), *_wrench_columns(result.wrenches, MULTI_ACTUATOR_JOINTS)]
-    cols += [
+    return [("t_s", result.t_s, "%.9f"), *_wrench_columns(result.wrenches, MULTI_ACTUATOR_JOINTS),
+            *optimum_columns(result)]  # fmt: skip
+
+
+def optimum_columns(result) -> list[Column]:
+    """The closing columns of an optimisation's file: objective, status, the verified KKT residuals and the
+    iterations (forces_multi_actuator.csv and muscles.csv alike)."""
+    return [
         ("objective", result.objective, "%.9e"),
         ("status", result.status, "%s"),
         ("primal_residual", result.primal_residual, "%.3e"),
         ("dual_residual", result.dual_residual, "%.3e"),
         ("iterations", result.iterations, "%.0f"),
     ]
-    return cols
 
 
 def rates_columns(rates: Rates, order: int) -> list[Column]:

@@ -108,6 +108,21 @@ def valid_keys() -> str:
     return f"{', '.join(SUBJECT_KEYS)} and a [{POINTS_TABLE}] table of {', '.join(POINTS)}"
 
 
+def read_utf8(path: Path, error: type[Exception], kind: str) -> str:
+    """The text of a UTF-8 file (a subject or muscle set TOML); ``error(path, message)`` for a missing file, a
+    folder, an unreadable file or bytes that are not UTF-8, ``kind`` naming what the file should be."""
+    try:
+        return path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise error(path, f"no such {kind}") from None
+    except IsADirectoryError:
+        raise error(path, f"is a directory, not a {kind}") from None
+    except OSError as e:
+        raise error(path, f"cannot read: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise error(path, f"not UTF-8 text ({e.reason} at byte {e.start})") from None
+
+
 def read_subject(path: str | Path) -> LimbParameters:
     """The limb parameters of the subject described by a TOML file (see the module docstring).
 
@@ -128,16 +143,7 @@ def read_subject(path: str | Path) -> LimbParameters:
         unknown key, or a bad value.
     """
     path = Path(path)
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except FileNotFoundError:
-        raise SubjectFormatError(path, "no such subject file") from None
-    except IsADirectoryError:
-        raise SubjectFormatError(path, "is a directory, not a subject file") from None
-    except OSError as e:
-        raise SubjectFormatError(path, f"cannot read: {e.strerror or e}") from None
-    except UnicodeDecodeError as e:
-        raise SubjectFormatError(path, f"not UTF-8 text ({e.reason} at byte {e.start})") from None
+    text = read_utf8(path, SubjectFormatError, "subject file")
     if sys.version_info >= (3, 11):  # imported here: a run without a subject file does not pay for it
         import tomllib
     else:  # pragma: no cover - exercised on Python 3.10 only

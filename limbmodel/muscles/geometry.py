@@ -18,7 +18,7 @@ import pinocchio as pin
 
 from limbmodel.errors import InvalidParameterError
 from limbmodel.model.limb import LimbModel
-from limbmodel.muscles.muscleset import MuscleSet, same_limb
+from limbmodel.muscles.muscleset import MuscleSet
 from limbmodel.muscles.registration import BONES
 
 BONE_FRAMES: dict[str, str] = {"humerus": "humerus", "radius": "radius", "ulna": "ulna"}
@@ -47,7 +47,7 @@ class MuscleGeometry:
     """
 
     def __init__(self, limb: LimbModel, muscles: MuscleSet):
-        if not same_limb(muscles.params, limb.params):
+        if muscles.params != limb.params:
             raise InvalidParameterError(
                 "the muscle set is not on this limb's bones; use muscles.for_limb(limb.params) first"
             )

@@ -20,7 +20,6 @@ The points are given for the paper's limb. :meth:`MuscleSet.for_limb` carries th
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import re
 import sys
@@ -34,6 +33,7 @@ import numpy as np
 
 from limbmodel.errors import MuscleFormatError
 from limbmodel.model.params import MM, PAPER, LimbParameters
+from limbmodel.model.subject import read_utf8
 from limbmodel.muscles.registration import BONES, limb_to_limb
 
 DEFAULT_SET = "default"
@@ -99,7 +99,7 @@ class MuscleSet:
 
         The identity when ``params`` is this set's own limb.
         """
-        if same_limb(params, self.params):
+        if params == self.params:
             return self
         transforms = limb_to_limb(self.params, params)
         factor = (params.operator_mass_kg / self.params.operator_mass_kg) ** (2.0 / 3.0)
@@ -112,13 +112,6 @@ class MuscleSet:
             for m in self.muscles
         )
         return MuscleSet(muscles, self.source, params)
-
-
-def same_limb(a: LimbParameters, b: LimbParameters) -> bool:
-    """Whether two limbs have the same parameters (their bone vectors compared element by element)."""
-    return a is b or all(
-        np.array_equal(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(LimbParameters)
-    )
 
 
 def default_muscles() -> MuscleSet:
@@ -134,17 +127,7 @@ def read_muscles(path: str | Path) -> MuscleSet:
     missing or unreadable file, a TOML syntax error, an unknown key, a bad name, force, bone or point.
     """
     path = Path(path)
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except FileNotFoundError:
-        raise MuscleFormatError(path, "no such muscle set file") from None
-    except IsADirectoryError:
-        raise MuscleFormatError(path, "is a directory, not a muscle set file") from None
-    except OSError as e:
-        raise MuscleFormatError(path, f"cannot read: {e.strerror or e}") from None
-    except UnicodeDecodeError as e:
-        raise MuscleFormatError(path, f"not UTF-8 text ({e.reason} at byte {e.start})") from None
-    return muscles_from_toml(text, str(path))
+    return muscles_from_toml(read_utf8(path, MuscleFormatError, "muscle set file"), str(path))
 
 
 def muscles_from_toml(text: str, source: str) -> MuscleSet:

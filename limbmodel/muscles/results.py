@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from limbmodel.io.writers import Column, _wrench_columns, _write_columns
+from limbmodel.io.writers import Column, _wrench_columns, _write_columns, optimum_columns
 from limbmodel.names import MULTI_ACTUATOR_JOINTS, TRANSLATIONS
 from limbmodel.physics.results import FrameSeries, JointWrenches
 from limbmodel.status import status_counts
@@ -80,14 +80,7 @@ def muscle_columns(result: MuscleDrivenResult) -> list[Column]:
         ]
     for j, c in enumerate(result.reserve_coordinates):
         cols.append((reserve_column(c), result.reserves[:, j], "%.9f"))
-    cols += [
-        ("objective", result.objective, "%.9e"),
-        ("status", result.status, "%s"),
-        ("primal_residual", result.primal_residual, "%.3e"),
-        ("dual_residual", result.dual_residual, "%.3e"),
-        ("iterations", result.iterations, "%.0f"),
-    ]
-    return cols
+    return cols + optimum_columns(result)
 
 
 def contact_columns(result: MuscleDrivenResult) -> list[Column]:
